@@ -1,0 +1,7 @@
+"""berthil: hardware-in-the-loop bridge for the BERT II humanoid arm.
+
+Data flows bus → driver → controller → driver → bus; state → telemetry/log.
+See README.md for the layout.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""Command-line tools. Each subcommand module imports its heavy dependencies inside ``run``."""

@@ -1,0 +1,49 @@
+"""``berthil config show|check``: the merged configuration, validated."""
+
+from __future__ import annotations
+
+import argparse
+
+from berthil.cli.common import add_config_options, load_config_from_args
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("config", help="show or check the layered configuration")
+    csub = p.add_subparsers(dest="config_command", metavar="COMMAND", required=True)
+    show = csub.add_parser("show", help="print the merged, validated config as YAML")
+    add_config_options(show)
+    show.set_defaults(func=run_show)
+    check = csub.add_parser("check", help="validate the config and say so")
+    add_config_options(check)
+    check.set_defaults(func=run_check)
+
+
+def _plain(obj: object) -> object:
+    import dataclasses
+    from types import MappingProxyType
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (dict, MappingProxyType)):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def run_show(args: argparse.Namespace) -> int:
+    import yaml
+
+    cfg = load_config_from_args(args)
+    print(yaml.safe_dump(_plain(cfg), sort_keys=False), end="")
+    return 0
+
+
+def run_check(args: argparse.Namespace) -> int:
+    load_config_from_args(args)
+    layers = ["config/default.yaml", *args.config]
+    print(
+        f"config OK: {' + '.join(layers)}"
+        + (f" + {len(args.overrides)} --set" if args.overrides else "")
+    )
+    return 0

@@ -1,0 +1,42 @@
+"""``berthil``: the command-line entry point.
+
+Only argparse is imported here, so ``berthil --help`` answers at once; each
+subcommand imports numpy, pinocchio, MuJoCo, python-can or zenoh when it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from berthil.cli import config_cmd, model_cmd
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="berthil",
+        description="Hardware-in-the-loop bridge for the BERT II arm: CAN drivers, "
+        "MuJoCo drive emulator, adaptive compliance controller.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    model_cmd.register(sub)
+    config_cmd.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from berthil.errors import BerthilError
+
+    try:
+        code: int = args.func(args)
+    except BerthilError as exc:
+        print(f"berthil: error: {exc}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
