@@ -1,0 +1,1253 @@
+"""Encode and decode the BERT II drive frames: pure, table-driven, for the hot path.
+
+Every frame of ``drivers/README.md`` has an ``encode_*`` and a ``decode_*``
+function. Encoders take raw integers (counts, mA, mrad/s, bit fields) and
+return ``bytes``; decoders take the data bytes (``bytes``, ``bytearray`` or
+``memoryview``, e.g. ``python-can``'s ``Message.data``) and return a NamedTuple
+of raw integers. Conversion to SI units is the job of the drive-parameter
+module, not of this one.
+
+Decoders check the length (DLC) exactly, the E2E CRC-8 (see
+:mod:`berthil.protocol.crc`) and reserved bits, and return the alive counter;
+a bad frame raises :class:`~berthil.errors.ProtocolError` with ``frame_id``
+and ``node_id`` set. Whether the alive counter is acceptable is decided by an
+:class:`AliveCounterCheck` kept by the receiver per COB-ID.
+
+Encoders accept only integers (``int``, its subclasses such as ``bool`` and
+``IntFlag``, and objects with ``__index__`` such as numpy integers); a
+``float`` is refused even when integral, so NaN and inf cannot slip through.
+Each field is checked against its bit width, and a violation raises
+:class:`~berthil.errors.ProtocolError` naming the field. The drive side
+saturates its measurements instead: ``saturate=True`` on the feedback
+encoders, or the ``saturate_*`` helpers.
+
+:class:`CycleCodec` is the cycle-level fast path: per-node COB-IDs, CRC seeds,
+alive counters and receive buffers preallocated once, addressed by node index.
+
+Pure module: stdlib ``struct`` only.
+"""
+
+from __future__ import annotations
+
+import operator
+from collections.abc import Mapping, Sequence
+from enum import IntEnum, IntFlag
+from struct import Struct
+from struct import error as StructError
+from typing import NamedTuple
+
+from berthil.errors import ProtocolError
+from berthil.protocol.crc import CRC8_RESIDUE, CRC8_TABLE, CRC8_XOR_OUT, e2e_seed_for_cob_id
+from berthil.protocol.ids import (
+    COB_ID_EMCY_BASE,
+    COB_ID_HEARTBEAT_BASE,
+    COB_ID_NMT,
+    COB_ID_RPDO1_BASE,
+    COB_ID_SYNC,
+    COB_ID_TPDO1_BASE,
+    COB_ID_TPDO2_BASE,
+    DEFAULT_NODE_IDS,
+    NODE_ID_MAX,
+    NODE_ID_MIN,
+    FrameKind,
+    check_node_id,
+)
+
+# --------------------------------------------------------------------------- constants
+
+DLC_SYNC: int = 0
+DLC_NMT: int = 2
+DLC_COMMAND: int = 4
+DLC_FEEDBACK_FAST: int = 8
+DLC_FEEDBACK_SLOW: int = 6
+DLC_EMCY: int = 8
+DLC_HEARTBEAT: int = 1
+
+INT16_MIN: int = -0x8000
+INT16_MAX: int = 0x7FFF
+CURRENT_MA_MIN: int = INT16_MIN
+"""Smallest current the INT16 field carries [mA]."""
+CURRENT_MA_MAX: int = INT16_MAX
+"""Largest current the INT16 field carries [mA]."""
+CURRENT_MA_VALID: int = 3000
+"""Magnitude of the valid current range of the BERT II drives [mA] (paper: ±3000 mA)."""
+
+POSITION_BITS: int = 18
+POSITION_COUNTS_MIN: int = -(1 << (POSITION_BITS - 1))
+"""Smallest position the 18-bit field carries [counts] (-1 rev)."""
+POSITION_COUNTS_MAX: int = (1 << (POSITION_BITS - 1)) - 1
+"""Largest position the 18-bit field carries [counts] (+1 rev - 1 count)."""
+POSITION_COUNTS_PER_REV: int = 1 << 17
+"""Resolution of the joint-side absolute encoder [counts/rev]; ±180° is ±65536 counts."""
+
+VELOCITY_BITS: int = 14
+VELOCITY_MRAD_S_MIN: int = -(1 << (VELOCITY_BITS - 1))
+"""Smallest velocity the 14-bit field carries [mrad/s]."""
+VELOCITY_MRAD_S_MAX: int = (1 << (VELOCITY_BITS - 1)) - 1
+"""Largest velocity the 14-bit field carries [mrad/s]."""
+
+BRIDGE_COUNTS_MIN: int = INT16_MIN
+"""Smallest strain-gauge bridge reading [ADC counts]."""
+BRIDGE_COUNTS_MAX: int = INT16_MAX
+"""Largest strain-gauge bridge reading [ADC counts]."""
+
+ALIVE_MODULO: int = 16
+"""The alive counter counts 0..15 and wraps."""
+
+TPDO2_EVERY_N_SYNC_DEFAULT: int = 50
+"""Default TPDO2 transmission type: one slow feedback frame every 50 SYNCs."""
+HEARTBEAT_PRODUCER_TIME_MS_DEFAULT: int = 100
+"""Default producer heartbeat time, object 0x1017 [ms]."""
+COMMAND_WATCHDOG_MS_DEFAULT: int = 20
+"""Default command (RPDO1) watchdog time, object 0x2201 [ms]."""
+CURRENT_LIMIT_MA_DEFAULT: int = 3000
+"""Default drive current limit, object 0x2202 [mA]."""
+
+
+class ControlBit(IntFlag):
+    """Bits 0..3 of RPDO1 byte 2 (bit 3 is reserved and must be 0)."""
+
+    ENABLE_OPERATION = 0x1
+    """1: apply the current setpoint; 0: disable the power stage."""
+    QUICK_STOP = 0x2
+    """1: current to zero at once and stay disabled until the bit is cleared."""
+    FAULT_RESET = 0x4
+    """1: clear a latched fault (acts on the 0 -> 1 edge)."""
+
+
+CONTROL_RESERVED_MASK: int = 0x8
+"""Reserved control bit; a command with it set is refused."""
+
+
+class StatusBit(IntFlag):
+    """Bits 48..51 of TPDO1, i.e. the low nibble of byte 6."""
+
+    OPERATION_ENABLED = 0x1
+    FAULT = 0x2
+    CURRENT_LIMIT_ACTIVE = 0x4
+    WATCHDOG_EXPIRED = 0x8
+
+
+class Statusword(IntFlag):
+    """The CiA 402 statusword bits used in TPDO2 bytes 2..3 (all other bits are 0)."""
+
+    READY_TO_SWITCH_ON = 1 << 0
+    SWITCHED_ON = 1 << 1
+    OPERATION_ENABLED = 1 << 2
+    FAULT = 1 << 3
+    WARNING = 1 << 7
+    INTERNAL_LIMIT_ACTIVE = 1 << 11
+    """Current limit active."""
+    WATCHDOG_EXPIRED = 1 << 14
+    """Manufacturer-specific: the command watchdog expired."""
+
+
+class NmtCommand(IntEnum):
+    """NMT command specifiers (byte 0 of the NMT frame), CiA 301."""
+
+    START = 0x01
+    STOP = 0x02
+    ENTER_PRE_OPERATIONAL = 0x80
+    RESET_NODE = 0x81
+    RESET_COMMUNICATION = 0x82
+
+
+class NmtState(IntEnum):
+    """NMT states carried by the heartbeat, CiA 301."""
+
+    BOOT_UP = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+
+class EmcyCode(IntEnum):
+    """EMCY error codes (CiA 301 / CiA 402 classes) used on the BERT II bus."""
+
+    NO_ERROR = 0x0000
+    """Error reset or no error: sent when all errors are cleared."""
+    CONTINUOUS_OVER_CURRENT = 0x2310
+    DEVICE_HARDWARE = 0x5000
+    """Strain-gauge bridge fault (open or shorted bridge, ADC out of range)."""
+    CAN_OVERRUN = 0x8110
+    CAN_ERROR_PASSIVE = 0x8120
+    """Not produced by the emulated drive; a real CANopen stack may send it."""
+    HEARTBEAT_ERROR = 0x8130
+    """Heartbeat or life-guard error (consumer heartbeat, object 0x1016, timed out)."""
+    RECOVERED_FROM_BUS_OFF = 0x8140
+    """Not produced by the emulated drive; a real CANopen stack may send it."""
+    PDO_LENGTH_ERROR = 0x8210
+    """An RPDO arrived with the wrong DLC."""
+    RPDO_TIMEOUT = 0x8250
+    """Command watchdog (object 0x2201) expired."""
+
+
+class ErrorRegister(IntFlag):
+    """CiA 301 error register (object 0x1001, EMCY byte 2)."""
+
+    GENERIC = 0x01
+    CURRENT = 0x02
+    VOLTAGE = 0x04
+    TEMPERATURE = 0x08
+    COMMUNICATION = 0x10
+    DEVICE_PROFILE = 0x20
+    MANUFACTURER = 0x80
+
+
+EMCY_ERROR_REGISTER: Mapping[EmcyCode, int] = {
+    EmcyCode.NO_ERROR: 0x00,
+    EmcyCode.CONTINUOUS_OVER_CURRENT: ErrorRegister.GENERIC | ErrorRegister.CURRENT,
+    EmcyCode.DEVICE_HARDWARE: ErrorRegister.GENERIC | ErrorRegister.MANUFACTURER,
+    EmcyCode.CAN_OVERRUN: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+    EmcyCode.CAN_ERROR_PASSIVE: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+    EmcyCode.HEARTBEAT_ERROR: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+    EmcyCode.RECOVERED_FROM_BUS_OFF: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+    EmcyCode.PDO_LENGTH_ERROR: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+    EmcyCode.RPDO_TIMEOUT: ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+}
+"""Error register the emulated drive sends with each EMCY code."""
+
+
+def emcy_name(error_code: int) -> str:
+    """Name of an EMCY error code, or ``"0xXXXX"`` if it is not one of :class:`EmcyCode`."""
+    try:
+        return EmcyCode(error_code).name
+    except ValueError:
+        return f"0x{error_code:04X}"
+
+
+# --------------------------------------------------------------------------- layouts
+
+
+class FieldLayout(NamedTuple):
+    """Where a field sits in a frame, counted in the little-endian bit order of the data.
+
+    Bit ``k`` is bit ``k % 8`` (LSB = 0) of data byte ``k // 8``; this is the
+    DBC ``@1`` (Intel) start bit and the order of CANopen PDO mapping entries.
+    """
+
+    name: str
+    start_bit: int
+    bit_length: int
+    signed: bool
+
+
+class FrameLayout(NamedTuple):
+    """A frame's length and its fields in order of start bit."""
+
+    name: str
+    dlc: int
+    fields: tuple[FieldLayout, ...]
+
+
+LAYOUT_SYNC = FrameLayout("sync", DLC_SYNC, ())
+LAYOUT_NMT = FrameLayout(
+    "nmt",
+    DLC_NMT,
+    (FieldLayout("command", 0, 8, False), FieldLayout("node_id", 8, 8, False)),
+)
+LAYOUT_COMMAND = FrameLayout(
+    "command",
+    DLC_COMMAND,
+    (
+        FieldLayout("current_ma", 0, 16, True),
+        FieldLayout("control", 16, 4, False),
+        FieldLayout("alive", 20, 4, False),
+        FieldLayout("crc", 24, 8, False),
+    ),
+)
+LAYOUT_FEEDBACK_FAST = FrameLayout(
+    "feedback_fast",
+    DLC_FEEDBACK_FAST,
+    (
+        FieldLayout("position_counts", 0, POSITION_BITS, True),
+        FieldLayout("velocity_mrad_s", 18, VELOCITY_BITS, True),
+        FieldLayout("bridge_counts", 32, 16, True),
+        FieldLayout("status", 48, 4, False),
+        FieldLayout("alive", 52, 4, False),
+        FieldLayout("crc", 56, 8, False),
+    ),
+)
+LAYOUT_FEEDBACK_SLOW = FrameLayout(
+    "feedback_slow",
+    DLC_FEEDBACK_SLOW,
+    (
+        FieldLayout("current_ma", 0, 16, True),
+        FieldLayout("statusword", 16, 16, False),
+        FieldLayout("alive", 32, 4, False),
+        FieldLayout("reserved", 36, 4, False),
+        FieldLayout("crc", 40, 8, False),
+    ),
+)
+LAYOUT_EMCY = FrameLayout(
+    "emcy",
+    DLC_EMCY,
+    (
+        FieldLayout("error_code", 0, 16, False),
+        FieldLayout("error_register", 16, 8, False),
+        FieldLayout("manufacturer", 24, 40, False),
+    ),
+)
+LAYOUT_HEARTBEAT = FrameLayout("heartbeat", DLC_HEARTBEAT, (FieldLayout("state", 0, 8, False),))
+
+LAYOUTS: Mapping[str, FrameLayout] = {
+    layout.name: layout
+    for layout in (
+        LAYOUT_SYNC,
+        LAYOUT_NMT,
+        LAYOUT_COMMAND,
+        LAYOUT_FEEDBACK_FAST,
+        LAYOUT_FEEDBACK_SLOW,
+        LAYOUT_EMCY,
+        LAYOUT_HEARTBEAT,
+    )
+}
+
+# --------------------------------------------------------------------------- decoded frames
+
+
+class Command(NamedTuple):
+    """A decoded RPDO1 current command (raw values)."""
+
+    current_ma: int
+    """Current setpoint [mA]."""
+    control: int
+    """Control bits, see :class:`ControlBit`."""
+    alive: int
+    """Alive counter [0..15]."""
+
+    @property
+    def enable_operation(self) -> bool:
+        return bool(self.control & ControlBit.ENABLE_OPERATION)
+
+    @property
+    def quick_stop(self) -> bool:
+        return bool(self.control & ControlBit.QUICK_STOP)
+
+    @property
+    def fault_reset(self) -> bool:
+        return bool(self.control & ControlBit.FAULT_RESET)
+
+
+class FeedbackFast(NamedTuple):
+    """A decoded TPDO1 fast feedback frame (raw values)."""
+
+    position_counts: int
+    """Joint position [counts], 2^17 counts/rev."""
+    velocity_mrad_s: int
+    """Joint velocity [mrad/s], saturated by the drive to -8192..8191."""
+    bridge_counts: int
+    """Strain-gauge bridge reading [ADC counts] (not a torque)."""
+    status: int
+    """Status bits, see :class:`StatusBit`."""
+    alive: int
+    """Alive counter [0..15]."""
+
+    @property
+    def operation_enabled(self) -> bool:
+        return bool(self.status & StatusBit.OPERATION_ENABLED)
+
+    @property
+    def fault(self) -> bool:
+        return bool(self.status & StatusBit.FAULT)
+
+    @property
+    def current_limit_active(self) -> bool:
+        return bool(self.status & StatusBit.CURRENT_LIMIT_ACTIVE)
+
+    @property
+    def watchdog_expired(self) -> bool:
+        return bool(self.status & StatusBit.WATCHDOG_EXPIRED)
+
+
+class FeedbackSlow(NamedTuple):
+    """A decoded TPDO2 slow feedback frame (raw values)."""
+
+    current_ma: int
+    """Current applied by the drive [mA]."""
+    statusword: int
+    """CiA 402 statusword, see :class:`Statusword`."""
+    alive: int
+    """Alive counter [0..15]."""
+
+
+class Emergency(NamedTuple):
+    """A decoded EMCY frame."""
+
+    error_code: int
+    """EMCY error code, see :class:`EmcyCode`."""
+    error_register: int
+    """CiA 301 error register, see :class:`ErrorRegister`."""
+    manufacturer: bytes
+    """The 5 manufacturer-specific bytes."""
+
+
+class Heartbeat(NamedTuple):
+    """A decoded heartbeat frame."""
+
+    state: int
+    """NMT state, see :class:`NmtState`."""
+
+
+class NmtFrame(NamedTuple):
+    """A decoded NMT command frame."""
+
+    command: int
+    """Command specifier, see :class:`NmtCommand`."""
+    node_id: int
+    """Addressed node, 0 = all nodes."""
+
+
+# --------------------------------------------------------------------------- internals
+
+_S_COMMAND = Struct("<hBB")  # current, control | alive << 4, crc
+_S_FAST_HEAD = Struct("<IhB")  # position | velocity << 18, bridge, status | alive << 4
+_S_FAST = Struct("<IhBB")
+_S_SLOW_HEAD = Struct("<hHB")  # current, statusword, alive
+_S_EMCY = Struct("<HB5s")
+_S_NMT = Struct("<BB")
+
+_T = CRC8_TABLE
+_RESIDUE = CRC8_RESIDUE
+_XOR = CRC8_XOR_OUT
+_SEED: tuple[int, ...] = tuple(e2e_seed_for_cob_id(cob_id) for cob_id in range(0x800))
+_BYTE: tuple[bytes, ...] = tuple(bytes((value,)) for value in range(256))
+_new = tuple.__new__
+
+_NMT_COMMANDS = frozenset(int(c) for c in NmtCommand)
+_NMT_STATES = frozenset(int(s) for s in NmtState)
+_HEARTBEAT_BYTES: dict[int, bytes] = {state: bytes((state,)) for state in _NMT_STATES}
+_EMPTY = b""
+_MANUFACTURER_ZERO = bytes(5)
+
+
+def _node_error(node_id: object, frame: str) -> ProtocolError:
+    return ProtocolError(
+        f"{frame}: node id must be an int in {NODE_ID_MIN}..{NODE_ID_MAX}, got {node_id!r}"
+    )
+
+
+def _int_field(
+    value: object,
+    name: str,
+    low: int,
+    high: int,
+    frame_id: int | None,
+    node_id: int | None,
+    saturate: bool = False,
+) -> int:
+    """Slow path of a field check: convert ``value`` to int, then check or clamp its range.
+
+    Accepts ``int`` and objects with ``__index__`` (``bool``, numpy integers); refuses
+    ``float`` (so NaN and inf) and anything else, naming the field.
+    """
+    number: int | None = None
+    if not isinstance(value, float):
+        try:
+            number = operator.index(value)  # type: ignore[arg-type]
+        except TypeError:
+            number = None
+    if number is None:
+        raise ProtocolError(
+            f"{name} must be an integer, got {type(value).__name__} {value!r}",
+            frame_id=frame_id,
+            node_id=node_id,
+        )
+    if low <= number <= high:
+        return number
+    if saturate:
+        return low if number < low else high
+    raise ProtocolError(
+        f"{name} = {number} is outside {low}..{high}", frame_id=frame_id, node_id=node_id
+    )
+
+
+def _length_error(
+    frame: str, data: object, expected: int, cob_id: int, node_id: int | None
+) -> ProtocolError:
+    try:
+        got = str(len(data))  # type: ignore[arg-type]
+    except TypeError:
+        got = f"a {type(data).__name__}"
+    return ProtocolError(
+        f"{frame}: expected {expected} data bytes, got {got}", frame_id=cob_id, node_id=node_id
+    )
+
+
+def _crc_error(
+    frame: str, data: bytes | bytearray | memoryview, cob_id: int, node_id: int
+) -> ProtocolError:
+    register = _SEED[cob_id]
+    for byte in data[:-1]:
+        register = _T[register ^ byte]
+    return ProtocolError(
+        f"{frame}: CRC mismatch, received 0x{data[-1]:02X}, computed 0x{register ^ _XOR:02X}",
+        frame_id=cob_id,
+        node_id=node_id,
+    )
+
+
+# The encoders' fast paths check only the ranges. Every field then goes through an
+# integer-only operation (``&``, ``|``, ``<<``) or an integer struct code, so a float
+# that is in range raises TypeError or struct.error there; the slow path after the
+# ``except`` then names the field (and converts ``__index__`` objects, or saturates).
+_ENCODE_ERRORS = (TypeError, ValueError, StructError)
+
+
+def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
+    try:
+        if INT16_MIN <= current_ma <= INT16_MAX and 0 <= control <= 7 and 0 <= alive <= 15:
+            byte2 = control | (alive << 4)
+            t = _T
+            crc = t[t[t[_SEED[cob_id] ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
+            return _S_COMMAND.pack(current_ma, byte2, crc ^ 0xFF)
+    except _ENCODE_ERRORS:
+        pass
+    current_ma = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
+    control = _int_field(control, "control", 0, 15, cob_id, node_id)
+    if control & CONTROL_RESERVED_MASK:
+        raise ProtocolError("control: reserved bit 3 must be 0", frame_id=cob_id, node_id=node_id)
+    alive = _int_field(alive, "alive", 0, 15, cob_id, node_id)
+    return _pack_command(cob_id, node_id, current_ma, control, alive)
+
+
+def _unpack_command(
+    cob_id: int, node_id: int, data: bytes | bytearray | memoryview
+) -> tuple[int, int, int]:
+    if len(data) != DLC_COMMAND:
+        raise _length_error("RPDO1 command", data, DLC_COMMAND, cob_id, node_id)
+    t = _T
+    b0, b1, b2, b3 = data
+    # The CRC over the whole frame, CRC byte included, leaves a constant residue.
+    if t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
+        raise _crc_error("RPDO1 command", data, cob_id, node_id)
+    if b2 & CONTROL_RESERVED_MASK:
+        raise ProtocolError(
+            "RPDO1 command: reserved control bit 3 is set", frame_id=cob_id, node_id=node_id
+        )
+    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0x7, b2 >> 4
+
+
+def _pack_feedback_fast(
+    cob_id: int,
+    node_id: int,
+    position_counts: int,
+    velocity_mrad_s: int,
+    bridge_counts: int,
+    status: int,
+    alive: int,
+    saturate: bool,
+) -> bytes:
+    try:
+        if (
+            POSITION_COUNTS_MIN <= position_counts <= POSITION_COUNTS_MAX
+            and VELOCITY_MRAD_S_MIN <= velocity_mrad_s <= VELOCITY_MRAD_S_MAX
+            and INT16_MIN <= bridge_counts <= INT16_MAX
+            and 0 <= status <= 15
+            and 0 <= alive <= 15
+        ):
+            head = _S_FAST_HEAD.pack(
+                (position_counts & 0x3FFFF) | ((velocity_mrad_s & 0x3FFF) << 18),
+                bridge_counts,
+                status | (alive << 4),
+            )
+            t = _T
+            b0, b1, b2, b3, b4, b5, b6 = head
+            crc = t[t[t[t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6]
+            return head + _BYTE[crc ^ 0xFF]
+    except _ENCODE_ERRORS:
+        pass
+    return _pack_feedback_fast(
+        cob_id,
+        node_id,
+        _int_field(
+            position_counts,
+            "position_counts",
+            POSITION_COUNTS_MIN,
+            POSITION_COUNTS_MAX,
+            cob_id,
+            node_id,
+            saturate,
+        ),
+        _int_field(
+            velocity_mrad_s,
+            "velocity_mrad_s",
+            VELOCITY_MRAD_S_MIN,
+            VELOCITY_MRAD_S_MAX,
+            cob_id,
+            node_id,
+            saturate,
+        ),
+        _int_field(bridge_counts, "bridge_counts", INT16_MIN, INT16_MAX, cob_id, node_id, saturate),
+        _int_field(status, "status", 0, 15, cob_id, node_id),
+        _int_field(alive, "alive", 0, 15, cob_id, node_id),
+        saturate,
+    )
+
+
+def _unpack_feedback_fast(
+    cob_id: int, node_id: int, data: bytes | bytearray | memoryview
+) -> tuple[int, int, int, int, int]:
+    if len(data) != DLC_FEEDBACK_FAST:
+        raise _length_error("TPDO1 feedback", data, DLC_FEEDBACK_FAST, cob_id, node_id)
+    t = _T
+    b0, b1, b2, b3, b4, b5, b6, b7 = data
+    if t[t[t[t[t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7] != _RESIDUE:
+        raise _crc_error("TPDO1 feedback", data, cob_id, node_id)
+    low, bridge_counts, _, _ = _S_FAST.unpack(data)
+    return (
+        ((low & 0x3FFFF) ^ 0x20000) - 0x20000,
+        ((low >> 18) ^ 0x2000) - 0x2000,
+        bridge_counts,
+        b6 & 0xF,
+        b6 >> 4,
+    )
+
+
+def _pack_feedback_slow(
+    cob_id: int, node_id: int, current_ma: int, statusword: int, alive: int, saturate: bool
+) -> bytes:
+    try:
+        if INT16_MIN <= current_ma <= INT16_MAX and 0 <= statusword <= 0xFFFF and 0 <= alive <= 15:
+            head = _S_SLOW_HEAD.pack(current_ma, statusword, alive)
+            t = _T
+            b0, b1, b2, b3, b4 = head
+            return head + _BYTE[t[t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ 0xFF]
+    except _ENCODE_ERRORS:
+        pass
+    return _pack_feedback_slow(
+        cob_id,
+        node_id,
+        _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id, saturate),
+        _int_field(statusword, "statusword", 0, 0xFFFF, cob_id, node_id),
+        _int_field(alive, "alive", 0, 15, cob_id, node_id),
+        saturate,
+    )
+
+
+def _unpack_feedback_slow(
+    cob_id: int, node_id: int, data: bytes | bytearray | memoryview
+) -> tuple[int, int, int]:
+    if len(data) != DLC_FEEDBACK_SLOW:
+        raise _length_error("TPDO2 feedback", data, DLC_FEEDBACK_SLOW, cob_id, node_id)
+    t = _T
+    b0, b1, b2, b3, b4, b5 = data
+    if t[t[t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] != _RESIDUE:
+        raise _crc_error("TPDO2 feedback", data, cob_id, node_id)
+    if b4 & 0xF0:
+        raise ProtocolError(
+            "TPDO2 feedback: reserved bits 36..39 are set", frame_id=cob_id, node_id=node_id
+        )
+    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 | (b3 << 8), b4
+
+
+# --------------------------------------------------------------------------- saturation
+
+
+def saturate_current_ma(current_ma: int) -> int:
+    """Clamp an integer current to the INT16 field [mA]."""
+    return _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, None, None, True)
+
+
+def saturate_position_counts(position_counts: int) -> int:
+    """Clamp an integer position to the signed 18-bit field [counts]."""
+    return _int_field(
+        position_counts,
+        "position_counts",
+        POSITION_COUNTS_MIN,
+        POSITION_COUNTS_MAX,
+        None,
+        None,
+        True,
+    )
+
+
+def saturate_velocity_mrad_s(velocity_mrad_s: int) -> int:
+    """Clamp an integer velocity to the signed 14-bit field [mrad/s] (±8.191 rad/s)."""
+    return _int_field(
+        velocity_mrad_s,
+        "velocity_mrad_s",
+        VELOCITY_MRAD_S_MIN,
+        VELOCITY_MRAD_S_MAX,
+        None,
+        None,
+        True,
+    )
+
+
+def saturate_bridge_counts(bridge_counts: int) -> int:
+    """Clamp an integer bridge reading to the INT16 field [ADC counts]."""
+    return _int_field(bridge_counts, "bridge_counts", INT16_MIN, INT16_MAX, None, None, True)
+
+
+# --------------------------------------------------------------------------- frame functions
+
+
+def encode_sync() -> bytes:
+    """SYNC (COB-ID 0x080): no data."""
+    return _EMPTY
+
+
+def decode_sync(data: bytes | bytearray | memoryview) -> None:
+    """Check a SYNC frame: DLC 0 (this bus uses no SYNC counter)."""
+    if len(data) != DLC_SYNC:
+        raise _length_error("SYNC", data, DLC_SYNC, COB_ID_SYNC, None)
+
+
+def encode_nmt(command: int, node_id: int = 0) -> bytes:
+    """NMT command (COB-ID 0x000) for one node or, with ``node_id`` 0, for all nodes."""
+    command = _int_field(command, "command", 0, 0xFF, COB_ID_NMT, None)
+    if command not in _NMT_COMMANDS:
+        raise ProtocolError(f"NMT: unknown command specifier 0x{command:02X}", frame_id=COB_ID_NMT)
+    node_id = _int_field(node_id, "NMT node id (0 = all)", 0, NODE_ID_MAX, COB_ID_NMT, None)
+    return _S_NMT.pack(command, node_id)
+
+
+def decode_nmt(data: bytes | bytearray | memoryview) -> NmtFrame:
+    """Decode an NMT command frame; unknown specifiers and node ids > 127 raise."""
+    if len(data) != DLC_NMT:
+        raise _length_error("NMT", data, DLC_NMT, COB_ID_NMT, None)
+    command, node_id = _S_NMT.unpack(data)
+    if command not in _NMT_COMMANDS:
+        raise ProtocolError(f"NMT: unknown command specifier 0x{command:02X}", frame_id=COB_ID_NMT)
+    if node_id > NODE_ID_MAX:
+        raise ProtocolError(f"NMT: node id {node_id} is above 127", frame_id=COB_ID_NMT)
+    return NmtFrame(command, node_id)
+
+
+def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> bytes:
+    """RPDO1 current command, master -> drive (COB-ID 0x200 + node, DLC 4).
+
+    Args:
+        node_id: drive node id [1..127].
+        current_ma: current setpoint [mA], INT16 (the drives accept ±3000 mA).
+        control: control bits [0..7], see :class:`ControlBit` (bit 3 reserved).
+        alive: alive counter [0..15].
+    """
+    if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise _node_error(node_id, "RPDO1 command")
+    return _pack_command(COB_ID_RPDO1_BASE + node_id, node_id, current_ma, control, alive)
+
+
+def decode_command(node_id: int, data: bytes | bytearray | memoryview) -> Command:
+    """Decode an RPDO1 current command (drive side); checks DLC, CRC and the reserved bit."""
+    if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise _node_error(node_id, "RPDO1 command")
+    return _new(Command, _unpack_command(COB_ID_RPDO1_BASE + node_id, node_id, data))
+
+
+def encode_feedback_fast(
+    node_id: int,
+    position_counts: int,
+    velocity_mrad_s: int,
+    bridge_counts: int,
+    status: int,
+    alive: int,
+    *,
+    saturate: bool = False,
+) -> bytes:
+    """TPDO1 fast feedback, drive -> master (COB-ID 0x180 + node, DLC 8).
+
+    Args:
+        node_id: drive node id [1..127].
+        position_counts: joint position [counts], signed 18 bit.
+        velocity_mrad_s: joint velocity [mrad/s], signed 14 bit.
+        bridge_counts: strain-gauge bridge reading [ADC counts], signed 16 bit.
+        status: status bits [0..15], see :class:`StatusBit`.
+        alive: alive counter [0..15].
+        saturate: clamp position, velocity and bridge to their fields instead of raising
+            (what the drive does).
+    """
+    if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise _node_error(node_id, "TPDO1 feedback")
+    return _pack_feedback_fast(
+        COB_ID_TPDO1_BASE + node_id,
+        node_id,
+        position_counts,
+        velocity_mrad_s,
+        bridge_counts,
+        status,
+        alive,
+        saturate,
+    )
+
+
+def decode_feedback_fast(node_id: int, data: bytes | bytearray | memoryview) -> FeedbackFast:
+    """Decode a TPDO1 fast feedback frame (master side); checks DLC and CRC."""
+    if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise _node_error(node_id, "TPDO1 feedback")
+    return _new(FeedbackFast, _unpack_feedback_fast(COB_ID_TPDO1_BASE + node_id, node_id, data))
+
+
+def encode_feedback_slow(
+    node_id: int, current_ma: int, statusword: int, alive: int, *, saturate: bool = False
+) -> bytes:
+    """TPDO2 slow feedback, drive -> master (COB-ID 0x280 + node, DLC 6).
+
+    Args:
+        node_id: drive node id [1..127].
+        current_ma: applied current [mA], INT16.
+        statusword: CiA 402 statusword [0..0xFFFF], see :class:`Statusword`.
+        alive: alive counter [0..15].
+        saturate: clamp the current to INT16 instead of raising.
+    """
+    if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise _node_error(node_id, "TPDO2 feedback")
+    return _pack_feedback_slow(
+        COB_ID_TPDO2_BASE + node_id, node_id, current_ma, statusword, alive, saturate
+    )
+
+
+def decode_feedback_slow(node_id: int, data: bytes | bytearray | memoryview) -> FeedbackSlow:
+    """Decode a TPDO2 slow feedback frame (master side); checks DLC, CRC and reserved bits."""
+    if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise _node_error(node_id, "TPDO2 feedback")
+    return _new(FeedbackSlow, _unpack_feedback_slow(COB_ID_TPDO2_BASE + node_id, node_id, data))
+
+
+def encode_emcy(
+    node_id: int, error_code: int, error_register: int, manufacturer: bytes = _MANUFACTURER_ZERO
+) -> bytes:
+    """EMCY, drive -> master (COB-ID 0x080 + node, DLC 8; no CRC, as CiA 301).
+
+    Args:
+        node_id: drive node id [1..127].
+        error_code: EMCY error code [0..0xFFFF], see :class:`EmcyCode`.
+        error_register: CiA 301 error register [0..255], see :class:`ErrorRegister`.
+        manufacturer: exactly 5 manufacturer-specific bytes.
+    """
+    cob_id = COB_ID_EMCY_BASE + check_node_id(node_id)
+    error_code = _int_field(error_code, "error_code", 0, 0xFFFF, cob_id, node_id)
+    error_register = _int_field(error_register, "error_register", 0, 0xFF, cob_id, node_id)
+    if not isinstance(manufacturer, (bytes, bytearray)) or len(manufacturer) != 5:
+        raise ProtocolError(
+            f"manufacturer must be 5 bytes, got {manufacturer!r}", frame_id=cob_id, node_id=node_id
+        )
+    return _S_EMCY.pack(error_code, error_register, bytes(manufacturer))
+
+
+def decode_emcy(node_id: int, data: bytes | bytearray | memoryview) -> Emergency:
+    """Decode an EMCY frame; checks the DLC (unknown codes are returned, not refused)."""
+    cob_id = COB_ID_EMCY_BASE + check_node_id(node_id)
+    if len(data) != DLC_EMCY:
+        raise _length_error("EMCY", data, DLC_EMCY, cob_id, node_id)
+    return Emergency(*_S_EMCY.unpack(data))
+
+
+def encode_heartbeat(node_id: int, state: int) -> bytes:
+    """Heartbeat (COB-ID 0x700 + node, DLC 1) carrying an NMT state (:class:`NmtState`)."""
+    cob_id = COB_ID_HEARTBEAT_BASE + check_node_id(node_id)
+    if type(state) is not int or state not in _NMT_STATES:
+        state = _int_field(state, "state", 0, 0xFF, cob_id, node_id)
+        if state not in _NMT_STATES:
+            raise ProtocolError(
+                f"heartbeat: unknown NMT state 0x{state:02X}", frame_id=cob_id, node_id=node_id
+            )
+    return _HEARTBEAT_BYTES[state]
+
+
+def decode_heartbeat(node_id: int, data: bytes | bytearray | memoryview) -> Heartbeat:
+    """Decode a heartbeat; checks the DLC and that the state is a CiA 301 NMT state."""
+    cob_id = COB_ID_HEARTBEAT_BASE + check_node_id(node_id)
+    if len(data) != DLC_HEARTBEAT:
+        raise _length_error("heartbeat", data, DLC_HEARTBEAT, cob_id, node_id)
+    state = data[0]
+    if state not in _NMT_STATES:
+        raise ProtocolError(
+            f"heartbeat: unknown NMT state 0x{state:02X}", frame_id=cob_id, node_id=node_id
+        )
+    return Heartbeat(state)
+
+
+# --------------------------------------------------------------------------- alive counters
+
+
+class Verdict(NamedTuple):
+    """Outcome of one alive-counter check."""
+
+    accepted: bool
+    reason: str
+    """``"first"``, ``"ok"``, ``"repeated"`` or ``"skipped"``."""
+    received: int
+    """The counter that arrived [0..15]."""
+    expected: int | None
+    """The counter that was expected [0..15], ``None`` for the first frame."""
+    missing: int
+    """Frames missing before this one, modulo 16 (0 unless ``"skipped"``)."""
+
+
+def _verdict(expected: int, received: int) -> Verdict:
+    if received == expected:
+        return Verdict(True, "ok", received, expected, 0)
+    if received == (expected - 1) % ALIVE_MODULO:
+        return Verdict(False, "repeated", received, expected, 0)
+    return Verdict(False, "skipped", received, expected, (received - expected) % ALIVE_MODULO)
+
+
+_VERDICTS: tuple[tuple[Verdict, ...], ...] = tuple(
+    tuple(_verdict(expected, received) for received in range(ALIVE_MODULO))
+    for expected in range(ALIVE_MODULO)
+)
+_FIRST: tuple[Verdict, ...] = tuple(
+    Verdict(True, "first", received, None, 0) for received in range(ALIVE_MODULO)
+)
+
+
+class AliveCounterCheck:
+    """Receiver-side alive-counter check for one COB-ID.
+
+    Accepts only the previous counter + 1 (mod 16). A repeated counter
+    (``"repeated"``) or any other value (``"skipped"``) is rejected, and the
+    expectation re-syncs to the received value, so the frame after a rejected
+    one is accepted again. The first frame after construction or
+    :meth:`reset` is always accepted (``"first"``).
+    """
+
+    __slots__ = ("_expected",)
+
+    def __init__(self) -> None:
+        self._expected = -1
+
+    def reset(self) -> None:
+        """Forget the history: the next frame is accepted as ``"first"``."""
+        self._expected = -1
+
+    @property
+    def expected(self) -> int | None:
+        """The counter the next frame should carry, ``None`` before the first frame."""
+        return None if self._expected < 0 else self._expected
+
+    def check(self, counter: int) -> Verdict:
+        """Judge a received alive counter [0..15] and re-sync to it."""
+        if type(counter) is not int or not 0 <= counter <= 15:
+            raise ProtocolError(f"alive counter must be an int in 0..15, got {counter!r}")
+        expected = self._expected
+        self._expected = (counter + 1) & 0xF
+        if expected < 0:
+            return _FIRST[counter]
+        return _VERDICTS[expected][counter]
+
+
+class AliveCounter:
+    """Sender-side alive counter for one COB-ID: 0, 1, ..., 15, 0, ..."""
+
+    __slots__ = ("_next",)
+
+    def __init__(self, start: int = 0) -> None:
+        if type(start) is not int or not 0 <= start <= 15:
+            raise ProtocolError(f"alive counter start must be an int in 0..15, got {start!r}")
+        self._next = start
+
+    def next(self) -> int:
+        """Return the counter for the frame about to be sent and advance."""
+        value = self._next
+        self._next = (value + 1) & 0xF
+        return value
+
+
+# --------------------------------------------------------------------------- cycle codec
+
+
+class CommandBuffer:
+    """Last decoded RPDO1 command per node index (raw values), lists of length n."""
+
+    __slots__ = ("alive", "control", "current_ma")
+
+    def __init__(self, n: int) -> None:
+        self.current_ma: list[int] = [0] * n
+        self.control: list[int] = [0] * n
+        self.alive: list[int] = [0] * n
+
+
+class FeedbackFastBuffer:
+    """Last decoded TPDO1 per node index (raw values), lists of length n."""
+
+    __slots__ = ("alive", "bridge_counts", "position_counts", "status", "velocity_mrad_s")
+
+    def __init__(self, n: int) -> None:
+        self.position_counts: list[int] = [0] * n
+        self.velocity_mrad_s: list[int] = [0] * n
+        self.bridge_counts: list[int] = [0] * n
+        self.status: list[int] = [0] * n
+        self.alive: list[int] = [0] * n
+
+
+class FeedbackSlowBuffer:
+    """Last decoded TPDO2 per node index (raw values), lists of length n."""
+
+    __slots__ = ("alive", "current_ma", "statusword")
+
+    def __init__(self, n: int) -> None:
+        self.current_ma: list[int] = [0] * n
+        self.statusword: list[int] = [0] * n
+        self.alive: list[int] = [0] * n
+
+
+class CycleCodec:
+    """Cycle-level fast path for the cyclic frames of one bus, for either end.
+
+    Nodes are addressed by *index* into :attr:`node_ids`. Everything per node
+    is built once: COB-IDs, CRC seeds, one sender alive counter per COB-ID
+    (used by the ``encode_*`` methods) and one alive-counter check per COB-ID
+    (used by the ``decode_*_into`` methods, same verdicts as
+    :class:`AliveCounterCheck`). Decoded values go into preallocated buffers
+    (:attr:`command`, :attr:`feedback_fast`, :attr:`feedback_slow`), one list
+    element per node, so a whole cycle can be converted to SI with one array
+    operation. The master uses the command encoder and the feedback decoders,
+    the (emulated) drives the others.
+
+    The hot paths are inlined copies of the frame functions (a test checks that
+    they give the same bytes and values); anything unusual (a value out of
+    range, not an ``int``, ``saturate=True``) falls back to the frame functions'
+    code, which raises the same :class:`ProtocolError`. A frame that fails its
+    length, CRC or reserved-bit check raises and leaves the buffers and the
+    alive-counter history untouched.
+    """
+
+    __slots__ = (
+        "_lookup",
+        "_rx_command",
+        "_rx_fast",
+        "_rx_slow",
+        "_seed_command",
+        "_seed_fast",
+        "_seed_slow",
+        "_tx_command",
+        "_tx_fast",
+        "_tx_slow",
+        "cob_ids_command",
+        "cob_ids_feedback_fast",
+        "cob_ids_feedback_slow",
+        "command",
+        "feedback_fast",
+        "feedback_slow",
+        "node_ids",
+    )
+
+    def __init__(self, node_ids: Sequence[int] = DEFAULT_NODE_IDS) -> None:
+        ids = tuple(check_node_id(node_id) for node_id in node_ids)
+        if not ids:
+            raise ProtocolError("CycleCodec needs at least one node id")
+        if len(set(ids)) != len(ids):
+            raise ProtocolError(f"node ids must be unique, got {ids}")
+        n = len(ids)
+        self.node_ids: tuple[int, ...] = ids
+        self.cob_ids_command: tuple[int, ...] = tuple(COB_ID_RPDO1_BASE + i for i in ids)
+        self.cob_ids_feedback_fast: tuple[int, ...] = tuple(COB_ID_TPDO1_BASE + i for i in ids)
+        self.cob_ids_feedback_slow: tuple[int, ...] = tuple(COB_ID_TPDO2_BASE + i for i in ids)
+        self._seed_command = tuple(_SEED[cob_id] for cob_id in self.cob_ids_command)
+        self._seed_fast = tuple(_SEED[cob_id] for cob_id in self.cob_ids_feedback_fast)
+        self._seed_slow = tuple(_SEED[cob_id] for cob_id in self.cob_ids_feedback_slow)
+        self.command = CommandBuffer(n)
+        self.feedback_fast = FeedbackFastBuffer(n)
+        self.feedback_slow = FeedbackSlowBuffer(n)
+        # Next counter to send, and counter expected next (-1: nothing received yet).
+        self._tx_command = [0] * n
+        self._tx_fast = [0] * n
+        self._tx_slow = [0] * n
+        self._rx_command = [-1] * n
+        self._rx_fast = [-1] * n
+        self._rx_slow = [-1] * n
+        lookup: dict[int, tuple[FrameKind, int]] = {}
+        for index in range(n):
+            lookup[self.cob_ids_command[index]] = (FrameKind.COMMAND, index)
+            lookup[self.cob_ids_feedback_fast[index]] = (FrameKind.FEEDBACK_FAST, index)
+            lookup[self.cob_ids_feedback_slow[index]] = (FrameKind.FEEDBACK_SLOW, index)
+        self._lookup = lookup
+
+    def lookup(self, can_id: int) -> tuple[FrameKind, int] | None:
+        """``(kind, node index)`` of an RPDO1, TPDO1 or TPDO2 of our nodes, else ``None``."""
+        return self._lookup.get(can_id)
+
+    def reset_alive(self) -> None:
+        """Restart all sender counters at 0 and forget all receive histories."""
+        n = len(self.node_ids)
+        self._tx_command = [0] * n
+        self._tx_fast = [0] * n
+        self._tx_slow = [0] * n
+        self._rx_command = [-1] * n
+        self._rx_fast = [-1] * n
+        self._rx_slow = [-1] * n
+
+    # master -> drive ------------------------------------------------------------------------
+
+    def encode_command(self, index: int, current_ma: int, control: int) -> bytes:
+        """RPDO1 for node ``index`` with the next alive counter (see :func:`encode_command`)."""
+        alive = self._tx_command[index]
+        data: bytes | None = None
+        try:
+            if INT16_MIN <= current_ma <= INT16_MAX and 0 <= control <= 7:
+                byte2 = control | (alive << 4)
+                t = _T
+                seed = self._seed_command[index]
+                crc = t[t[t[seed ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
+                data = _S_COMMAND.pack(current_ma, byte2, crc ^ 0xFF)
+        except _ENCODE_ERRORS:
+            data = None
+        if data is None:
+            data = _pack_command(
+                self.cob_ids_command[index], self.node_ids[index], current_ma, control, alive
+            )
+        self._tx_command[index] = (alive + 1) & 0xF
+        return data
+
+    def decode_command_into(self, index: int, data: bytes | bytearray | memoryview) -> Verdict:
+        """Decode node ``index``'s RPDO1 into :attr:`command` and judge its alive counter."""
+        if len(data) != DLC_COMMAND:
+            raise _length_error(
+                "RPDO1 command",
+                data,
+                DLC_COMMAND,
+                self.cob_ids_command[index],
+                self.node_ids[index],
+            )
+        t = _T
+        b0, b1, b2, b3 = data
+        if t[t[t[t[self._seed_command[index] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
+            raise _crc_error(
+                "RPDO1 command", data, self.cob_ids_command[index], self.node_ids[index]
+            )
+        if b2 & CONTROL_RESERVED_MASK:
+            _unpack_command(self.cob_ids_command[index], self.node_ids[index], data)  # raises
+        buffer = self.command
+        buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
+        buffer.control[index] = b2 & 0x7
+        alive = b2 >> 4
+        buffer.alive[index] = alive
+        expected = self._rx_command[index]
+        self._rx_command[index] = (alive + 1) & 0xF
+        return _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+
+    # drive -> master ------------------------------------------------------------------------
+
+    def encode_feedback_fast(
+        self,
+        index: int,
+        position_counts: int,
+        velocity_mrad_s: int,
+        bridge_counts: int,
+        status: int,
+        *,
+        saturate: bool = False,
+    ) -> bytes:
+        """TPDO1 for node ``index`` and the next alive counter (:func:`encode_feedback_fast`)."""
+        alive = self._tx_fast[index]
+        data: bytes | None = None
+        try:
+            if (
+                POSITION_COUNTS_MIN <= position_counts <= POSITION_COUNTS_MAX
+                and VELOCITY_MRAD_S_MIN <= velocity_mrad_s <= VELOCITY_MRAD_S_MAX
+                and INT16_MIN <= bridge_counts <= INT16_MAX
+                and 0 <= status <= 15
+            ):
+                head = _S_FAST_HEAD.pack(
+                    (position_counts & 0x3FFFF) | ((velocity_mrad_s & 0x3FFF) << 18),
+                    bridge_counts,
+                    status | (alive << 4),
+                )
+                t = _T
+                b0, b1, b2, b3, b4, b5, b6 = head
+                seed = self._seed_fast[index]
+                crc = t[t[t[t[t[t[t[seed ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6]
+                data = head + _BYTE[crc ^ 0xFF]
+        except _ENCODE_ERRORS:
+            data = None
+        if data is None:
+            data = _pack_feedback_fast(
+                self.cob_ids_feedback_fast[index],
+                self.node_ids[index],
+                position_counts,
+                velocity_mrad_s,
+                bridge_counts,
+                status,
+                alive,
+                saturate,
+            )
+        self._tx_fast[index] = (alive + 1) & 0xF
+        return data
+
+    def encode_feedback_slow(
+        self, index: int, current_ma: int, statusword: int, *, saturate: bool = False
+    ) -> bytes:
+        """TPDO2 for node ``index`` and the next alive counter (:func:`encode_feedback_slow`)."""
+        alive = self._tx_slow[index]
+        data: bytes | None = None
+        try:
+            if INT16_MIN <= current_ma <= INT16_MAX and 0 <= statusword <= 0xFFFF:
+                head = _S_SLOW_HEAD.pack(current_ma, statusword, alive)
+                t = _T
+                b0, b1, b2, b3, b4 = head
+                crc = t[t[t[t[t[self._seed_slow[index] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4]
+                data = head + _BYTE[crc ^ 0xFF]
+        except _ENCODE_ERRORS:
+            data = None
+        if data is None:
+            data = _pack_feedback_slow(
+                self.cob_ids_feedback_slow[index],
+                self.node_ids[index],
+                current_ma,
+                statusword,
+                alive,
+                saturate,
+            )
+        self._tx_slow[index] = (alive + 1) & 0xF
+        return data
+
+    def decode_feedback_fast_into(
+        self, index: int, data: bytes | bytearray | memoryview
+    ) -> Verdict:
+        """Decode node ``index``'s TPDO1 into :attr:`feedback_fast`; judge its alive counter."""
+        if len(data) != DLC_FEEDBACK_FAST:
+            raise _length_error(
+                "TPDO1 feedback",
+                data,
+                DLC_FEEDBACK_FAST,
+                self.cob_ids_feedback_fast[index],
+                self.node_ids[index],
+            )
+        t = _T
+        b0, b1, b2, b3, b4, b5, b6, b7 = data
+        seed = self._seed_fast[index]
+        if t[t[t[t[t[t[t[t[seed ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7] != _RESIDUE:
+            raise _crc_error(
+                "TPDO1 feedback", data, self.cob_ids_feedback_fast[index], self.node_ids[index]
+            )
+        low, bridge_counts, _, _ = _S_FAST.unpack(data)
+        buffer = self.feedback_fast
+        buffer.position_counts[index] = ((low & 0x3FFFF) ^ 0x20000) - 0x20000
+        buffer.velocity_mrad_s[index] = ((low >> 18) ^ 0x2000) - 0x2000
+        buffer.bridge_counts[index] = bridge_counts
+        buffer.status[index] = b6 & 0xF
+        alive = b6 >> 4
+        buffer.alive[index] = alive
+        expected = self._rx_fast[index]
+        self._rx_fast[index] = (alive + 1) & 0xF
+        return _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+
+    def decode_feedback_slow_into(
+        self, index: int, data: bytes | bytearray | memoryview
+    ) -> Verdict:
+        """Decode node ``index``'s TPDO2 into :attr:`feedback_slow`; judge its alive counter."""
+        if len(data) != DLC_FEEDBACK_SLOW:
+            raise _length_error(
+                "TPDO2 feedback",
+                data,
+                DLC_FEEDBACK_SLOW,
+                self.cob_ids_feedback_slow[index],
+                self.node_ids[index],
+            )
+        t = _T
+        b0, b1, b2, b3, b4, b5 = data
+        if t[t[t[t[t[t[self._seed_slow[index] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] != _RESIDUE:
+            raise _crc_error(
+                "TPDO2 feedback", data, self.cob_ids_feedback_slow[index], self.node_ids[index]
+            )
+        if b4 & 0xF0:
+            _unpack_feedback_slow(self.cob_ids_feedback_slow[index], self.node_ids[index], data)
+        buffer = self.feedback_slow
+        buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
+        buffer.statusword[index] = b2 | (b3 << 8)
+        buffer.alive[index] = b4
+        expected = self._rx_slow[index]
+        self._rx_slow[index] = (b4 + 1) & 0xF
+        return _FIRST[b4] if expected < 0 else _VERDICTS[expected][b4]

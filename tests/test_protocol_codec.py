@@ -1,0 +1,629 @@
+"""The frame codec: CRC, round trips, bit layout, range checks, bad frames, alive counters."""
+
+from __future__ import annotations
+
+import ast
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from berthil.errors import ProtocolError
+from berthil.protocol import codec, crc, ids
+from berthil.protocol.codec import (
+    LAYOUT_COMMAND,
+    LAYOUT_FEEDBACK_FAST,
+    LAYOUT_FEEDBACK_SLOW,
+    AliveCounter,
+    AliveCounterCheck,
+    CycleCodec,
+    FrameLayout,
+)
+from berthil.protocol.ids import FrameKind
+
+PROTOCOL_DIR = Path(codec.__file__).parent
+
+# --------------------------------------------------------------------------- independent helpers
+
+
+def crc8_bitwise(data: bytes) -> int:
+    """CRC-8 SAE-J1850 bit by bit, written from the definition (poly 0x1D, init/xor 0xFF)."""
+    register = 0xFF
+    for byte in data:
+        register ^= byte
+        for _ in range(8):
+            carry = register & 0x80
+            register = (register << 1) & 0xFF
+            if carry:
+                register ^= 0x1D
+    return register ^ 0xFF
+
+
+def e2e_bitwise(cob_id: int, payload: bytes) -> int:
+    return crc8_bitwise(bytes((cob_id & 0xFF, cob_id >> 8)) + payload)
+
+
+def pack_by_layout(layout: FrameLayout, values: dict[str, int]) -> bytes:
+    """Pack field values at the layout's bit positions (two's complement for signed)."""
+    word = 0
+    for field in layout.fields:
+        value = values[field.name]
+        if field.signed:
+            assert -(1 << (field.bit_length - 1)) <= value < (1 << (field.bit_length - 1))
+        else:
+            assert 0 <= value < (1 << field.bit_length)
+        word |= (value & ((1 << field.bit_length) - 1)) << field.start_bit
+    return word.to_bytes(layout.dlc, "little")
+
+
+def with_crc(layout: FrameLayout, cob_id: int, values: dict[str, int]) -> bytes:
+    """The frame as the layout says it should be, CRC computed bit by bit."""
+    frame = pack_by_layout(layout, {**values, "crc": 0})
+    return frame[:-1] + bytes((e2e_bitwise(cob_id, frame[:-1]),))
+
+
+# --------------------------------------------------------------------------- strategies
+
+nodes = st.integers(1, 127)
+int16 = st.integers(-0x8000, 0x7FFF)
+alive = st.integers(0, 15)
+positions = st.integers(codec.POSITION_COUNTS_MIN, codec.POSITION_COUNTS_MAX)
+velocities = st.integers(codec.VELOCITY_MRAD_S_MIN, codec.VELOCITY_MRAD_S_MAX)
+controls = st.integers(0, 7)
+nibbles = st.integers(0, 15)
+words = st.integers(0, 0xFFFF)
+
+# --------------------------------------------------------------------------- CRC
+
+
+def test_crc8_check_value() -> None:
+    assert crc.crc8_sae_j1850(b"123456789") == 0x4B
+    assert crc8_bitwise(b"123456789") == 0x4B
+
+
+def test_crc8_table_is_the_bitwise_crc_of_each_byte() -> None:
+    assert len(crc.CRC8_TABLE) == 256
+    for byte in range(256):
+        # The table holds the CRC register after one byte from a zero register.
+        assert crc.CRC8_TABLE[byte] == crc8_bitwise(bytes((byte ^ 0xFF,))) ^ 0xFF
+
+
+@given(st.binary(max_size=16))
+def test_crc8_matches_bitwise(data: bytes) -> None:
+    assert crc.crc8_sae_j1850(data) == crc8_bitwise(data)
+
+
+@given(st.integers(0, 0x7FF), st.binary(max_size=7))
+def test_e2e_crc_covers_data_id_low_byte_first(cob_id: int, payload: bytes) -> None:
+    assert crc.e2e_crc8(cob_id, payload) == e2e_bitwise(cob_id, payload)
+    assert crc.e2e_seed_for_cob_id(cob_id) == crc.e2e_seed(cob_id)
+
+
+@given(st.integers(0, 0x7FF), st.binary(max_size=7))
+def test_crc_residue_over_frame_including_crc_is_constant(cob_id: int, payload: bytes) -> None:
+    frame = payload + bytes((crc.e2e_crc8(cob_id, payload),))
+    assert crc.crc8_update(crc.e2e_seed(cob_id), frame) == crc.CRC8_RESIDUE
+
+
+def test_e2e_seed_range() -> None:
+    with pytest.raises(ValueError):
+        crc.e2e_seed(0x10000)
+    with pytest.raises(ValueError):
+        crc.e2e_seed_for_cob_id(0x800)
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+@given(nodes, int16, controls, alive)
+def test_command_round_trip_and_layout(node: int, current: int, control: int, count: int) -> None:
+    data = codec.encode_command(node, current, control, count)
+    cob_id = 0x200 + node
+    assert data == with_crc(
+        LAYOUT_COMMAND, cob_id, {"current_ma": current, "control": control, "alive": count}
+    )
+    assert codec.decode_command(node, data) == (current, control, count)
+    assert codec.decode_command(node, bytearray(data)) == (current, control, count)
+    assert codec.decode_command(node, memoryview(data)) == (current, control, count)
+
+
+@given(nodes, positions, velocities, int16, nibbles, alive)
+def test_feedback_fast_round_trip_and_layout(
+    node: int, position: int, velocity: int, bridge: int, status: int, count: int
+) -> None:
+    data = codec.encode_feedback_fast(node, position, velocity, bridge, status, count)
+    fields = {
+        "position_counts": position,
+        "velocity_mrad_s": velocity,
+        "bridge_counts": bridge,
+        "status": status,
+        "alive": count,
+    }
+    assert data == with_crc(LAYOUT_FEEDBACK_FAST, 0x180 + node, fields)
+    decoded = codec.decode_feedback_fast(node, data)
+    assert decoded._asdict() == fields
+    assert decoded.operation_enabled == bool(status & 1)
+    assert decoded.watchdog_expired == bool(status & 8)
+
+
+@given(nodes, int16, words, alive)
+def test_feedback_slow_round_trip_and_layout(
+    node: int, current: int, word: int, count: int
+) -> None:
+    data = codec.encode_feedback_slow(node, current, word, count)
+    fields = {"current_ma": current, "statusword": word, "alive": count}
+    assert data == with_crc(LAYOUT_FEEDBACK_SLOW, 0x280 + node, {**fields, "reserved": 0})
+    assert codec.decode_feedback_slow(node, data)._asdict() == fields
+
+
+@given(nodes, words, st.integers(0, 255), st.binary(min_size=5, max_size=5))
+def test_emcy_round_trip(node: int, code: int, register: int, manufacturer: bytes) -> None:
+    data = codec.encode_emcy(node, code, register, manufacturer)
+    assert len(data) == 8
+    assert data[:3] == bytes((code & 0xFF, code >> 8, register))
+    assert codec.decode_emcy(node, data) == (code, register, manufacturer)
+
+
+@given(nodes, st.sampled_from(list(codec.NmtState)))
+def test_heartbeat_round_trip(node: int, state: codec.NmtState) -> None:
+    data = codec.encode_heartbeat(node, state)
+    assert data == bytes((int(state),))
+    assert codec.decode_heartbeat(node, data).state == state
+
+
+@given(st.sampled_from(list(codec.NmtCommand)), st.integers(0, 127))
+def test_nmt_round_trip(command: codec.NmtCommand, node: int) -> None:
+    data = codec.encode_nmt(command, node)
+    assert data == bytes((int(command), node))
+    assert codec.decode_nmt(data) == (command, node)
+
+
+def test_sync_is_empty() -> None:
+    assert codec.encode_sync() == b""
+    codec.decode_sync(b"")
+    with pytest.raises(ProtocolError) as info:
+        codec.decode_sync(b"\x01")
+    assert info.value.frame_id == 0x080
+
+
+def test_known_command_bytes() -> None:
+    # 1500 mA = 0x05DC, enable, alive 3 -> byte 2 = 0x31; CRC over 01 02 DC 05 31.
+    data = codec.encode_command(1, 1500, codec.ControlBit.ENABLE_OPERATION, 3)
+    assert data[:3] == bytes((0xDC, 0x05, 0x31))
+    assert data[3] == crc8_bitwise(bytes((0x01, 0x02, 0xDC, 0x05, 0x31)))
+
+
+def test_position_sign_extension_extremes() -> None:
+    for position in (codec.POSITION_COUNTS_MIN, -1, 0, 1, codec.POSITION_COUNTS_MAX):
+        for velocity in (codec.VELOCITY_MRAD_S_MIN, -1, 0, codec.VELOCITY_MRAD_S_MAX):
+            data = codec.encode_feedback_fast(3, position, velocity, -1, 15, 15)
+            decoded = codec.decode_feedback_fast(3, data)
+            assert (decoded.position_counts, decoded.velocity_mrad_s) == (position, velocity)
+
+
+# --------------------------------------------------------------------------- encode validation
+
+
+@pytest.mark.parametrize(
+    ("call", "field"),
+    [
+        (lambda: codec.encode_command(1, 0x8000, 0, 0), "current_ma"),
+        (lambda: codec.encode_command(1, -0x8001, 0, 0), "current_ma"),
+        (lambda: codec.encode_command(1, 0, 16, 0), "control"),
+        (lambda: codec.encode_command(1, 0, -1, 0), "control"),
+        (lambda: codec.encode_command(1, 0, 0, 16), "alive"),
+        (lambda: codec.encode_feedback_fast(1, 1 << 17, 0, 0, 0, 0), "position_counts"),
+        (lambda: codec.encode_feedback_fast(1, 0, 8192, 0, 0, 0), "velocity_mrad_s"),
+        (lambda: codec.encode_feedback_fast(1, 0, -8193, 0, 0, 0), "velocity_mrad_s"),
+        (lambda: codec.encode_feedback_fast(1, 0, 0, 0x8000, 0, 0), "bridge_counts"),
+        (lambda: codec.encode_feedback_fast(1, 0, 0, 0, 16, 0), "status"),
+        (lambda: codec.encode_feedback_fast(1, 0, 0, 0, 0, -1), "alive"),
+        (lambda: codec.encode_feedback_slow(1, 40000, 0, 0), "current_ma"),
+        (lambda: codec.encode_feedback_slow(1, 0, 0x10000, 0), "statusword"),
+        (lambda: codec.encode_feedback_slow(1, 0, 0, 99), "alive"),
+        (lambda: codec.encode_emcy(1, 0x10000, 0), "error_code"),
+        (lambda: codec.encode_emcy(1, 0, 256), "error_register"),
+    ],
+)
+def test_out_of_range_field_is_named(call: object, field: str) -> None:
+    with pytest.raises(ProtocolError) as info:
+        call()  # type: ignore[operator]
+    assert field in str(info.value)
+    assert info.value.node_id == 1
+    assert info.value.frame_id is not None
+
+
+def test_reserved_control_bit_refused() -> None:
+    with pytest.raises(ProtocolError, match="reserved"):
+        codec.encode_command(2, 0, 8, 0)
+
+
+@pytest.mark.parametrize("bad", [1.0, math.nan, math.inf, -math.inf, "1", None, 2**70, [1]])
+def test_non_int_or_huge_current_refused(bad: object) -> None:
+    with pytest.raises(ProtocolError) as info:
+        codec.encode_command(4, bad, 0, 0)  # type: ignore[arg-type]
+    assert "current_ma" in str(info.value)
+    assert info.value.frame_id == 0x204
+
+
+ENCODER_FIELDS = {
+    "command": (
+        lambda v: codec.encode_command(1, *v),
+        ["current_ma", "control", "alive"],
+        [100, 1, 2],
+    ),
+    "feedback_fast": (
+        lambda v: codec.encode_feedback_fast(1, *v),
+        ["position_counts", "velocity_mrad_s", "bridge_counts", "status", "alive"],
+        [100, -5, 7, 1, 2],
+    ),
+    "feedback_slow": (
+        lambda v: codec.encode_feedback_slow(1, *v),
+        ["current_ma", "statusword", "alive"],
+        [100, 7, 2],
+    ),
+}
+
+
+@pytest.mark.parametrize(
+    ("kind", "position"),
+    [(kind, i) for kind, (_, names, _) in ENCODER_FIELDS.items() for i in range(len(names))],
+)
+@pytest.mark.parametrize("bad", [1.0, 0.0, math.nan])
+def test_float_refused_in_every_field(kind: str, position: int, bad: float) -> None:
+    encode, names, good = ENCODER_FIELDS[kind]
+    values: list[object] = list(good)
+    values[position] = bad
+    with pytest.raises(ProtocolError, match=f"{names[position]} must be an integer"):
+        encode(values)
+    # The same frame through the cycle codec (alive is its own, so skip that field).
+    if names[position] != "alive":
+        cycle = CycleCodec((1,))
+        args = [v for v, n in zip(values, names, strict=True) if n != "alive"]
+        method = {
+            "command": cycle.encode_command,
+            "feedback_fast": cycle.encode_feedback_fast,
+            "feedback_slow": cycle.encode_feedback_slow,
+        }[kind]
+        with pytest.raises(ProtocolError, match=f"{names[position]} must be an integer"):
+            method(0, *args)  # type: ignore[operator]
+
+
+def test_bool_and_intflag_count_as_integers() -> None:
+    assert codec.encode_command(1, 0, True, 0) == codec.encode_command(1, 0, 1, 0)
+    flags = codec.ControlBit.ENABLE_OPERATION | codec.ControlBit.FAULT_RESET
+    assert codec.encode_command(1, 0, flags, 0) == codec.encode_command(1, 0, 5, 0)
+
+
+@pytest.mark.parametrize("bad", [1.5, math.nan, math.inf])
+def test_non_int_refused_even_when_saturating(bad: float) -> None:
+    with pytest.raises(ProtocolError, match="velocity_mrad_s"):
+        codec.encode_feedback_fast(1, 0, bad, 0, 0, 0, saturate=True)  # type: ignore[arg-type]
+
+
+def test_index_like_integers_accepted() -> None:
+    class Index:
+        def __index__(self) -> int:
+            return 1000
+
+    assert codec.encode_command(1, Index(), 1, 0) == codec.encode_command(1, 1000, 1, 0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("node", [0, 128, -1, 1.0, True])
+def test_bad_node_id(node: object) -> None:
+    for call in (
+        lambda: codec.encode_command(node, 0, 0, 0),  # type: ignore[arg-type]
+        lambda: codec.decode_feedback_fast(node, bytes(8)),  # type: ignore[arg-type]
+        lambda: codec.encode_heartbeat(node, 5),  # type: ignore[arg-type]
+        lambda: codec.decode_emcy(node, bytes(8)),  # type: ignore[arg-type]
+    ):
+        with pytest.raises(ProtocolError, match="node id"):
+            call()
+
+
+@given(
+    nodes,
+    st.integers(-(1 << 30), 1 << 30),
+    st.integers(-(1 << 30), 1 << 30),
+    st.integers(-(1 << 30), 1 << 30),
+)
+def test_saturate_path_clamps(node: int, position: int, velocity: int, bridge: int) -> None:
+    data = codec.encode_feedback_fast(node, position, velocity, bridge, 0, 0, saturate=True)
+    decoded = codec.decode_feedback_fast(node, data)
+    assert decoded.position_counts == codec.saturate_position_counts(position)
+    assert decoded.velocity_mrad_s == codec.saturate_velocity_mrad_s(velocity)
+    assert decoded.bridge_counts == codec.saturate_bridge_counts(bridge)
+    assert decoded.position_counts == min(max(position, -(1 << 17)), (1 << 17) - 1)
+    assert decoded.velocity_mrad_s == min(max(velocity, -8192), 8191)
+    slow = codec.encode_feedback_slow(node, bridge, 0, 0, saturate=True)
+    assert codec.decode_feedback_slow(node, slow).current_ma == codec.saturate_current_ma(bridge)
+
+
+def test_heartbeat_and_nmt_validation() -> None:
+    with pytest.raises(ProtocolError, match="NMT state"):
+        codec.encode_heartbeat(1, 0x06)
+    with pytest.raises(ProtocolError, match="NMT state") as info:
+        codec.decode_heartbeat(1, b"\x06")
+    assert (info.value.frame_id, info.value.node_id) == (0x701, 1)
+    with pytest.raises(ProtocolError):
+        codec.encode_nmt(0x03, 0)
+    with pytest.raises(ProtocolError):
+        codec.encode_nmt(codec.NmtCommand.START, 128)
+    with pytest.raises(ProtocolError):
+        codec.decode_nmt(b"\x01\x80")
+    with pytest.raises(ProtocolError):
+        codec.decode_nmt(b"\x01")
+    with pytest.raises(ProtocolError):
+        codec.encode_emcy(1, 0, 0, b"\x00" * 4)
+
+
+# --------------------------------------------------------------------------- bad frames
+
+DECODERS = {
+    "command": (codec.decode_command, 0x200, 4),
+    "feedback_fast": (codec.decode_feedback_fast, 0x180, 8),
+    "feedback_slow": (codec.decode_feedback_slow, 0x280, 6),
+    "emcy": (codec.decode_emcy, 0x080, 8),
+    "heartbeat": (codec.decode_heartbeat, 0x700, 1),
+}
+
+
+@given(st.sampled_from(sorted(DECODERS)), nodes, st.binary(max_size=9))
+def test_wrong_length_raises_with_ids(kind: str, node: int, data: bytes) -> None:
+    decode, base, dlc = DECODERS[kind]
+    if len(data) == dlc:
+        data = data + b"\x00"
+    with pytest.raises(ProtocolError, match="data bytes") as info:
+        decode(node, data)
+    assert info.value.frame_id == base + node
+    assert info.value.node_id == node
+
+
+def _valid_frames(node: int) -> list[tuple[str, bytes]]:
+    return [
+        ("command", codec.encode_command(node, -1234, 5, 7)),
+        ("feedback_fast", codec.encode_feedback_fast(node, 4321, -17, 99, 3, 12)),
+        ("feedback_slow", codec.encode_feedback_slow(node, 2999, 0x4807, 1)),
+    ]
+
+
+@given(nodes, st.data())
+def test_any_single_bit_flip_raises_crc_error(node: int, data: st.DataObject) -> None:
+    for kind, frame in _valid_frames(node):
+        decode, base, _ = DECODERS[kind]
+        bit = data.draw(st.integers(0, 8 * len(frame) - 1))
+        broken = bytearray(frame)
+        broken[bit // 8] ^= 1 << (bit % 8)
+        with pytest.raises(ProtocolError) as info:
+            decode(node, bytes(broken))
+        # A flip in a reserved bit may be reported as such; everything else is a CRC mismatch.
+        assert "CRC" in str(info.value) or "reserved" in str(info.value)
+        assert (info.value.frame_id, info.value.node_id) == (base + node, node)
+
+
+@given(nodes, nodes)
+def test_frame_under_another_node_id_fails_crc(node: int, other: int) -> None:
+    if node == other:
+        return
+    for kind, frame in _valid_frames(node):
+        decode, base, _ = DECODERS[kind]
+        with pytest.raises(ProtocolError, match="CRC") as info:
+            decode(other, frame)
+        assert info.value.frame_id == base + other
+
+
+def test_reserved_bits_with_valid_crc_refused() -> None:
+    payload = bytes((0, 0, 0x08))
+    frame = payload + bytes((e2e_bitwise(0x201, payload),))
+    with pytest.raises(ProtocolError, match="reserved"):
+        codec.decode_command(1, frame)
+    payload = bytes((0, 0, 0, 0, 0x10))
+    frame = payload + bytes((e2e_bitwise(0x281, payload),))
+    with pytest.raises(ProtocolError, match="reserved"):
+        codec.decode_feedback_slow(1, frame)
+
+
+# --------------------------------------------------------------------------- alive counters
+
+
+def test_alive_counter_verdicts() -> None:
+    check = AliveCounterCheck()
+    assert check.expected is None
+    first = check.check(9)
+    assert first.accepted and first.reason == "first" and first.expected is None
+    assert check.check(10).reason == "ok"
+    repeated = check.check(10)
+    assert (repeated.accepted, repeated.reason, repeated.expected) == (False, "repeated", 11)
+    assert check.check(11).accepted  # re-synced to the repeated value
+    skipped = check.check(14)
+    assert (skipped.accepted, skipped.reason, skipped.missing) == (False, "skipped", 2)
+    assert check.check(15).accepted
+    assert check.check(0).accepted  # wraps modulo 16
+    assert check.check(0).reason == "repeated"
+    check.reset()
+    assert check.check(5).reason == "first"
+    with pytest.raises(ProtocolError):
+        check.check(16)
+
+
+@given(st.lists(alive, min_size=1, max_size=60))
+def test_alive_counter_accepts_exactly_successors(counters: list[int]) -> None:
+    check = AliveCounterCheck()
+    previous: int | None = None
+    for counter in counters:
+        verdict = check.check(counter)
+        if previous is None:
+            assert verdict.accepted and verdict.reason == "first"
+        elif counter == (previous + 1) % 16:
+            assert verdict.accepted and verdict.reason == "ok"
+        elif counter == previous:
+            assert not verdict.accepted and verdict.reason == "repeated"
+        else:
+            assert not verdict.accepted and verdict.reason == "skipped"
+            assert verdict.missing == (counter - previous - 1) % 16
+        assert verdict.received == counter
+        previous = counter
+
+
+def test_alive_counter_sender_wraps() -> None:
+    counter = AliveCounter(14)
+    assert [counter.next() for _ in range(4)] == [14, 15, 0, 1]
+    with pytest.raises(ProtocolError):
+        AliveCounter(16)
+
+
+# --------------------------------------------------------------------------- cycle codec
+
+
+@given(
+    st.lists(
+        st.tuples(int16, controls, positions, velocities, int16, nibbles, words),
+        min_size=1,
+        max_size=40,
+    )
+)
+def test_cycle_codec_matches_frame_functions(cycles: list[tuple[int, ...]]) -> None:
+    node_ids = (3, 1, 127, 4)
+    master = CycleCodec(node_ids)
+    drives = CycleCodec(node_ids)
+    for number, (current, control, position, velocity, bridge, status, word) in enumerate(cycles):
+        for index, node in enumerate(node_ids):
+            command = master.encode_command(index, current, control)
+            assert command == codec.encode_command(node, current, control, number % 16)
+            verdict = drives.decode_command_into(index, command)
+            assert verdict.accepted
+            assert drives.command.current_ma[index] == current
+            assert drives.command.control[index] == control
+
+            fast = drives.encode_feedback_fast(index, position, velocity, bridge, status)
+            assert fast == codec.encode_feedback_fast(
+                node, position, velocity, bridge, status, number % 16
+            )
+            assert master.decode_feedback_fast_into(index, fast).accepted
+            buffer = master.feedback_fast
+            assert (
+                buffer.position_counts[index],
+                buffer.velocity_mrad_s[index],
+                buffer.bridge_counts[index],
+                buffer.status[index],
+                buffer.alive[index],
+            ) == (position, velocity, bridge, status, number % 16)
+
+            slow = drives.encode_feedback_slow(index, current, word)
+            assert slow == codec.encode_feedback_slow(node, current, word, number % 16)
+            assert master.decode_feedback_slow_into(index, slow).accepted
+            assert master.feedback_slow.statusword[index] == word
+
+
+def test_cycle_codec_detects_lost_frame_and_leaves_buffer_on_error() -> None:
+    master, drives = CycleCodec(), CycleCodec()
+    frames = [drives.encode_feedback_fast(1, 100 * k, 0, 0, 1) for k in range(4)]
+    assert master.decode_feedback_fast_into(1, frames[0]).reason == "first"
+    verdict = master.decode_feedback_fast_into(1, frames[2])
+    assert (verdict.reason, verdict.missing) == ("skipped", 1)
+    assert master.decode_feedback_fast_into(1, frames[3]).accepted
+    assert master.decode_feedback_fast_into(1, frames[3]).reason == "repeated"
+    broken = bytearray(frames[0])
+    broken[0] ^= 1
+    with pytest.raises(ProtocolError) as info:
+        master.decode_feedback_fast_into(1, broken)
+    assert (info.value.frame_id, info.value.node_id) == (0x182, 2)
+    assert master.feedback_fast.position_counts[1] == 300
+    assert master.decode_feedback_fast_into(1, drives.encode_feedback_fast(1, 0, 0, 0, 1)).accepted
+
+
+def test_cycle_codec_lookup_and_config() -> None:
+    cycle = CycleCodec((1, 2, 3, 4))
+    assert cycle.lookup(0x183) == (FrameKind.FEEDBACK_FAST, 2)
+    assert cycle.lookup(0x201) == (FrameKind.COMMAND, 0)
+    assert cycle.lookup(0x284) == (FrameKind.FEEDBACK_SLOW, 3)
+    assert cycle.lookup(0x185) is None
+    assert cycle.lookup(0x080) is None
+    with pytest.raises(ProtocolError):
+        CycleCodec((1, 1))
+    with pytest.raises(ProtocolError):
+        CycleCodec(())
+    with pytest.raises(ProtocolError):
+        CycleCodec((0,))
+    cycle.encode_command(0, 0, 0)
+    cycle.reset_alive()
+    assert cycle.encode_command(0, 0, 0) == codec.encode_command(1, 0, 0, 0)
+
+
+# --------------------------------------------------------------------------- ids
+
+
+@given(nodes)
+def test_classify_inverts_cob_id_functions(node: int) -> None:
+    for function, kind in (
+        (ids.cob_id_command, FrameKind.COMMAND),
+        (ids.cob_id_feedback_fast, FrameKind.FEEDBACK_FAST),
+        (ids.cob_id_feedback_slow, FrameKind.FEEDBACK_SLOW),
+        (ids.cob_id_emcy, FrameKind.EMCY),
+        (ids.cob_id_heartbeat, FrameKind.HEARTBEAT),
+        (ids.cob_id_sdo_request, FrameKind.SDO_REQUEST),
+        (ids.cob_id_sdo_response, FrameKind.SDO_RESPONSE),
+    ):
+        assert ids.classify(function(node)) == (kind, node)
+
+
+def test_classify_fixed_and_unknown_ids() -> None:
+    assert ids.classify(0x000) == (FrameKind.NMT, None)
+    assert ids.classify(0x080) == (FrameKind.SYNC, None)
+    assert ids.cob_id_command(1) == 0x201 and ids.cob_id_feedback_fast(4) == 0x184
+    assert ids.cob_id_feedback_slow(2) == 0x282 and ids.cob_id_emcy(3) == 0x083
+    assert ids.cob_id_heartbeat(4) == 0x704
+    assert ids.cob_id_sdo_request(1) == 0x601 and ids.cob_id_sdo_response(1) == 0x581
+    for can_id in (0x100, 0x180, 0x200, 0x381, 0x401, 0x700, 0x7E5, 0x800, -1, 0x1FFFFFFF):
+        assert ids.classify(can_id) == (FrameKind.UNKNOWN, None)
+    assert ids.classify("0x181") == (FrameKind.UNKNOWN, None)  # type: ignore[arg-type]
+    with pytest.raises(ProtocolError):
+        ids.cob_id_command(128)
+
+
+# --------------------------------------------------------------------------- purity
+
+FORBIDDEN = ("can", "cantools", "canopen", "mujoco", "zenoh", "mcap", "numpy")
+
+
+def test_protocol_modules_import_only_stdlib_and_berthil() -> None:
+    allowed_berthil = {"berthil.errors", "berthil.protocol"}
+    for path in sorted(PROTOCOL_DIR.glob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                top = name.split(".")[0]
+                if top == "berthil":
+                    assert any(name == a or name.startswith(a + ".") for a in allowed_berthil), (
+                        f"{path.name} imports {name}"
+                    )
+                else:
+                    assert top in sys.stdlib_module_names, f"{path.name} imports {name}"
+
+
+def test_importing_protocol_loads_no_io_library() -> None:
+    code = (
+        "import sys, berthil.protocol, berthil.protocol.busload\n"
+        f"bad = [m for m in {FORBIDDEN!r} if m in sys.modules]\n"
+        "print(','.join(bad))\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=root,
+        env={"PYTHONPATH": str(root)},
+    )
+    assert result.stdout.strip() == ""
