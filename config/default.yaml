@@ -19,6 +19,16 @@ bus:
   heartbeat_consumer_time_ms: 250   # object 0x1016: a heartbeat older than this is a fault
   accept_overload: false      # true: run even when the bus-load model refuses (virtual bus benchmarks)
 
+driver:                       # the master-side drive client (berthil/driver)
+  eds_path: drivers/bert2_drive.eds  # CANopen object dictionary of the drives (SDO phase)
+  feedback_timeout_s: 0.0015  # wait after SYNC for the cycle's TPDO1s (and TPDO2s when due); keep below 1/control_rate_hz
+  max_missed_cycles: 3        # consecutive cycles without valid feedback from a drive before a fault (facts.md: ~3 lost at 1 kHz)
+  boot_timeout_s: 2.0         # wait for every drive's boot-up heartbeat after NMT reset communication
+  sdo_timeout_s: 0.1          # one SDO response during bring-up
+  enable_timeout_s: 0.5       # enable sequence: all drives must report operation enabled within this
+  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables itself
+  stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
+
 controller:
   reference:                  # eq. (8), per axis x, y, z (values of the paper's Fig. 5)
     mass_kg: [2.0, 2.0, 2.0]
@@ -41,5 +51,47 @@ controller:
     gain: 1.0
     damping_n_m_s_per_rad: 3.0
 
-emulator:                     # the MuJoCo drive emulator (berthil/emulator)
+emulator:                     # the MuJoCo drive emulator (berthil/emulator); model joint order
   seed: 7                     # draws the true bridge scales/offsets and the sensor noise
+  timestep_s: 0.001           # MuJoCo step; the control period must be a multiple of it
+  initial_position_deg: [2.97, 45.0, 1.76, -43.65]  # at start and reset: the neutral pose
+  drive:
+    current_loop_time_constant_s: 0.0  # first-order current-loop lag; 0 = ideal
+    coulomb_friction_n_m: [0.3, 0.3, 0.15, 0.15]  # ASSUMED drive-side friction (file has none)
+  model_error:                # the emulated plant vs the model file; 1.0 and 0.0 = no error
+    link_mass_scale:          # x body mass (COM kept); bodies not listed keep 1.0
+      shoulder_flexion_link: 1.0
+      shoulder_abduction_link: 1.0
+      upper_arm: 1.0
+      forearm: 1.0
+      hand: 1.0
+    link_inertia_scale:       # x body inertia about its COM; bodies not listed keep 1.0
+      shoulder_flexion_link: 1.0
+      shoulder_abduction_link: 1.0
+      upper_arm: 1.0
+      forearm: 1.0
+      hand: 1.0
+    damping_scale: [1.0, 1.0, 1.0, 1.0]   # x the file's joint damping (drive viscous friction)
+    friction_scale: [1.0, 1.0, 1.0, 1.0]  # x drive.coulomb_friction_n_m
+    armature_scale: [1.0, 1.0, 1.0, 1.0]  # x the file's rotor armature
+    payload_mass_kg: 0.0      # unmodelled point mass at the end_effector site
+  sensors:
+    velocity_cutoff_hz: 100.0 # drive's low-pass on the encoder difference; null = none
+    bridge:                   # strain gauges; nominal scale from drivers/drive_params.yaml
+      noise_sigma_counts: 2.0       # Gaussian ADC noise per reading [counts]
+      scale_spread_fraction: 0.1    # true scale = nominal x (1 + U(-0.1, 0.1)), from seed
+      offset_spread_counts: 300.0   # true offset = U(-300, 300) counts, from seed
+      scale_counts_per_n_m: null    # [4 values]: fixes the true scales instead
+      offset_counts: null           # [4 values]: fixes the true offsets instead
+  # The scripted world: lists of events, times from reset [s], vectors in the base frame,
+  # duration_s null = never ends. Forces act ON the hand at the end_effector site.
+  world:
+    # {profile: step | ramp | pulse, start_s, duration_s, peak_force_n: [x, y, z]}
+    forces: []
+    # {start_s, duration_s, mass_kg}: a weight hung at the hand
+    payloads: []
+    # {start_s, duration_s, stiffness_n_per_m, damping_n_s_per_m}: anchor = hand at start
+    clamps: []
+    # {start_s, duration_s, point_in_base_m, normal_in_base, stiffness_n_per_m,
+    #  damping_n_s_per_m}: half-space, normal out of the obstacle
+    obstacles: []

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from berthil.config.driver_schema import DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
 from berthil.config.typed import bounds
 from berthil.errors import ConfigError
@@ -114,5 +115,6 @@ class BerthilConfig:
     model: ModelConfig
     drives: DrivesConfig
     bus: BusConfig
+    driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig

@@ -1,0 +1,49 @@
+"""Config schema of the master-side drive client (``driver:`` in config/default.yaml).
+
+The bus itself (interface, channel, bit rate, node ids, control rate, TPDO2 rate,
+heartbeat times) is ``bus:``; this section holds what the master does with it:
+how long it waits, how many lost cycles it tolerates and what it writes to the
+drives at bring-up. There are no defaults here: every value lives, with a
+comment, in config/default.yaml.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from berthil.config.typed import bounds
+from berthil.errors import ConfigError
+
+MakeErrorFn = Callable[[str, str], ConfigError]
+
+
+@dataclass(frozen=True, slots=True)
+class DriverConfig:
+    """Timeouts, fault tolerance and bring-up parameters of the drive client."""
+
+    eds_path: str
+    """CANopen EDS of the drives (object dictionary for the SDO phase)."""
+    feedback_timeout_s: float = field(
+        metadata=bounds(gt=0.0, le=1.0, doc="wait for one cycle's TPDOs after SYNC")
+    )
+    max_missed_cycles: int = field(
+        metadata=bounds(ge=0, le=1000, doc="consecutive cycles without feedback before a fault")
+    )
+    boot_timeout_s: float = field(
+        metadata=bounds(gt=0.0, le=60.0, doc="wait for the boot-up after reset communication")
+    )
+    sdo_timeout_s: float = field(metadata=bounds(gt=0.0, le=10.0, doc="one SDO response"))
+    enable_timeout_s: float = field(
+        metadata=bounds(gt=0.0, le=60.0, doc="enable sequence until all drives report enabled")
+    )
+    command_watchdog_time_ms: int = field(
+        metadata=bounds(ge=1, le=1000, doc="object 0x2201 written to every drive")
+    )
+    stop_cycles: int = field(
+        metadata=bounds(ge=1, le=10_000, doc="cycles of 0 mA, enable off, sent by stop()")
+    )
+
+    def validate(self, make_error: MakeErrorFn) -> None:
+        if not self.eds_path:
+            raise make_error("eds_path", "must name the drives' EDS file")
