@@ -21,12 +21,12 @@ bus:
 
 driver:                       # the master-side drive client (berthil/driver)
   eds_path: drivers/bert2_drive.eds  # CANopen object dictionary of the drives (SDO phase)
-  feedback_timeout_s: 0.0015  # wait after SYNC for the cycle's TPDO1s (and TPDO2s when due); keep below 1/control_rate_hz
-  max_missed_cycles: 3        # consecutive cycles without valid feedback from a drive before a fault (facts.md: ~3 lost at 1 kHz)
-  boot_timeout_s: 2.0         # wait for every drive's boot-up heartbeat after NMT reset communication
+  feedback_timeout_s: 0.0015  # real-time wait after SYNC for the cycle's TPDOs; below 1/control_rate_hz
+  max_missed_cycles: 3        # consecutive cycles without valid TPDO1 before a fault (facts.md: ~3)
+  boot_timeout_s: 2.0         # wait for every boot-up heartbeat after NMT reset communication
   sdo_timeout_s: 0.1          # one SDO response during bring-up
-  enable_timeout_s: 0.5       # enable sequence: all drives must report operation enabled within this
-  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables itself
+  enable_timeout_s: 0.5       # all drives must report operation enabled within this
+  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
 
 controller:

@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from berthil.cli import config_cmd, model_cmd
+from berthil.cli import bus_cmd, config_cmd, model_cmd
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     model_cmd.register(sub)
     config_cmd.register(sub)
+    bus_cmd.register(sub)
     return parser
 
 

@@ -285,10 +285,10 @@ def check(
         )
         if not accept_overload:
             raise BusLoadError(
-                f"{summary}; lower the control rate, raise the bit rate or pass "
-                f"accept_overload\n{report.report()}"
+                f"{summary}; lower bus.control_rate_hz, raise bus.bitrate_bit_per_s or set "
+                f"bus.accept_overload=true (a virtual bus only)\n{report.report()}"
             )
-        warnings.append(f"{summary}; accepted on request (accept_overload)")
+        warnings.append(f"{summary}; accepted on request (bus.accept_overload=true)")
         if report.load_nominal > 1.0:
             warnings.append(
                 f"nominal bus load {report.load_nominal:.1%} exceeds the bit rate: "

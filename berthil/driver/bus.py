@@ -1,0 +1,190 @@
+"""Open the CAN bus of the drives with python-can: one factory for every interface.
+
+:func:`open_bus` turns a :class:`~berthil.config.schema.BusConfig` into a
+``can.BusABC``:
+
+* ``virtual`` (python-can's in-process bus; the tests and the lock-step
+  emulator use it): every bus opened on the same channel in one process sees
+  the others' frames.
+* ``socketcan`` (``vcan0``, ``can0``): kept thin on purpose. python-can opens a
+  raw ``AF_CAN`` socket on the named interface and installs the filters below
+  in the kernel (``CAN_RAW_FILTER``), so unrelated traffic never reaches
+  Python. The bit rate is **not** set from here: the kernel owns it
+  (``ip link set can0 type can bitrate 1000000``); ``bus.bitrate_bit_per_s``
+  is still passed, python-can's socketcan backend ignores it. Machines without
+  SocketCAN (no ``AF_CAN``, errno 97) get a :class:`BusError` at open.
+* any other python-can interface (``pcan``, ``kvaser``, ``slcan``, ...): the
+  name, channel and ``bitrate`` are passed through.
+
+When ``bus.interface`` or ``bus.channel`` is null, python-can's own
+configuration decides: :func:`resolve_bus_kwargs` calls
+``can.util.load_config``, which reads, in this order, the values given,
+``can.rc``, the environment (``CAN_INTERFACE``, ``CAN_CHANNEL``,
+``CAN_BITRATE``, ``CAN_CONFIG``) and the config files (``~/can.conf``,
+``/etc/can.conf``, ``~/.can``, ``~/.canrc``). Values set in berthil's config
+win over all of these.
+
+Filters: one exact 11-bit filter per identifier the other end sends. The
+master (``role="master"``, the drive client) receives TPDO1, TPDO2, EMCY,
+heartbeat and SDO responses of every configured node; the drive side
+(``role="drive"``, the emulator) receives NMT, SYNC, RPDO1 and SDO requests.
+python-can applies them in the kernel or the adapter where the backend can
+and in software otherwise. A filter matches the identifier only, not the RTR
+bit: remote frames with a matching id still pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import can
+
+from berthil.config.schema import BusConfig
+from berthil.driver.errors import BusError
+from berthil.protocol.ids import (
+    COB_ID_EMCY_BASE,
+    COB_ID_HEARTBEAT_BASE,
+    COB_ID_NMT,
+    COB_ID_RPDO1_BASE,
+    COB_ID_SDO_REQUEST_BASE,
+    COB_ID_SDO_RESPONSE_BASE,
+    COB_ID_SYNC,
+    COB_ID_TPDO1_BASE,
+    COB_ID_TPDO2_BASE,
+)
+
+Role = Literal["master", "drive"]
+
+DRIVE_TO_MASTER_BASES: tuple[int, ...] = (
+    COB_ID_TPDO1_BASE,
+    COB_ID_TPDO2_BASE,
+    COB_ID_EMCY_BASE,
+    COB_ID_HEARTBEAT_BASE,
+    COB_ID_SDO_RESPONSE_BASE,
+)
+"""Function-code bases of the frames a drive sends to the master."""
+MASTER_TO_DRIVE_BASES: tuple[int, ...] = (COB_ID_RPDO1_BASE, COB_ID_SDO_REQUEST_BASE)
+"""Function-code bases of the per-node frames the master sends to a drive."""
+
+_EXACT_11_BIT_MASK = 0x7FF
+_NO_INTERFACE = (
+    "no interface: set bus.interface, or configure python-can"
+    " (CAN_INTERFACE, can.rc, ~/can.conf or ~/.canrc)"
+)
+
+
+def _exact(cob_ids: Sequence[int]) -> list[dict[str, Any]]:
+    return [
+        {"can_id": cob_id, "can_mask": _EXACT_11_BIT_MASK, "extended": False} for cob_id in cob_ids
+    ]
+
+
+def drive_filters(node_ids: Sequence[int]) -> list[dict[str, Any]]:
+    """python-can filters passing exactly the drive-to-master frames of ``node_ids``.
+
+    What the master listens to. Returns one ``{"can_id", "can_mask": 0x7FF,
+    "extended": False}`` per COB-ID, in order of function code then node id
+    (5 per node).
+    """
+    return _exact([base + n for base in DRIVE_TO_MASTER_BASES for n in node_ids])
+
+
+def master_filters(node_ids: Sequence[int]) -> list[dict[str, Any]]:
+    """python-can filters passing exactly the master-to-drive frames for ``node_ids``.
+
+    What the drive side (the emulator) listens to: NMT, SYNC, then RPDO1 and SDO
+    requests per node (2 + 2 per node).
+    """
+    return _exact(
+        [COB_ID_NMT, COB_ID_SYNC, *(b + n for b in MASTER_TO_DRIVE_BASES for n in node_ids)]
+    )
+
+
+def resolve_bus_kwargs(
+    cfg: BusConfig,
+    *,
+    receive_own_messages: bool = False,
+    filters: bool = True,
+    role: Role = "master",
+) -> dict[str, Any]:
+    """The keyword arguments :func:`open_bus` gives ``can.Bus`` (no bus is opened).
+
+    ``interface`` and ``channel`` come from ``cfg`` when set, else from python-can's
+    own configuration (``can.util.load_config``); either may stay ``None`` if no
+    source names it.
+
+    Raises:
+        BusError: python-can does not know the interface name (operation ``"open"``).
+    """
+    given: dict[str, Any] = {"bitrate": cfg.bitrate_bit_per_s}
+    if cfg.interface is not None:
+        given["interface"] = cfg.interface
+    if cfg.channel is not None:
+        given["channel"] = cfg.channel
+    try:
+        kwargs: dict[str, Any] = dict(can.util.load_config(config=given))
+    except (can.CanError, ValueError) as exc:
+        reason = f"{type(exc).__name__}: {exc}"
+        if cfg.interface is None:
+            reason = f"{_NO_INTERFACE} ({reason})"
+        raise BusError(given.get("interface"), given.get("channel"), "open", reason) from exc
+    kwargs["receive_own_messages"] = receive_own_messages
+    if not filters:
+        kwargs["can_filters"] = None
+    elif role == "master":
+        kwargs["can_filters"] = drive_filters(cfg.node_ids)
+    elif role == "drive":
+        kwargs["can_filters"] = master_filters(cfg.node_ids)
+    else:
+        raise ValueError(f"role must be 'master' or 'drive', got {role!r}")
+    return kwargs
+
+
+def open_bus(
+    cfg: BusConfig,
+    *,
+    receive_own_messages: bool = False,
+    filters: bool = True,
+    role: Role = "master",
+) -> can.BusABC:
+    """Open the drives' CAN bus.
+
+    Args:
+        cfg: the ``bus:`` config.
+        receive_own_messages: also receive the frames this bus sends.
+        filters: install the filters of ``role`` (False: receive everything, e.g.
+            a logger or a diagnostic tool).
+        role: ``"master"`` (:func:`drive_filters`, the drive client) or ``"drive"``
+            (:func:`master_filters`, the emulator's end of the bus).
+
+    Returns:
+        An open python-can bus; use it as a context manager (``with open_bus(cfg)
+        as bus:``) or call ``bus.shutdown()``, which is safe to call twice.
+
+    Raises:
+        BusError: unknown interface, missing channel, or the backend failed to
+            open (``can.CanError``, ``OSError`` such as errno 97 without AF_CAN,
+            ``ValueError``, ``ImportError`` of a missing driver), naming interface
+            and channel.
+    """
+    kwargs = resolve_bus_kwargs(
+        cfg, receive_own_messages=receive_own_messages, filters=filters, role=role
+    )
+    interface = kwargs.get("interface")
+    channel = kwargs.get("channel")
+    if interface is None:  # defensive: load_config refuses a missing interface itself
+        raise BusError(None, channel, "open", _NO_INTERFACE)
+    try:
+        return can.Bus(ignore_config=True, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BusError(interface, channel, "open", f"{type(exc).__name__}: {exc}") from exc
+
+
+def describe_bus(bus: can.BusABC) -> tuple[str | None, str | None]:
+    """``(interface, channel)`` of an open bus, for error messages."""
+    interface = type(bus).__module__.rsplit(".", 1)[-1] if bus is not None else None
+    channel = getattr(bus, "channel_id", None) or getattr(bus, "channel", None)
+    if not isinstance(channel, (str, int)):
+        channel = getattr(bus, "channel_info", None)
+    return interface, None if channel is None else str(channel)

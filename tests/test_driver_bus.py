@@ -1,0 +1,178 @@
+"""The bus factory: interface/channel resolution, filters, errors, shutdown."""
+
+from __future__ import annotations
+
+import errno
+import socket
+from pathlib import Path
+
+import can
+import pytest
+from can.interfaces import virtual
+from fake_drive import rig_config, unique_channel
+
+from berthil.driver import (
+    BusError,
+    drive_filters,
+    master_filters,
+    open_bus,
+    resolve_bus_kwargs,
+)
+
+DRIVE_IDS = {base + n for base in (0x080, 0x180, 0x280, 0x580, 0x700) for n in (1, 2, 3, 4)}
+
+
+@pytest.fixture
+def no_python_can_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Hide the machine's python-can configuration (can.rc, env, config files)."""
+    monkeypatch.setattr(can, "rc", {})
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [str(tmp_path / "none.conf")])
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+
+
+def test_drive_filters_are_exact_ids_of_every_drive_to_master_frame() -> None:
+    filters = drive_filters((1, 2, 3, 4))
+    assert {f["can_id"] for f in filters} == DRIVE_IDS
+    assert len(filters) == 20
+    assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in filters)
+
+
+def test_drive_side_filters_pass_exactly_what_the_master_sends() -> None:
+    filters = master_filters((1, 2, 3, 4))
+    expected = {0x000, 0x080} | {b + n for b in (0x200, 0x600) for n in (1, 2, 3, 4)}
+    assert {f["can_id"] for f in filters} == expected and len(filters) == 10
+    cfg = rig_config(channel="x")
+    kwargs = resolve_bus_kwargs(cfg.bus, role="drive")
+    assert {f["can_id"] for f in kwargs["can_filters"]} == expected
+
+
+def test_kwargs_from_berthil_config_win(
+    no_python_can_config: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    monkeypatch.setenv("CAN_CHANNEL", "can9")
+    cfg = rig_config(channel="mine")
+    kwargs = resolve_bus_kwargs(cfg.bus)
+    assert kwargs["interface"] == "virtual"
+    assert kwargs["channel"] == "mine"
+    assert kwargs["bitrate"] == 1_000_000
+    assert kwargs["receive_own_messages"] is False
+    assert {f["can_id"] for f in kwargs["can_filters"]} == DRIVE_IDS
+    assert resolve_bus_kwargs(cfg.bus, filters=False)["can_filters"] is None
+
+
+def test_null_interface_and_channel_honour_can_environment(
+    no_python_can_config: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    channel = unique_channel()
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", channel)
+    cfg = rig_config("bus.interface=null", "bus.channel=null", channel="unused")
+    assert cfg.bus.interface is None and cfg.bus.channel is None
+    kwargs = resolve_bus_kwargs(cfg.bus)
+    assert (kwargs["interface"], kwargs["channel"]) == ("virtual", channel)
+    with open_bus(cfg.bus) as bus, can.Bus(interface="virtual", channel=channel) as peer:
+        peer.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
+        msg = bus.recv(2.0)
+        assert msg is not None and msg.arbitration_id == 0x181
+
+
+def test_null_interface_honours_can_rc_and_config_file(
+    no_python_can_config: None, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    cfg = rig_config("bus.interface=null", "bus.channel=null", channel="unused")
+    monkeypatch.setattr(can, "rc", {"interface": "virtual", "channel": "from_rc"})
+    assert resolve_bus_kwargs(cfg.bus)["channel"] == "from_rc"
+
+    monkeypatch.setattr(can, "rc", {})
+    conf = tmp_path / "canrc"
+    conf.write_text("[default]\ninterface = virtual\nchannel = from_file\n")
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [str(conf)])
+    kwargs = resolve_bus_kwargs(cfg.bus)
+    assert (kwargs["interface"], kwargs["channel"]) == ("virtual", "from_file")
+
+
+def test_no_interface_anywhere_is_a_bus_error(no_python_can_config: None) -> None:
+    cfg = rig_config("bus.interface=null", "bus.channel=null", channel="unused")
+    with pytest.raises(BusError, match="no interface") as info:
+        open_bus(cfg.bus)
+    assert info.value.operation == "open"
+
+
+def test_unknown_interface_is_a_bus_error_naming_it(no_python_can_config: None) -> None:
+    cfg = rig_config("bus.interface=nosuchcan", "bus.channel=can7", channel="unused")
+    with pytest.raises(BusError, match="nosuchcan") as info:
+        open_bus(cfg.bus)
+    assert (info.value.interface, info.value.channel) == ("nosuchcan", "can7")
+
+
+def af_can_available() -> bool:
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except AttributeError:
+        return False
+    except OSError as exc:
+        if exc.errno == errno.EAFNOSUPPORT:
+            return False
+        raise
+    return True
+
+
+def test_socketcan_kwargs_are_thin_and_open_fails_typed_without_af_can(
+    no_python_can_config: None,
+) -> None:
+    cfg = rig_config("bus.interface=socketcan", "bus.channel=vcan0", channel="unused")
+    kwargs = resolve_bus_kwargs(cfg.bus)
+    assert kwargs["interface"] == "socketcan"
+    assert kwargs["channel"] == "vcan0"
+    assert {f["can_id"] for f in kwargs["can_filters"]} == DRIVE_IDS
+    if not af_can_available():
+        # These machines: no AF_CAN (errno 97). The factory must say which bus failed.
+        with pytest.raises(BusError) as info:
+            open_bus(cfg.bus)
+        assert (info.value.interface, info.value.channel) == ("socketcan", "vcan0")
+        assert "socketcan" in str(info.value) and "vcan0" in str(info.value)
+        return
+    if not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("AF_CAN available but no vcan0 interface on this host")
+    with open_bus(cfg.bus) as bus:
+        assert bus.filters is not None
+
+
+def test_os_error_on_open_is_wrapped(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(**kwargs: object) -> can.BusABC:
+        raise OSError(errno.EAFNOSUPPORT, "Address family not supported by protocol")
+
+    monkeypatch.setattr(can, "Bus", refuse)
+    cfg = rig_config(channel="chan_x")
+    with pytest.raises(BusError, match=r"OSError: .*Address family") as info:
+        open_bus(cfg.bus)
+    assert (info.value.interface, info.value.channel, info.value.operation) == (
+        "virtual",
+        "chan_x",
+        "open",
+    )
+
+
+def test_filters_drop_unrelated_traffic_and_shutdown_twice_is_safe() -> None:
+    channel = unique_channel()
+    cfg = rig_config(channel=channel)
+    bus = open_bus(cfg.bus)
+    with can.Bus(interface="virtual", channel=channel) as peer:
+        for cob_id, extended in (
+            (0x185, False),  # TPDO1 of node 5: not ours
+            (0x201, False),  # an RPDO: master to drive
+            (0x381, False),  # TPDO3: not used
+            (0x181, True),  # 29-bit id with the same number
+            (0x181, False),  # ours
+            (0x704, False),  # ours
+        ):
+            peer.send(can.Message(arbitration_id=cob_id, data=b"\x00", is_extended_id=extended))
+        got = []
+        while (msg := bus.recv(0.2)) is not None:
+            got.append((msg.arbitration_id, msg.is_extended_id))
+    assert got == [(0x181, False), (0x704, False)]
+    bus.shutdown()
+    bus.shutdown()
+    assert channel not in virtual.channels
