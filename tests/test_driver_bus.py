@@ -176,3 +176,33 @@ def test_filters_drop_unrelated_traffic_and_shutdown_twice_is_safe() -> None:
     bus.shutdown()
     bus.shutdown()
     assert channel not in virtual.channels
+
+
+def test_client_refuses_an_over_budget_bus_with_the_arithmetic() -> None:
+    from berthil.config import load_config
+    from berthil.driver import DriveClient
+    from berthil.errors import BusLoadError
+
+    cfg = load_config(overrides=["bus.control_rate_hz=1000"])
+    with pytest.raises(BusLoadError) as ei:
+        DriveClient.from_config(cfg)
+    msg = str(ei.value)
+    assert "98.7%" in msg  # worst case at 1 kHz (drivers/README.md)
+    assert "TPDO1 feedback fast" in msg  # the arithmetic, line by line
+    assert "bus.accept_overload=true" in msg
+
+
+def test_client_reports_the_load_it_was_configured_for() -> None:
+    from berthil.config import load_config
+    from berthil.driver import DriveClient
+
+    ok = DriveClient.from_config(load_config())
+    assert ok.bus_load.load_worst == pytest.approx(0.4947, abs=1e-4)
+    assert ok.bus_load_warnings == []
+    over = DriveClient.from_config(
+        load_config(overrides=["bus.control_rate_hz=1000", "bus.accept_overload=true"])
+    )
+    assert over.bus_load.load_worst > 0.8
+    assert any("accepted on request" in w for w in over.bus_load_warnings)
+    ok.shutdown()
+    over.shutdown()

@@ -6,19 +6,14 @@ import argparse
 
 from berthil.cli.common import add_config_options, load_config_from_args
 
-WARN_ABOVE = 0.50
-"""Worst-case bus load above which ``bus load`` warns [1]."""
-REFUSE_ABOVE = 0.80
-"""Worst-case bus load above which ``bus load`` refuses (exit 2) unless bus.accept_overload [1]."""
-
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("bus", help="the CAN bus: load arithmetic, interface and COB-IDs")
     bsub = p.add_subparsers(dest="bus_command", metavar="COMMAND", required=True)
     load = bsub.add_parser(
         "load",
-        help=f"bus load of the configured cycle; warns above {WARN_ABOVE:.0%}, refuses above"
-        f" {REFUSE_ABOVE:.0%} (exit 2) unless bus.accept_overload",
+        help="bus load of the configured cycle; warns above 50%%, refuses above 80%% (exit 2)"
+        " unless bus.accept_overload",
     )
     add_config_options(load)
     load.set_defaults(func=run_load)
@@ -30,29 +25,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run_load(args: argparse.Namespace) -> int:
-    from berthil.protocol.busload import check, compute_bus_load
+    from berthil.driver.bus import BUS_LOAD_WARN_ABOVE, configured_bus_load
 
     cfg = load_config_from_args(args)
-    bus = cfg.bus
-    report = compute_bus_load(
-        n_drives=len(bus.node_ids),
-        control_rate_hz=bus.control_rate_hz,
-        bit_rate_bps=float(bus.bitrate_bit_per_s),
-        tpdo2_every_n_sync=bus.tpdo2_every_n_syncs,
-        heartbeat_period_s=bus.heartbeat_producer_time_ms / 1000.0,
-    )
-    # Raises BusLoadError (exit 2, the message carries the arithmetic) above REFUSE_ABOVE.
-    warnings = check(
-        report,
-        warn_above=WARN_ABOVE,
-        refuse_above=REFUSE_ABOVE,
-        accept_overload=bus.accept_overload,
-    )
+    # Raises BusLoadError (exit 2, the message carries the arithmetic) above 80 %.
+    report, warnings = configured_bus_load(cfg.bus)
     print(report.report())
     for warning in warnings:
         print(f"warning: {warning}")
     if not warnings:
-        print(f"ok: worst-case load {report.load_worst:.1%} is at most {WARN_ABOVE:.0%}")
+        print(f"ok: worst-case load {report.load_worst:.1%} is at most {BUS_LOAD_WARN_ABOVE:.0%}")
     return 0
 
 

@@ -42,6 +42,7 @@ import can
 
 from berthil.config.schema import BusConfig
 from berthil.driver.errors import BusError
+from berthil.protocol.busload import BusLoadReport, check, compute_bus_load
 from berthil.protocol.ids import (
     COB_ID_EMCY_BASE,
     COB_ID_HEARTBEAT_BASE,
@@ -188,3 +189,34 @@ def describe_bus(bus: can.BusABC) -> tuple[str | None, str | None]:
     if not isinstance(channel, (str, int)):
         channel = getattr(bus, "channel_info", None)
     return interface, None if channel is None else str(channel)
+
+
+#: Worst-case bus load above which a run is warned about [fraction of the bit rate].
+BUS_LOAD_WARN_ABOVE = 0.50
+#: Worst-case bus load above which a run is refused unless ``bus.accept_overload`` [fraction].
+BUS_LOAD_REFUSE_ABOVE = 0.80
+
+
+def configured_bus_load(cfg: BusConfig) -> tuple[BusLoadReport, list[str]]:
+    """The bus load the ``bus:`` config asks for, and its warnings.
+
+    Worst case includes bit stuffing (see :mod:`berthil.protocol.busload`).
+
+    Raises:
+        BusLoadError: worst-case load above 80 % and ``bus.accept_overload`` is false;
+            the message shows the arithmetic.
+    """
+    report = compute_bus_load(
+        n_drives=len(cfg.node_ids),
+        control_rate_hz=cfg.control_rate_hz,
+        bit_rate_bps=float(cfg.bitrate_bit_per_s),
+        tpdo2_every_n_sync=cfg.tpdo2_every_n_syncs,
+        heartbeat_period_s=cfg.heartbeat_producer_time_ms / 1000.0,
+    )
+    warnings = check(
+        report,
+        warn_above=BUS_LOAD_WARN_ABOVE,
+        refuse_above=BUS_LOAD_REFUSE_ABOVE,
+        accept_overload=cfg.accept_overload,
+    )
+    return report, warnings

@@ -65,6 +65,7 @@ phase is learnt: after a drive's first TPDO2 the client expects the next one
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections.abc import Sequence
@@ -81,7 +82,7 @@ from canopen.sdo.exceptions import SdoError as CanopenSdoError
 from berthil.clock import Clock, MonotonicClock
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.schema import BusConfig
-from berthil.driver.bus import describe_bus, open_bus
+from berthil.driver.bus import configured_bus_load, describe_bus, open_bus
 from berthil.driver.errors import (
     BootTimeout,
     BusError,
@@ -130,6 +131,8 @@ from berthil.protocol.ids import (
     COB_ID_TPDO1_BASE,
     COB_ID_TPDO2_BASE,
 )
+
+_log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from berthil.config.schema import BerthilConfig
@@ -289,6 +292,8 @@ class DriveClient:
     Raises:
         ConfigError: node ids of ``drives`` and ``bus_cfg`` differ, or the EDS
             lacks an object the bring-up needs.
+        BusLoadError: the configured cycle would load the bus above 80 % (worst
+            case) and ``bus.accept_overload`` is false.
     """
 
     def __init__(
@@ -313,6 +318,16 @@ class DriveClient:
         self._clock: Clock = clock if clock is not None else MonotonicClock()
         self._eds_path = resolve(driver_cfg.eds_path)
         self._od_check()
+        self.bus_load, self.bus_load_warnings = configured_bus_load(bus_cfg)
+        """The worst-case bus load this run is configured for, and its warnings."""
+        _log.info(
+            "bus load configured: %.1f%% worst case (%.1f%% nominal) at %g Hz",
+            100.0 * self.bus_load.load_worst,
+            100.0 * self.bus_load.load_nominal,
+            bus_cfg.control_rate_hz,
+        )
+        for warning in self.bus_load_warnings:
+            _log.warning("%s", warning)
         self.node_ids: tuple[int, ...] = tuple(bus_cfg.node_ids)
         """Drive node ids in joint order."""
         self.joint_names: tuple[str, ...] = drives.joint_names
