@@ -95,3 +95,35 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
     # {start_s, duration_s, point_in_base_m, normal_in_base, stiffness_n_per_m,
     #  damping_n_s_per_m}: half-space, normal out of the obstacle
     obstacles: []
+  # --- the bus side: CANopen drive behaviour, run modes, faults (berthil/emulator/node.py)
+  mode: lockstep              # lockstep: each SYNC advances the physics one control period (deterministic, faster than real time); realtime: physics paced by the clock, TPDOs on SYNC carry the latest state
+  eds_path: drivers/bert2_drive.eds  # the drives' own object dictionary (SDO server, identity, parameter defaults)
+  auto_operational: false     # true: drives enter OPERATIONAL by themselves after boot-up (self-starting slave); the python-can plugin sets it
+  command_max_lost_frames: 1  # an RPDO1 whose alive counter skips at most this many frames still counts as valid (E2E MaxDeltaCounter - 1); a repeated counter never does
+  realtime_max_catch_up_periods: 5  # realtime: a late runner steps at most this many periods at once, the rest is dropped (counted as overruns)
+  truth:
+    rate_hz: 100.0            # most ground-truth snapshots per second of emulator time to subscribers (truth() costs ~24 us)
+  # Scripted faults; times are emulator time [s] from start (lockstep: simulated time, realtime:
+  # clock time since start). node_ids: [] = every drive; duration_s null = forever; max_frames
+  # null = no limit. Frame kinds: sent by the drives tpdo1, tpdo2, emcy, heartbeat, sdo_response;
+  # received by the drives nmt, sync, rpdo1, sdo_request.
+  faults:
+    seed: 11                  # random stream of the frame faults (which frames a rate hits, which bits flip)
+    # {kinds: [tpdo1], node_ids: [], rate, start_s, duration_s, max_frames}: frames lost
+    drop: []
+    # {kinds, node_ids, rate, start_s, duration_s, max_frames, delay_cycles, delay_s}: held back
+    # by delay_cycles SYNCs or delay_s seconds (exactly one of them, the other null)
+    delay: []
+    # {kinds, node_ids, rate, start_s, duration_s, max_frames}: sent (or handled) twice
+    duplicate: []
+    # {kinds, node_ids, rate, start_s, duration_s, max_frames, flip_bits, keep_crc}: flip_bits
+    # random data bits flipped; keep_crc true recomputes the E2E CRC-8, false makes it fail
+    corrupt: []
+    # {node_id, mode: stuck | saturated_high | saturated_low, start_s, duration_s}: silent
+    bridges: []
+    # {node_id, error_code, start_s}: the drive latches a fault and sends EMCY error_code
+    drive_faults: []
+    # {node_id, start_s, duration_s}: the drive stops producing heartbeats
+    heartbeat_loss: []
+    # {cob_id, rate_hz, start_s, duration_s, max_frames}: a babbling node floods one identifier
+    babble: []

@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from berthil.cli import bus_cmd, config_cmd, model_cmd
+from berthil.cli import bus_cmd, config_cmd, emulate_cmd, model_cmd
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     model_cmd.register(sub)
     config_cmd.register(sub)
     bus_cmd.register(sub)
+    emulate_cmd.register(sub)
     return parser
 
 

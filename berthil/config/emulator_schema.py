@@ -164,9 +164,176 @@ class WorldConfig:
     obstacles: tuple[ObstacleEventConfig, ...]
 
 
+# ----------------------------------------------------------------------- bus-side faults
+
+#: Frame kinds a frame fault can select (:class:`berthil.protocol.ids.FrameKind` values).
+#: Drive -> master ("sent" by the emulator): tpdo1, tpdo2, emcy, heartbeat, sdo_response;
+#: master -> drive ("received"): nmt, sync, rpdo1, sdo_request.
+FrameKindName = Literal[
+    "nmt",
+    "sync",
+    "rpdo1",
+    "sdo_request",
+    "tpdo1",
+    "tpdo2",
+    "emcy",
+    "heartbeat",
+    "sdo_response",
+]
+BridgeFaultName = Literal["stuck", "saturated_high", "saturated_low"]
+MAX_NODE_ID = 127
+MAX_COB_ID = 0x7FF
+
+
+def _validate_selection(
+    kinds: tuple[str, ...], node_ids: tuple[int, ...], make_error: MakeErrorFn
+) -> None:
+    if not kinds:
+        raise make_error("kinds", "name at least one frame kind")
+    if len(set(kinds)) != len(kinds):
+        raise make_error("kinds", f"frame kinds must be unique, got {list(kinds)}")
+    if len(set(node_ids)) != len(node_ids):
+        raise make_error("node_ids", f"node ids must be unique, got {list(node_ids)}")
+
+
+@dataclass(frozen=True, slots=True)
+class FrameDropConfig:
+    """Frames of the selected kinds and nodes are lost, each with probability ``rate``."""
+
+    kinds: tuple[FrameKindName, ...]
+    node_ids: tuple[int, ...] = field(metadata=bounds(ge=1, le=MAX_NODE_ID, doc="[]: all"))
+    rate: float = field(metadata=bounds(ge=0.0, le=1.0, doc="probability per frame"))
+    start_s: float = field(metadata=bounds(ge=0.0, doc="emulator time"))
+    duration_s: float | None = field(metadata=bounds(gt=0.0, doc="null: forever"))
+    max_frames: int | None = field(metadata=bounds(ge=1, doc="frames hit at most; null: all"))
+
+    def validate(self, make_error: MakeErrorFn) -> None:
+        _validate_selection(self.kinds, self.node_ids, make_error)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameDelayConfig:
+    """Selected frames are held back by ``delay_cycles`` SYNCs or ``delay_s`` (exactly one)."""
+
+    kinds: tuple[FrameKindName, ...]
+    node_ids: tuple[int, ...] = field(metadata=bounds(ge=1, le=MAX_NODE_ID, doc="[]: all"))
+    rate: float = field(metadata=bounds(ge=0.0, le=1.0))
+    start_s: float = field(metadata=bounds(ge=0.0))
+    duration_s: float | None = field(metadata=bounds(gt=0.0))
+    max_frames: int | None = field(metadata=bounds(ge=1))
+    delay_cycles: int | None = field(metadata=bounds(ge=1, le=100_000, doc="SYNCs"))
+    delay_s: float | None = field(metadata=bounds(gt=0.0, le=60.0, doc="emulator time"))
+
+    def validate(self, make_error: MakeErrorFn) -> None:
+        _validate_selection(self.kinds, self.node_ids, make_error)
+        if (self.delay_cycles is None) == (self.delay_s is None):
+            raise make_error(
+                "delay_cycles", "set exactly one of delay_cycles and delay_s (the other null)"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class FrameDuplicateConfig:
+    """Selected frames go out (or are handled) twice in a row."""
+
+    kinds: tuple[FrameKindName, ...]
+    node_ids: tuple[int, ...] = field(metadata=bounds(ge=1, le=MAX_NODE_ID, doc="[]: all"))
+    rate: float = field(metadata=bounds(ge=0.0, le=1.0))
+    start_s: float = field(metadata=bounds(ge=0.0))
+    duration_s: float | None = field(metadata=bounds(gt=0.0))
+    max_frames: int | None = field(metadata=bounds(ge=1))
+
+    def validate(self, make_error: MakeErrorFn) -> None:
+        _validate_selection(self.kinds, self.node_ids, make_error)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameCorruptConfig:
+    """``flip_bits`` random data bits of selected frames are flipped.
+
+    ``keep_crc``: the E2E CRC-8 is recomputed, so the frame passes the receiver's CRC
+    check with wrong content; false: the CRC is guaranteed to fail.
+    """
+
+    kinds: tuple[FrameKindName, ...]
+    node_ids: tuple[int, ...] = field(metadata=bounds(ge=1, le=MAX_NODE_ID, doc="[]: all"))
+    rate: float = field(metadata=bounds(ge=0.0, le=1.0))
+    start_s: float = field(metadata=bounds(ge=0.0))
+    duration_s: float | None = field(metadata=bounds(gt=0.0))
+    max_frames: int | None = field(metadata=bounds(ge=1))
+    flip_bits: int = field(metadata=bounds(ge=1, le=56))
+    keep_crc: bool
+
+    def validate(self, make_error: MakeErrorFn) -> None:
+        _validate_selection(self.kinds, self.node_ids, make_error)
+
+
+@dataclass(frozen=True, slots=True)
+class BridgeFaultEventConfig:
+    """A strain-gauge bridge of one drive fails (silently: the drive sends no EMCY)."""
+
+    node_id: int = field(metadata=bounds(ge=1, le=MAX_NODE_ID))
+    mode: BridgeFaultName
+    start_s: float = field(metadata=bounds(ge=0.0))
+    duration_s: float | None = field(metadata=bounds(gt=0.0, doc="null: stays broken"))
+
+
+@dataclass(frozen=True, slots=True)
+class DriveFaultEventConfig:
+    """A drive latches a fault: power stage off, fault bits, EMCY ``error_code``."""
+
+    node_id: int = field(metadata=bounds(ge=1, le=MAX_NODE_ID))
+    error_code: int = field(metadata=bounds(ge=0x0001, le=0xFFFF, doc="EMCY code"))
+    start_s: float = field(metadata=bounds(ge=0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class HeartbeatLossEventConfig:
+    """A drive stops producing heartbeats (everything else keeps working)."""
+
+    node_id: int = field(metadata=bounds(ge=1, le=MAX_NODE_ID))
+    start_s: float = field(metadata=bounds(ge=0.0))
+    duration_s: float | None = field(metadata=bounds(gt=0.0, doc="null: never again"))
+
+
+@dataclass(frozen=True, slots=True)
+class BabbleEventConfig:
+    """A babbling node floods the bus with one identifier, bounded in time and count."""
+
+    cob_id: int = field(metadata=bounds(ge=0, le=MAX_COB_ID, doc="low = high priority"))
+    rate_hz: float = field(metadata=bounds(gt=0.0, le=1.0e5, doc="frames per second"))
+    start_s: float = field(metadata=bounds(ge=0.0))
+    duration_s: float = field(metadata=bounds(gt=0.0, le=3600.0))
+    max_frames: int = field(metadata=bounds(ge=1, le=10_000_000))
+
+
+@dataclass(frozen=True, slots=True)
+class FaultsConfig:
+    """Scripted bus-side faults (times are emulator time from start) and their seed."""
+
+    seed: int = field(metadata=bounds(ge=0, doc="random stream of the frame faults"))
+    drop: tuple[FrameDropConfig, ...]
+    delay: tuple[FrameDelayConfig, ...]
+    duplicate: tuple[FrameDuplicateConfig, ...]
+    corrupt: tuple[FrameCorruptConfig, ...]
+    bridges: tuple[BridgeFaultEventConfig, ...]
+    drive_faults: tuple[DriveFaultEventConfig, ...]
+    heartbeat_loss: tuple[HeartbeatLossEventConfig, ...]
+    babble: tuple[BabbleEventConfig, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class TruthConfig:
+    """Ground-truth publication (a channel the controller never reads)."""
+
+    rate_hz: float = field(
+        metadata=bounds(gt=0.0, le=10_000.0, doc="most snapshots per second of emulator time")
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class EmulatorConfig:
-    """The emulated BERT II arm: physics, sensors, outside world, faults."""
+    """The emulated BERT II arm: physics, sensors, outside world, bus behaviour, faults."""
 
     seed: int = field(metadata=bounds(ge=0))
     timestep_s: float = field(metadata=bounds(gt=0.0, le=0.001))
@@ -175,3 +342,14 @@ class EmulatorConfig:
     model_error: ModelErrorConfig
     sensors: SensorsEmulationConfig
     world: WorldConfig
+    mode: Literal["lockstep", "realtime"]
+    eds_path: str
+    auto_operational: bool
+    command_max_lost_frames: int = field(metadata=bounds(ge=0, le=14))
+    realtime_max_catch_up_periods: int = field(metadata=bounds(ge=1, le=1000))
+    truth: TruthConfig
+    faults: FaultsConfig
+
+    def validate(self, make_error: MakeErrorFn) -> None:
+        if not self.eds_path:
+            raise make_error("eds_path", "must name the drives' EDS file")

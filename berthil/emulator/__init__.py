@@ -10,6 +10,18 @@ from their modules on first use.
   :class:`BridgeCalibration` (``sensors.py``, pure numpy).
 * :class:`World` (``world.py``, pure): pushes, payloads, clamp, obstacles.
 * :class:`GroundTruth` (``truth.py``).
+
+The bus side (CANopen drives on python-can):
+
+* :class:`EmulatedArm` (``runner.py``): the arm on a bus, in a thread or pumped;
+  lock-step or real time.
+* :class:`BusNode` (``node.py``): drives, SDO servers, physics per SYNC; no bus, no thread.
+* :class:`EmulatedDrive`, :class:`DriveParams` (``drive.py``, pure): NMT, heartbeat,
+  enable, watchdog, status, EMCY of one drive.
+* :class:`FaultInjector` (``faults.py``, pure): frame faults, timed faults, babbler.
+* :class:`TruthPublisher`, :class:`TruthQueue` (``publish.py``): ground-truth channel.
+* :class:`~berthil.emulator.plugin.BerthilBus` (``plugin.py``): the python-can interface
+  ``berthil``.
 """
 
 from __future__ import annotations
@@ -20,8 +32,13 @@ from typing import TYPE_CHECKING, Any
 from berthil.emulator.errors import ControlPeriodError, EmulatorError, PlantDivergedError
 
 if TYPE_CHECKING:  # type checkers see the real classes; at run time they load lazily
+    from berthil.emulator.drive import DriveParams, EmulatedDrive
     from berthil.emulator.emulator import ArmEmulator
+    from berthil.emulator.faults import FaultInjector
+    from berthil.emulator.node import BusNode
     from berthil.emulator.plant import ArmPlant
+    from berthil.emulator.publish import TruthPublisher, TruthQueue
+    from berthil.emulator.runner import EmulatedArm, EmulatorBusError
     from berthil.emulator.sensors import (
         BridgeCalibration,
         BridgeFault,
@@ -33,6 +50,14 @@ if TYPE_CHECKING:  # type checkers see the real classes; at run time they load l
 
 _LAZY: dict[str, str] = {
     "ArmEmulator": "berthil.emulator.emulator",
+    "BusNode": "berthil.emulator.node",
+    "DriveParams": "berthil.emulator.drive",
+    "EmulatedArm": "berthil.emulator.runner",
+    "EmulatedDrive": "berthil.emulator.drive",
+    "EmulatorBusError": "berthil.emulator.runner",
+    "FaultInjector": "berthil.emulator.faults",
+    "TruthPublisher": "berthil.emulator.publish",
+    "TruthQueue": "berthil.emulator.publish",
     "ArmPlant": "berthil.emulator.plant",
     "BridgeCalibration": "berthil.emulator.sensors",
     "BridgeFault": "berthil.emulator.sensors",
@@ -47,12 +72,20 @@ __all__ = [
     "ArmPlant",
     "BridgeCalibration",
     "BridgeFault",
+    "BusNode",
     "ControlPeriodError",
+    "DriveParams",
     "DriveSensors",
+    "EmulatedArm",
+    "EmulatedDrive",
+    "EmulatorBusError",
     "EmulatorError",
+    "FaultInjector",
     "GroundTruth",
     "PlantDivergedError",
     "SensorReadings",
+    "TruthPublisher",
+    "TruthQueue",
     "World",
 ]
 

@@ -1,0 +1,80 @@
+"""``berthil emulate``: the emulated BERT II arm on a CAN bus, for another process or tool.
+
+Runs :class:`~berthil.emulator.runner.EmulatedArm` on ``bus.interface`` /
+``bus.channel`` (e.g. ``--set bus.interface=socketcan --set bus.channel=vcan0``) until
+``--duration-s`` is over or Ctrl-C, then prints what happened on the bus.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from berthil.cli.common import add_config_options, load_config_from_args
+
+POLL_S = 0.05
+"""How often the command checks for the end of the run and the emulator thread [s]."""
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "emulate",
+        help="run the emulated arm (drives, physics, faults) on the configured CAN bus",
+    )
+    add_config_options(p)
+    p.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of wall-clock time (default: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default=None,
+        help="override emulator.mode (lockstep: each SYNC advances the physics one period)",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from berthil.clock import MonotonicClock
+    from berthil.emulator.runner import EmulatedArm
+    from berthil.errors import ConfigError
+
+    if args.duration_s is not None and not args.duration_s > 0.0:
+        raise ConfigError("--duration-s", "duration_s", f"must be > 0, got {args.duration_s}")
+    cfg = load_config_from_args(args)
+    clock = MonotonicClock()
+    arm = EmulatedArm(cfg, mode=args.mode, clock=clock)
+    bus = cfg.bus
+    print(
+        f"berthil emulate: {arm.mode} arm, nodes {list(bus.node_ids)}, period"
+        f" {arm.period_s * 1e3:g} ms, on {bus.interface}:{bus.channel}"
+        + (f" for {args.duration_s:g} s" if args.duration_s else " (Ctrl-C stops)"),
+        flush=True,
+    )
+    t_end = None if args.duration_s is None else clock.now_s() + args.duration_s
+    interrupted = False
+    try:
+        arm.start()
+        while t_end is None or clock.now_s() < t_end:
+            wake = clock.now_s() + POLL_S
+            clock.sleep_until(wake if t_end is None else min(wake, t_end))
+            if not arm.running:
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        stats = arm.stats()
+        arm.close()
+    f = stats.faults
+    print(
+        f"{'interrupted' if interrupted else 'done'}: {stats.cycles} SYNCs,"
+        f" {stats.frames_received} frames received, {stats.frames_sent} sent,"
+        f" {stats.unknown_frames} ignored; emulator time {stats.time_s:.3f} s,"
+        f" simulated {stats.sim_time_s:.3f} s, {stats.overruns} overruns; faults:"
+        f" {f.dropped} dropped, {f.delayed} delayed, {f.duplicated} duplicated,"
+        f" {f.corrupted} corrupted, {f.events} events, {f.babbled} babbled"
+    )
+    return 0

@@ -1,0 +1,614 @@
+"""One emulated BERT II drive on the bus side: NMT, heartbeat, enable, watchdog, status, EMCY.
+
+Pure: stdlib and :mod:`berthil.protocol` only (no python-can, canopen, numpy). Every
+method takes the drive's time ``now_s`` [s] as an argument and returns the frames the
+drive sends in answer, as ``(cob_id, data)`` pairs, so a test can replay an exact
+RX/TX byte script without a bus. The bus-facing runner (:mod:`berthil.emulator.node`)
+owns the SDO server, the physics and the clock; it asks each drive what its power stage
+applies (:meth:`EmulatedDrive.power`) and hands the sensor readings back on SYNC.
+
+Behaviour (``drivers/README.md``, CiA 301 / CiA 402 where they apply):
+
+* **NMT**: power-on and reset give a boot-up heartbeat (state 0x00), then
+  PRE-OPERATIONAL; START -> OPERATIONAL, STOP -> STOPPED, ENTER PRE-OPERATIONAL.
+  PDOs are exchanged only in OPERATIONAL; leaving it switches the power stage off.
+  RESET COMMUNICATION restores the communication parameters (0x1017, 0x1801:02) and the
+  alive counters; RESET NODE also restores the application parameters (0x2201, 0x2202)
+  and clears every error.
+* **Heartbeat** every 0x1017 ms (0: none) after boot-up, carrying the NMT state.
+* **Enable**: the setpoint is applied while the last valid command has *enable
+  operation* and not *quick stop*, the drive is OPERATIONAL and no fault is latched.
+  A rising edge of *fault reset* clears the latched errors (EMCY 0x0000 follows, as
+  CiA 301 does when the last error goes); that frame itself does not enable.
+* **Command watchdog** (0x2201 ms): armed by the first valid RPDO1 after NMT START.
+  No valid command (right DLC, good CRC, no reserved bit, alive counter accepted)
+  for longer than the watchdog time: current 0, *watchdog expired*, fault latched,
+  EMCY 0x8250 -- until fault reset.
+* **Current limit** (0x2202 mA): the setpoint is clipped; *current limit active*
+  (TPDO1 bit 50, statusword bit 11) while an enabled drive clips.
+* **Heartbeat consumer** (0x1016:01): once the first heartbeat of the producer has
+  arrived, a gap longer than the consumer time latches a fault with EMCY 0x8130.
+* **EMCY** on entering an error: 0x8250 watchdog, 0x8130 heartbeat consumer, 0x8210
+  RPDO with the wrong DLC (not latched: it clears with the next valid command), any
+  injected code (latched).
+
+Timer resolution: the watchdog and the heartbeat are checked whenever :meth:`tick`
+runs (every SYNC in lock-step, every control period in real time), so a watchdog trips
+at most one period after its deadline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+from berthil.errors import ProtocolError
+from berthil.protocol.codec import (
+    DLC_COMMAND,
+    EMCY_ERROR_REGISTER,
+    AliveCounter,
+    AliveCounterCheck,
+    ControlBit,
+    EmcyCode,
+    ErrorRegister,
+    NmtCommand,
+    NmtState,
+    StatusBit,
+    Statusword,
+    decode_command,
+    encode_emcy,
+    encode_feedback_fast,
+    encode_feedback_slow,
+    encode_heartbeat,
+)
+from berthil.protocol.crc import CRC8_RESIDUE, crc8_update, e2e_seed_for_cob_id
+from berthil.protocol.ids import (
+    COB_ID_EMCY_BASE,
+    COB_ID_HEARTBEAT_BASE,
+    COB_ID_RPDO1_BASE,
+    COB_ID_TPDO1_BASE,
+    COB_ID_TPDO2_BASE,
+    NODE_ID_MAX,
+    NODE_ID_MIN,
+    check_node_id,
+)
+
+Frame = tuple[int, bytes]
+"""A frame a drive sends: (COB-ID, data bytes)."""
+
+# Plain ints of the flag values: IntFlag arithmetic costs ~1 µs per operation.
+_ENABLE = int(ControlBit.ENABLE_OPERATION)
+_QUICK_STOP = int(ControlBit.QUICK_STOP)
+_FAULT_RESET = int(ControlBit.FAULT_RESET)
+_ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
+_ST_FAULT = int(StatusBit.FAULT)
+_ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
+_ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
+_SW_READY = int(Statusword.READY_TO_SWITCH_ON)
+_SW_ENABLED = int(Statusword.SWITCHED_ON | Statusword.OPERATION_ENABLED)
+_SW_FAULT = int(Statusword.FAULT)
+_SW_WARNING = int(Statusword.WARNING)
+_SW_LIMIT = int(Statusword.INTERNAL_LIMIT_ACTIVE)
+_SW_WATCHDOG = int(Statusword.WATCHDOG_EXPIRED)
+_OPERATIONAL = NmtState.OPERATIONAL
+
+TIME_EPS_S = 1e-9
+"""Tolerance of the drive's time comparisons [s]: simulated times are sums of periods."""
+TPDO2_TRANSMISSION_TYPE_MIN = 1
+"""Smallest TPDO2 transmission type accepted: synchronous, every SYNC."""
+TPDO2_TRANSMISSION_TYPE_MAX = 240
+"""Largest synchronous transmission type (CiA 301: every 240th SYNC)."""
+
+_START_STATES = (NmtState.PRE_OPERATIONAL, NmtState.STOPPED, NmtState.OPERATIONAL)
+
+
+class CommandReject(Enum):
+    """Why the drive refused an RPDO1 (it then neither applies it nor feeds the watchdog)."""
+
+    WRONG_LENGTH = "wrong_length"
+    BAD_CRC = "bad_crc"
+    RESERVED_BIT = "reserved_bit"
+    REPEATED_COUNTER = "repeated_counter"
+    SKIPPED_COUNTER = "skipped_counter"
+    NOT_OPERATIONAL = "not_operational"
+    """RPDOs are ignored outside OPERATIONAL (CiA 301)."""
+
+
+@dataclass(slots=True)
+class DriveParams:
+    """The parameters a master can write over SDO; defaults come from the EDS.
+
+    Attributes:
+        heartbeat_producer_time_ms: object 0x1017 [ms], 0 = no heartbeat.
+        tpdo2_transmission_type: object 0x1801:02, a TPDO2 every N-th SYNC [1..240].
+        command_watchdog_time_ms: object 0x2201 [ms].
+        current_limit_ma: object 0x2202 [mA].
+        consumer_heartbeat: object 0x1016:01 as a raw UINT32: bits 16-23 the producer's
+            node id, bits 0-15 the consumer time [ms]; 0 = no heartbeat consumed.
+    """
+
+    heartbeat_producer_time_ms: int
+    tpdo2_transmission_type: int
+    command_watchdog_time_ms: int
+    current_limit_ma: int
+    consumer_heartbeat: int = 0
+
+    @property
+    def consumed_node_id(self) -> int:
+        """Node id whose heartbeat this drive consumes (0: none)."""
+        return (self.consumer_heartbeat >> 16) & 0xFF if self.consumer_time_ms else 0
+
+    @property
+    def consumer_time_ms(self) -> int:
+        """Heartbeat consumer time [ms] (0: not monitored)."""
+        return self.consumer_heartbeat & 0xFFFF
+
+    def copy(self) -> DriveParams:
+        return replace(self)
+
+
+@dataclass(slots=True)
+class DriveStats:
+    """Counters of one drive (what it received and sent)."""
+
+    commands_valid: int = 0
+    commands_rejected: dict[CommandReject, int] = field(
+        default_factory=lambda: dict.fromkeys(CommandReject, 0)
+    )
+    syncs: int = 0
+    """SYNCs answered in OPERATIONAL."""
+    heartbeats_sent: int = 0
+    emcy_sent: int = 0
+    watchdog_trips: int = 0
+    fault_resets: int = 0
+
+
+class EmulatedDrive:
+    """The bus behaviour of one drive (see the module docstring).
+
+    Args:
+        node_id: CANopen node id [1..127].
+        defaults: parameter values after power-on and reset (the EDS defaults).
+        command_max_lost_frames: an RPDO1 whose alive counter skips at most this many
+            frames is still valid (AUTOSAR E2E MaxDeltaCounter - 1); 0: strictly +1.
+        auto_operational: enter OPERATIONAL by itself after boot-up (self-starting).
+
+    Not thread-safe: the runner serialises every call.
+    """
+
+    def __init__(
+        self,
+        node_id: int,
+        defaults: DriveParams,
+        *,
+        command_max_lost_frames: int = 1,
+        auto_operational: bool = False,
+    ) -> None:
+        self.node_id = check_node_id(node_id)
+        self.defaults = defaults.copy()
+        self.params = defaults.copy()
+        self.command_max_lost_frames = command_max_lost_frames
+        self.auto_operational = auto_operational
+        self.stats = DriveStats()
+        self.cob_id_tpdo1 = COB_ID_TPDO1_BASE + node_id
+        self.cob_id_tpdo2 = COB_ID_TPDO2_BASE + node_id
+        self.cob_id_rpdo1 = COB_ID_RPDO1_BASE + node_id
+        self.cob_id_emcy = COB_ID_EMCY_BASE + node_id
+        self.cob_id_heartbeat = COB_ID_HEARTBEAT_BASE + node_id
+        self._rpdo_seed = e2e_seed_for_cob_id(self.cob_id_rpdo1)
+        self.heartbeat_muted = False
+        """Fault injection: produce no heartbeat while True."""
+        self.nmt_state = NmtState.BOOT_UP
+        self._errors: dict[int, bool] = {}  # active EMCY code -> latches a fault
+        self._fault = False
+        self._watchdog_expired = False
+        self._enable_bit = False
+        self._quick_stop = False
+        self._setpoint_ma = 0
+        self._applied_setpoint_ma = 0
+        self._limit_active = False
+        self._prev_fault_reset = False
+        self._watchdog_armed = False
+        self._last_valid_s = 0.0
+        self._next_heartbeat_s = 0.0
+        self._sync_count = 0
+        self._command_check = AliveCounterCheck()
+        self._tx_fast = AliveCounter()
+        self._tx_slow = AliveCounter()
+        self._bridge_warning = False
+        self._consumer_armed = False
+        self._consumed_s = 0.0
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def operational(self) -> bool:
+        return self.nmt_state is NmtState.OPERATIONAL
+
+    @property
+    def operation_enabled(self) -> bool:
+        """Power stage on: the (clipped) setpoint is applied."""
+        return (
+            self.nmt_state is _OPERATIONAL
+            and self._enable_bit
+            and not self._quick_stop
+            and not self._fault
+        )
+
+    @property
+    def fault(self) -> bool:
+        """A latched fault (cleared by a fault-reset edge or NMT reset node)."""
+        return self._fault
+
+    @property
+    def watchdog_expired(self) -> bool:
+        return self._watchdog_expired
+
+    @property
+    def current_limit_active(self) -> bool:
+        return self._limit_active and self.operation_enabled
+
+    @property
+    def setpoint_ma(self) -> int:
+        """Last valid setpoint as commanded (before the current limit) [mA]."""
+        return self._setpoint_ma
+
+    @property
+    def errors(self) -> tuple[int, ...]:
+        """Active EMCY error codes, oldest first."""
+        return tuple(self._errors)
+
+    @property
+    def error_register(self) -> int:
+        """CiA 301 error register (object 0x1001): OR of the active errors' registers."""
+        register = 0
+        for code in self._errors:
+            register |= _register_of(code)
+        return register
+
+    @property
+    def status(self) -> int:
+        """TPDO1 status bits (:class:`~berthil.protocol.codec.StatusBit`)."""
+        status = 0
+        if self.operation_enabled:
+            status = _ST_ENABLED | _ST_LIMIT if self._limit_active else _ST_ENABLED
+        if self._fault:
+            status |= _ST_FAULT
+        if self._watchdog_expired:
+            status |= _ST_WATCHDOG
+        return status
+
+    @property
+    def statusword(self) -> int:
+        """CiA 402 statusword (object 0x6041, TPDO2)."""
+        if self._fault:
+            word = _SW_FAULT
+        else:
+            word = _SW_READY
+            if self.operation_enabled:
+                word |= _SW_ENABLED
+                if self._limit_active:
+                    word |= _SW_LIMIT
+        if self._bridge_warning or any(not latch for latch in self._errors.values()):
+            word |= _SW_WARNING
+        if self._watchdog_expired:
+            word |= _SW_WATCHDOG
+        return word
+
+    def power(self) -> tuple[int, bool]:
+        """What the power stage applies this period: (setpoint after the limit [mA], on)."""
+        if self.operation_enabled:
+            return self._applied_setpoint_ma, True
+        return 0, False
+
+    # ------------------------------------------------------------------ NMT
+
+    def power_on(self, now_s: float) -> list[Frame]:
+        """Switch on: like NMT reset node (boot-up heartbeat, then PRE-OPERATIONAL)."""
+        return self._boot(now_s, application=True)
+
+    def on_nmt(self, command: int, now_s: float) -> list[Frame]:
+        """Apply an NMT command addressed to this drive (or broadcast)."""
+        if command == NmtCommand.RESET_NODE:
+            return self._boot(now_s, application=True)
+        if command == NmtCommand.RESET_COMMUNICATION:
+            return self._boot(now_s, application=False)
+        if self.nmt_state not in _START_STATES:
+            return []
+        if command == NmtCommand.START:
+            self._enter_operational(now_s)
+        elif command == NmtCommand.STOP:
+            self._leave_operational(NmtState.STOPPED)
+        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
+            self._leave_operational(NmtState.PRE_OPERATIONAL)
+        return []
+
+    def _boot(self, now_s: float, *, application: bool) -> list[Frame]:
+        self._leave_operational(NmtState.BOOT_UP)
+        self.params.heartbeat_producer_time_ms = self.defaults.heartbeat_producer_time_ms
+        self.params.tpdo2_transmission_type = self.defaults.tpdo2_transmission_type
+        self.params.consumer_heartbeat = self.defaults.consumer_heartbeat
+        self._consumer_armed = False
+        if application:
+            self.params.command_watchdog_time_ms = self.defaults.command_watchdog_time_ms
+            self.params.current_limit_ma = self.defaults.current_limit_ma
+            self._errors.clear()
+            self._fault = False
+            self._watchdog_expired = False
+        self._tx_fast = AliveCounter()
+        self._tx_slow = AliveCounter()
+        self._prev_fault_reset = False
+        out: list[Frame] = [(self.cob_id_heartbeat, encode_heartbeat(self.node_id, 0))]
+        self.stats.heartbeats_sent += 1
+        self.nmt_state = NmtState.PRE_OPERATIONAL
+        self._next_heartbeat_s = now_s + self.params.heartbeat_producer_time_ms * 1e-3
+        if self.auto_operational:
+            self._enter_operational(now_s)
+        return out
+
+    def _enter_operational(self, now_s: float) -> None:
+        if self.nmt_state is not NmtState.OPERATIONAL:
+            self._sync_count = 0
+            self._command_check.reset()
+            self._watchdog_armed = False
+        self.nmt_state = NmtState.OPERATIONAL
+        self._last_valid_s = now_s
+
+    def _leave_operational(self, state: NmtState) -> None:
+        self.nmt_state = state
+        self._enable_bit = False
+        self._quick_stop = False
+        self._setpoint_ma = 0
+        self._applied_setpoint_ma = 0
+        self._limit_active = False
+        self._watchdog_armed = False
+
+    # ------------------------------------------------------------------ commands
+
+    def on_command(self, data: bytes | bytearray, now_s: float) -> list[Frame]:
+        """Handle an RPDO1 (raw data bytes as received)."""
+        stats = self.stats
+        if self.nmt_state is not NmtState.OPERATIONAL:
+            stats.commands_rejected[CommandReject.NOT_OPERATIONAL] += 1
+            return []
+        if len(data) != DLC_COMMAND:
+            stats.commands_rejected[CommandReject.WRONG_LENGTH] += 1
+            return self._raise_error(EmcyCode.PDO_LENGTH_ERROR, latch=False)
+        try:
+            cmd = decode_command(self.node_id, data)
+        except ProtocolError:
+            bad_crc = crc8_update(self._rpdo_seed, data) != CRC8_RESIDUE
+            stats.commands_rejected[
+                CommandReject.BAD_CRC if bad_crc else CommandReject.RESERVED_BIT
+            ] += 1
+            return []
+        verdict = self._command_check.check(cmd.alive)
+        if not verdict.accepted and not (
+            verdict.reason == "skipped" and verdict.missing <= self.command_max_lost_frames
+        ):
+            stats.commands_rejected[
+                CommandReject.REPEATED_COUNTER
+                if verdict.reason == "repeated"
+                else CommandReject.SKIPPED_COUNTER
+            ] += 1
+            return []
+        stats.commands_valid += 1
+        self._last_valid_s = now_s
+        self._watchdog_armed = True
+        out: list[Frame] = []
+        if EmcyCode.PDO_LENGTH_ERROR in self._errors:
+            out += self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
+        control = cmd.control
+        fault_reset = bool(control & _FAULT_RESET)
+        reset_edge = fault_reset and not self._prev_fault_reset
+        self._prev_fault_reset = fault_reset
+        if reset_edge:
+            stats.fault_resets += 1
+            self._watchdog_expired = False
+            self._fault = False
+            out += self._clear_errors(tuple(self._errors))
+            self._enable_bit = False  # the reset frame itself does not enable
+        else:
+            self._enable_bit = bool(control & _ENABLE)
+        self._quick_stop = bool(control & _QUICK_STOP)
+        limit = self.params.current_limit_ma
+        setpoint = cmd.current_ma
+        self._setpoint_ma = setpoint
+        if setpoint > limit:
+            self._applied_setpoint_ma = limit
+            self._limit_active = True
+        elif setpoint < -limit:
+            self._applied_setpoint_ma = -limit
+            self._limit_active = True
+        else:
+            self._applied_setpoint_ma = setpoint
+            self._limit_active = False
+        if not self.operation_enabled:
+            self._applied_setpoint_ma = 0
+            self._limit_active = False
+        return out
+
+    # ------------------------------------------------------------------ time
+
+    def tick(self, now_s: float) -> list[Frame]:
+        """Run the timers at ``now_s``: command watchdog, heartbeat producer."""
+        out: list[Frame] = []
+        if (
+            self._watchdog_armed
+            and not self._watchdog_expired
+            and self.nmt_state is NmtState.OPERATIONAL
+            and now_s - self._last_valid_s
+            > self.params.command_watchdog_time_ms * 1e-3 + TIME_EPS_S
+        ):
+            out += self._trip_watchdog()
+        if (
+            self._consumer_armed
+            and now_s - self._consumed_s > self.params.consumer_time_ms * 1e-3 + TIME_EPS_S
+        ):
+            self._consumer_armed = False  # re-armed by the producer's next heartbeat
+            out += self._raise_error(EmcyCode.HEARTBEAT_ERROR, latch=True)
+        period_ms = self.params.heartbeat_producer_time_ms
+        if (
+            period_ms > 0
+            and not self.heartbeat_muted
+            and now_s >= self._next_heartbeat_s - TIME_EPS_S
+        ):
+            period_s = period_ms * 1e-3
+            self._next_heartbeat_s += period_s
+            if self._next_heartbeat_s <= now_s + TIME_EPS_S:  # fell behind (or unmuted)
+                self._next_heartbeat_s = now_s + period_s
+            out.append((self.cob_id_heartbeat, encode_heartbeat(self.node_id, self.nmt_state)))
+            self.stats.heartbeats_sent += 1
+        return out
+
+    def on_heartbeat(self, producer_node_id: int, now_s: float) -> None:
+        """A heartbeat of ``producer_node_id`` arrived (consumer heartbeat, 0x1016)."""
+        if producer_node_id == self.params.consumed_node_id and self.params.consumer_time_ms:
+            self._consumer_armed = True
+            self._consumed_s = now_s
+
+    def _trip_watchdog(self) -> list[Frame]:
+        self.stats.watchdog_trips += 1
+        self._watchdog_expired = True
+        self._setpoint_ma = 0
+        self._applied_setpoint_ma = 0
+        self._limit_active = False
+        return self._raise_error(EmcyCode.RPDO_TIMEOUT, latch=True)
+
+    # ------------------------------------------------------------------ SYNC
+
+    def on_sync(
+        self,
+        position_counts: int,
+        velocity_mrad_s: int,
+        bridge_counts: int,
+        applied_current_ma: int,
+        bridge_saturated: bool,
+    ) -> list[Frame]:
+        """Answer a SYNC with the sampled readings: TPDO1, and TPDO2 every N-th SYNC.
+
+        Nothing is sent outside OPERATIONAL. Readings are saturated to their fields.
+        """
+        if self.nmt_state is not NmtState.OPERATIONAL:
+            return []
+        self._bridge_warning = bridge_saturated
+        self.stats.syncs += 1
+        self._sync_count += 1
+        node_id = self.node_id
+        out = [
+            (
+                self.cob_id_tpdo1,
+                encode_feedback_fast(
+                    node_id,
+                    position_counts,
+                    velocity_mrad_s,
+                    bridge_counts,
+                    self.status,
+                    self._tx_fast.next(),
+                    saturate=True,
+                ),
+            )
+        ]
+        if self._sync_count % self.params.tpdo2_transmission_type == 0:
+            current = applied_current_ma if self.operation_enabled else 0
+            out.append(
+                (
+                    self.cob_id_tpdo2,
+                    encode_feedback_slow(
+                        node_id, current, self.statusword, self._tx_slow.next(), saturate=True
+                    ),
+                )
+            )
+        return out
+
+    # ------------------------------------------------------------------ errors
+
+    def inject_fault(self, error_code: int) -> list[Frame]:
+        """Latch a drive fault with EMCY ``error_code`` (fault injection); power stage off."""
+        if not 0x0001 <= error_code <= 0xFFFF:
+            raise ProtocolError(
+                f"EMCY error code must be 0x0001..0xFFFF, got {error_code!r}",
+                frame_id=self.cob_id_emcy,
+                node_id=self.node_id,
+            )
+        return self._raise_error(error_code, latch=True)
+
+    def _raise_error(self, code: int, *, latch: bool) -> list[Frame]:
+        if latch:
+            self._fault = True
+            self._applied_setpoint_ma = 0
+            self._limit_active = False
+        if code in self._errors:
+            self._errors[code] = self._errors[code] or latch
+            return []
+        self._errors[code] = latch
+        return [self._emcy(code)]
+
+    def _clear_errors(self, codes: tuple[int, ...]) -> list[Frame]:
+        had = bool(self._errors)
+        for code in codes:
+            self._errors.pop(code, None)
+        if had and not self._errors:
+            return [self._emcy(EmcyCode.NO_ERROR)]
+        return []
+
+    def _emcy(self, code: int) -> Frame:
+        self.stats.emcy_sent += 1
+        register = self.error_register  # includes ``code``: it is active by now
+        return self.cob_id_emcy, encode_emcy(self.node_id, code, register)
+
+    # ------------------------------------------------------------------ parameters (SDO)
+
+    def set_heartbeat_producer_time_ms(self, value_ms: int, now_s: float) -> None:
+        """Object 0x1017 written: the next heartbeat is due one new period from now."""
+        self.params.heartbeat_producer_time_ms = value_ms
+        self._next_heartbeat_s = now_s + value_ms * 1e-3
+
+    def set_tpdo2_transmission_type(self, value: int) -> None:
+        """Object 0x1801:02 written [1..240]."""
+        if not TPDO2_TRANSMISSION_TYPE_MIN <= value <= TPDO2_TRANSMISSION_TYPE_MAX:
+            raise ProtocolError(
+                f"TPDO2 transmission type must be {TPDO2_TRANSMISSION_TYPE_MIN}.."
+                f"{TPDO2_TRANSMISSION_TYPE_MAX}, got {value}",
+                node_id=self.node_id,
+            )
+        self.params.tpdo2_transmission_type = value
+
+    def set_command_watchdog_time_ms(self, value_ms: int, now_s: float) -> None:
+        """Object 0x2201 written; the running watchdog period restarts now."""
+        self.params.command_watchdog_time_ms = value_ms
+        if self._watchdog_armed:
+            self._last_valid_s = max(self._last_valid_s, now_s)
+
+    def set_current_limit_ma(self, value_ma: int) -> None:
+        """Object 0x2202 written; applies from the next command."""
+        self.params.current_limit_ma = value_ma
+
+    def set_consumer_heartbeat(self, raw: int) -> None:
+        """Object 0x1016:01 written (bits 16-23 producer node id, bits 0-15 time [ms])."""
+        producer = (raw >> 16) & 0xFF
+        if raw >> 24 or (raw & 0xFFFF and not NODE_ID_MIN <= producer <= NODE_ID_MAX):
+            raise ProtocolError(
+                f"consumer heartbeat 0x{raw:08X}: bits 16-23 must be a node id 1..127,"
+                " bits 24-31 zero",
+                node_id=self.node_id,
+            )
+        self.params.consumer_heartbeat = raw
+        self._consumer_armed = False
+
+
+def _register_of(code: int) -> int:
+    register = EMCY_ERROR_REGISTER.get(code)  # type: ignore[call-overload]
+    if register is None:
+        return int(ErrorRegister.GENERIC)
+    return int(register)
+
+
+__all__ = [
+    "TIME_EPS_S",
+    "CommandReject",
+    "DriveParams",
+    "DriveStats",
+    "EmulatedDrive",
+    "Frame",
+]

@@ -1,0 +1,509 @@
+"""The emulated arm's side of the bus: four drives, their SDO servers, physics per SYNC.
+
+:class:`BusNode` turns received frames into drive behaviour and physics steps, and
+hands every frame it sends to a ``send(cob_id, data)`` callable. It owns no bus and no
+thread (:class:`~berthil.emulator.runner.EmulatedArm` adds those), so a test can drive
+it frame by frame.
+
+Time base (``time_s``, given by the runner):
+
+* **lock-step**: simulated time. Each SYNC first runs the drives' timers and the due
+  fault events at the current time, then advances the physics by exactly one control
+  period with the currents latched at that moment (:meth:`ArmEmulator.step_period`),
+  then every OPERATIONAL drive answers with TPDO1 (and TPDO2 every N-th SYNC) carrying
+  the readings at the end of the period. Without SYNC, time stands still: heartbeats
+  and the watchdog run on SYNCs only. Deterministic; as fast as the machine allows.
+* **real time**: the runner calls :meth:`step_physics` once per control period by its
+  clock; a SYNC is answered at once with the latest readings.
+
+SDO: one canopen ``LocalNode`` per drive on ``emulator.eds_path`` answers SDO requests
+(in PRE-OPERATIONAL and OPERATIONAL). Live objects are read from the drive (statusword
+0x6041, error register 0x1001, the PDO objects 0x2030, 0x2100-0x2106, 0x2110); writes
+to 0x1017, 0x1801:02, 0x2201, 0x2202 and 0x1016:01 take effect at once (range checked
+against the EDS limits, abort 0x06090031/32/30). The RPDO1 objects (0x2030,
+0x2110-0x2112) are written by RPDO1 only, and every other writable object of the EDS
+is fixed in the emulator: a write of its present value is accepted, any other value
+is refused with abort 0x08000022 (the emulated hardware cannot change it).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import canopen
+from canopen.sdo.exceptions import SdoAbortedError
+
+from berthil.emulator.drive import (
+    TPDO2_TRANSMISSION_TYPE_MAX,
+    TPDO2_TRANSMISSION_TYPE_MIN,
+    DriveParams,
+    EmulatedDrive,
+    Frame,
+)
+from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.errors import EmulatorError
+from berthil.emulator.faults import (
+    BridgeFaultAction,
+    DriveFaultAction,
+    FaultAction,
+    FaultInjector,
+    HeartbeatAction,
+)
+from berthil.emulator.publish import TruthPublisher
+from berthil.emulator.sensors import SensorReadings
+from berthil.errors import ProtocolError
+from berthil.protocol.codec import DLC_NMT, NmtState, decode_nmt
+from berthil.protocol.ids import (
+    COB_ID_HEARTBEAT_BASE,
+    COB_ID_NMT,
+    COB_ID_RPDO1_BASE,
+    COB_ID_SDO_REQUEST_BASE,
+    COB_ID_SYNC,
+    NODE_ID_MAX,
+)
+
+if TYPE_CHECKING:
+    from can.typechecking import CanFilter
+
+SendFn = Callable[[int, bytes], None]
+
+ABORT_VALUE_RANGE = 0x06090030
+ABORT_VALUE_TOO_HIGH = 0x06090031
+ABORT_VALUE_TOO_LOW = 0x06090032
+ABORT_DEVICE_STATE = 0x08000022
+ABORT_GENERAL = 0x08000000
+
+OD_HEARTBEAT_PRODUCER = (0x1017, 0)
+OD_CONSUMER_HEARTBEAT = (0x1016, 1)
+OD_TPDO2_TRANSMISSION_TYPE = (0x1801, 2)
+OD_COMMAND_WATCHDOG = (0x2201, 0)
+OD_CURRENT_LIMIT = (0x2202, 0)
+_RPDO_ONLY = frozenset({(0x2030, 0), (0x2110, 0), (0x2111, 0), (0x2112, 0)})
+_SDO_STATES = (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
+
+_K_NMT = 0
+_K_SYNC = 1
+_K_COMMAND = 2
+_K_SDO = 3
+_K_HEARTBEAT = 4
+
+
+def master_to_drive_filters(node_ids: Sequence[int]) -> list[CanFilter]:
+    """python-can filters for what the drives listen to: NMT, SYNC, their RPDO1 and SDO
+    requests, and every heartbeat (for the heartbeat consumer)."""
+    exact = [COB_ID_NMT, COB_ID_SYNC]
+    exact += [COB_ID_RPDO1_BASE + n for n in node_ids]
+    exact += [COB_ID_SDO_REQUEST_BASE + n for n in node_ids]
+    filters: list[CanFilter] = [{"can_id": c, "can_mask": 0x7FF, "extended": False} for c in exact]
+    filters.append({"can_id": COB_ID_HEARTBEAT_BASE, "can_mask": 0x780, "extended": False})
+    return filters
+
+
+class _NoTask:
+    def stop(self) -> None:
+        pass
+
+    def update(self, data: bytes) -> None:
+        pass
+
+
+class _SdoLink(canopen.Network):
+    """The canopen network of the SDO servers: never connected, sends through ``send``.
+
+    canopen's own NMT slave never sees a frame (the drives do NMT and heartbeats
+    themselves); its 0x1017 write hook asks for a periodic task, which does nothing.
+    """
+
+    def __init__(self, send: SendFn) -> None:
+        super().__init__()
+        self._send = send
+
+    def send_message(self, can_id: int, data: bytes | bytearray, remote: bool = False) -> None:
+        self._send(can_id, bytes(data))
+
+    def send_periodic(self, *args: object, **kwargs: object) -> Any:
+        return _NoTask()
+
+
+def load_drive_defaults(eds_path: Path, node_id: int) -> tuple[Any, DriveParams]:
+    """The EDS object dictionary of ``node_id`` and the drive parameters' defaults in it.
+
+    Raises:
+        EmulatorError: the file is missing or lacks one of the objects the drive needs.
+    """
+    if not eds_path.is_file():
+        raise EmulatorError(f"[node {node_id}] EDS not found: {eds_path}")
+    od = canopen.import_od(str(eds_path), node_id=node_id)
+    values = []
+    for index, sub in (
+        OD_HEARTBEAT_PRODUCER,
+        OD_TPDO2_TRANSMISSION_TYPE,
+        OD_COMMAND_WATCHDOG,
+        OD_CURRENT_LIMIT,
+        OD_CONSUMER_HEARTBEAT,
+    ):
+        var = od.get_variable(index, sub)
+        if var is None or var.default is None:
+            raise EmulatorError(
+                f"[node {node_id}] {eds_path.name} has no default for 0x{index:04X}:{sub:02X}"
+            )
+        values.append(int(var.default))
+    return od, DriveParams(*values)
+
+
+class BusNode:
+    """The drives of one arm behind one ``send`` function (see the module docstring).
+
+    Args:
+        emulator: the physics (its joint order is the order of ``node_ids``).
+        node_ids: CANopen node ids, joint order (``bus.node_ids``).
+        eds_path: the drives' EDS.
+        lockstep: True: SYNC advances the physics; False: :meth:`step_physics` does.
+        time_s: the drives' time [s] (lock-step: the emulator's simulated time).
+        send: puts one frame on the bus.
+        injector: fault injection (None: none).
+        truth: ground-truth publication (None: none).
+        auto_operational, command_max_lost_frames: see :class:`EmulatedDrive`.
+
+    Not thread-safe: the runner serialises every call.
+    """
+
+    def __init__(
+        self,
+        emulator: ArmEmulator,
+        node_ids: Sequence[int],
+        *,
+        eds_path: Path,
+        lockstep: bool,
+        time_s: Callable[[], float],
+        send: SendFn,
+        injector: FaultInjector | None = None,
+        truth: TruthPublisher | None = None,
+        auto_operational: bool = False,
+        command_max_lost_frames: int = 1,
+    ) -> None:
+        if len(node_ids) != emulator.n:
+            raise EmulatorError(
+                f"{len(node_ids)} node ids {list(node_ids)} for {emulator.n} emulated joints"
+            )
+        self.emulator = emulator
+        self.node_ids = tuple(node_ids)
+        self.lockstep = lockstep
+        self.time_s = time_s
+        self._raw_send = send
+        self.injector = injector if injector is not None else FaultInjector()
+        self.truth = truth if truth is not None else TruthPublisher(1.0)
+        self.cycle = 0
+        """SYNCs received."""
+        self.frames_received = 0
+        self.frames_sent = 0
+        self.unknown_frames = 0
+        self.malformed_frames = 0
+        self.drives: tuple[EmulatedDrive, ...]
+        self._index = {n: i for i, n in enumerate(self.node_ids)}
+        link = _SdoLink(self.send)
+        drives: list[EmulatedDrive] = []
+        self._locals: list[canopen.LocalNode] = []
+        self._dispatch: dict[int, tuple[int, int]] = {COB_ID_NMT: (_K_NMT, -1)}
+        self._dispatch[COB_ID_SYNC] = (_K_SYNC, -1)
+        for i, node_id in enumerate(self.node_ids):
+            od, defaults = load_drive_defaults(eds_path, node_id)
+            drive = EmulatedDrive(
+                node_id,
+                defaults,
+                command_max_lost_frames=command_max_lost_frames,
+                auto_operational=auto_operational,
+            )
+            local = canopen.LocalNode(node_id, od)
+            local.sdo.network = link
+            local.nmt.network = link
+            local.add_read_callback(self._reader(i))
+            local.add_write_callback(self._writer(i))
+            drives.append(drive)
+            self._locals.append(local)
+            self._dispatch[COB_ID_RPDO1_BASE + node_id] = (_K_COMMAND, i)
+            self._dispatch[COB_ID_SDO_REQUEST_BASE + node_id] = (_K_SDO, i)
+        for producer in range(1, NODE_ID_MAX + 1):
+            cob_id = COB_ID_HEARTBEAT_BASE + producer
+            self._dispatch.setdefault(cob_id, (_K_HEARTBEAT, producer))
+        self.drives = tuple(drives)
+        n = emulator.n
+        self._current_ma = [0] * n
+        self._enabled = [False] * n
+        self._readings = self._lists(emulator.last_readings)
+        self._sync_fast: list[Frame] = []
+        self._sync_slow: list[Frame] = []
+        emulator.set_current_limit_ma([float(d.params.current_limit_ma) for d in self.drives])
+
+    # ------------------------------------------------------------------ lookups
+
+    def drive(self, node_id: int) -> EmulatedDrive:
+        """The drive with CANopen node id ``node_id``."""
+        try:
+            return self.drives[self._index[node_id]]
+        except KeyError:
+            raise EmulatorError(
+                f"no emulated drive with node id {node_id}; node ids: {list(self.node_ids)}"
+            ) from None
+
+    def joint_index(self, node_id: int) -> int:
+        self.drive(node_id)
+        return self._index[node_id]
+
+    @property
+    def readings(self) -> SensorReadings:
+        """The readings the drives report now (last physics period)."""
+        return self.emulator.last_readings
+
+    # ------------------------------------------------------------------ sending
+
+    def send(self, cob_id: int, data: bytes) -> None:
+        """Send one drive frame through the fault injector."""
+        inj = self.injector
+        if inj.frame_faults_active:
+            for c, d in inj.filter("tx", cob_id, data, self.time_s(), self.cycle):
+                self._raw_send(c, d)
+                self.frames_sent += 1
+        else:
+            self._raw_send(cob_id, data)
+            self.frames_sent += 1
+
+    def _send_all(self, frames: Sequence[Frame]) -> None:
+        for cob_id, data in frames:
+            self.send(cob_id, data)
+
+    # ------------------------------------------------------------------ life cycle
+
+    def power_on(self) -> None:
+        """Switch every drive on: boot-up heartbeats, PRE-OPERATIONAL (or OPERATIONAL)."""
+        now = self.time_s()
+        for drive in self.drives:
+            self._send_all(drive.power_on(now))
+        self._sync_limits()
+
+    # ------------------------------------------------------------------ receiving
+
+    def handle(self, cob_id: int, data: bytes, *, extended: bool = False) -> None:
+        """One received frame (through the fault injector, then to the drives)."""
+        self.frames_received += 1
+        if extended:
+            self.unknown_frames += 1
+            return
+        inj = self.injector
+        if inj.frame_faults_active:
+            for c, d in inj.filter("rx", cob_id, data, self.time_s(), self.cycle):
+                self._handle(c, d)
+        else:
+            self._handle(cob_id, data)
+
+    def _handle(self, cob_id: int, data: bytes) -> None:
+        entry = self._dispatch.get(cob_id)
+        if entry is None:
+            self.unknown_frames += 1
+            return
+        kind, i = entry
+        if kind == _K_COMMAND:
+            self._send_all(self.drives[i].on_command(data, self.time_s()))
+        elif kind == _K_SYNC:
+            self._on_sync()
+        elif kind == _K_NMT:
+            self._on_nmt(data)
+        elif kind == _K_SDO:
+            if self.drives[i].nmt_state in _SDO_STATES:
+                self._locals[i].sdo.on_request(cob_id, bytearray(data), 0.0)
+        else:  # heartbeat of node i (a producer id)
+            now = self.time_s()
+            for drive in self.drives:
+                if drive.params.consumed_node_id == i:
+                    drive.on_heartbeat(i, now)
+
+    def _on_nmt(self, data: bytes) -> None:
+        if len(data) != DLC_NMT:
+            self.malformed_frames += 1
+            return
+        try:
+            frame = decode_nmt(data)
+        except ProtocolError:
+            self.malformed_frames += 1
+            return
+        now = self.time_s()
+        for drive in self.drives:
+            if frame.node_id in (0, drive.node_id):
+                self._send_all(drive.on_nmt(frame.command, now))
+        self._sync_limits()
+
+    def _on_sync(self) -> None:
+        self.cycle += 1
+        self.service(self.time_s())
+        if self.lockstep:
+            self._step()
+        self._answer_sync()
+
+    def _answer_sync(self) -> None:
+        pos, vel, bridge, current, saturated = self._readings
+        fast = self._sync_fast
+        slow = self._sync_slow
+        for i, drive in enumerate(self.drives):
+            frames = drive.on_sync(pos[i], vel[i], bridge[i], current[i], saturated[i])
+            if frames:
+                fast.append(frames[0])
+                if len(frames) > 1:
+                    slow.append(frames[1])
+        self._send_all(fast)
+        self._send_all(slow)
+        fast.clear()
+        slow.clear()
+
+    # ------------------------------------------------------------------ time
+
+    def step_physics(self) -> None:
+        """Real time: one control period: timers, then the physics (no frames answered)."""
+        self.service(self.time_s())
+        self._step()
+
+    def service(self, now_s: float) -> None:
+        """Everything due at ``now_s`` except physics: fault events, delayed frames, the
+        drives' timers (watchdog, heartbeat), the babbler."""
+        inj = self.injector
+        for action in inj.poll(now_s):
+            self._apply(action, now_s)
+        if inj.pending_delayed:
+            for direction, cob_id, data in inj.release(now_s, self.cycle):
+                if direction == "tx":
+                    self._raw_send(cob_id, data)
+                    self.frames_sent += 1
+                else:
+                    self._handle(cob_id, data)
+        for drive in self.drives:
+            frames = drive.tick(now_s)
+            if frames:
+                self._send_all(frames)
+        for cob_id, data in inj.babble_frames(now_s):
+            self._raw_send(cob_id, data)
+            self.frames_sent += 1
+
+    def _step(self) -> None:
+        current = self._current_ma
+        enabled = self._enabled
+        for i, drive in enumerate(self.drives):
+            current[i], enabled[i] = drive.power()
+        em = self.emulator
+        readings = em.step_period(current, enabled)
+        self._readings = self._lists(readings)
+        self.truth.after_period(em.time_s, em.truth)
+
+    @staticmethod
+    def _lists(
+        r: SensorReadings,
+    ) -> tuple[list[int], list[int], list[int], list[int], list[bool]]:
+        return (
+            r.position_counts.tolist(),
+            r.velocity_mrad_s.tolist(),
+            r.bridge_counts.tolist(),
+            r.current_ma.tolist(),
+            r.bridge_saturated.tolist(),
+        )
+
+    def _apply(self, action: FaultAction, now_s: float) -> None:
+        if isinstance(action, BridgeFaultAction):
+            self.emulator.set_bridge_fault(self.joint_index(action.node_id), action.mode)
+        elif isinstance(action, DriveFaultAction):
+            self._send_all(self.drive(action.node_id).inject_fault(action.error_code))
+        elif isinstance(action, HeartbeatAction):
+            self.drive(action.node_id).heartbeat_muted = action.muted
+
+    def _sync_limits(self) -> None:
+        """The plant's current limits follow the drives' 0x2202 (they reset on NMT reset)."""
+        limits = [float(d.params.current_limit_ma) for d in self.drives]
+        if limits != self.emulator.plant.current_limit_ma.tolist():
+            self.emulator.set_current_limit_ma(limits)
+
+    # ------------------------------------------------------------------ SDO object access
+
+    def _reader(self, i: int) -> Callable[..., int | None]:
+        def read(index: int, subindex: int, od: Any, **_: Any) -> int | None:
+            return self._read_object(i, index, subindex)
+
+        return read
+
+    def _read_object(self, i: int, index: int, subindex: int) -> int | None:
+        drive = self.drives[i]
+        p = drive.params
+        key = (index, subindex)
+        if key == OD_HEARTBEAT_PRODUCER:
+            return p.heartbeat_producer_time_ms
+        if key == OD_TPDO2_TRANSMISSION_TYPE:
+            return p.tpdo2_transmission_type
+        if key == OD_COMMAND_WATCHDOG:
+            return p.command_watchdog_time_ms
+        if key == OD_CURRENT_LIMIT:
+            return p.current_limit_ma
+        if key == OD_CONSUMER_HEARTBEAT:
+            return p.consumer_heartbeat
+        if index == 0x1001:
+            return drive.error_register
+        if index == 0x6041:
+            return drive.statusword
+        if index == 0x2030:
+            return drive.setpoint_ma
+        if index == 0x2103:
+            return drive.status
+        pos, vel, bridge, current, _ = self._readings
+        if index == 0x2100:
+            return pos[i]
+        if index == 0x2101:
+            return vel[i]
+        if index == 0x2102:
+            return bridge[i]
+        if index == 0x2106:
+            return current[i] if drive.operation_enabled else 0
+        return None
+
+    def _writer(self, i: int) -> Callable[..., None]:
+        def write(index: int, subindex: int, od: Any, data: bytes, **_: Any) -> None:
+            self._write_object(i, index, subindex, od, data)
+
+        return write
+
+    def _write_object(self, i: int, index: int, subindex: int, od: Any, data: bytes) -> None:
+        """Check and apply one SDO download; raising SdoAbortedError aborts it."""
+        drive = self.drives[i]
+        key = (index, subindex)
+        if key in _RPDO_ONLY:
+            raise SdoAbortedError(ABORT_DEVICE_STATE)
+        try:
+            value = od.decode_raw(data)
+        except (struct.error, ValueError) as exc:
+            raise SdoAbortedError(ABORT_GENERAL) from exc
+        if isinstance(value, int):
+            if od.min is not None and value < od.min:
+                raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
+            if od.max is not None and value > od.max:
+                raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
+        now = self.time_s()
+        if key == OD_HEARTBEAT_PRODUCER:
+            drive.set_heartbeat_producer_time_ms(int(value), now)
+        elif key == OD_TPDO2_TRANSMISSION_TYPE:
+            if not TPDO2_TRANSMISSION_TYPE_MIN <= int(value) <= TPDO2_TRANSMISSION_TYPE_MAX:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+            drive.set_tpdo2_transmission_type(int(value))
+        elif key == OD_COMMAND_WATCHDOG:
+            drive.set_command_watchdog_time_ms(int(value), now)
+        elif key == OD_CURRENT_LIMIT:
+            drive.set_current_limit_ma(int(value))
+            self._sync_limits()
+        elif key == OD_CONSUMER_HEARTBEAT:
+            try:
+                drive.set_consumer_heartbeat(int(value))
+            except ProtocolError as exc:
+                raise SdoAbortedError(ABORT_VALUE_RANGE) from exc
+        else:
+            present = self._locals[i].get_data(index, subindex)
+            if bytes(present) != bytes(data):
+                raise SdoAbortedError(ABORT_DEVICE_STATE)
+
+
+__all__ = ["BusNode", "load_drive_defaults", "master_to_drive_filters"]

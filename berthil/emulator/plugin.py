@@ -1,0 +1,164 @@
+"""The python-can interface ``berthil``: a bus with an emulated BERT II arm on it.
+
+Registered through the ``can.interface`` entry point, so any python-can program gets
+an arm to talk to::
+
+    bus = can.Bus(interface="berthil", channel="anything")
+    python -m can.viewer -i berthil -c arm
+    python -m can.logger -i berthil -c arm
+
+What you get: an ordinary python-can bus (``send``, ``recv``, filters, notifiers) on
+a private ``virtual`` channel, with :class:`~berthil.emulator.runner.EmulatedArm`
+running in a thread on the same channel. Defaults: ``config/default.yaml``, real-time
+mode, drives that enter OPERATIONAL by themselves after boot-up (so a SYNC alone is
+answered with four TPDO1; a CANopen master can still reset, stop and start them).
+``channel`` only names the bus: two ``berthil`` buses never share an arm.
+
+Keyword arguments (python-can passes unknown ones through, ``--bus-kwargs`` on its
+command-line tools):
+
+* ``config_files``: YAML files layered on the defaults (a list, or one string with
+  ``;`` between files);
+* ``overrides``: ``key.path=value`` assignments (a list, or one string with ``;``);
+* ``mode``: ``realtime`` (default) or ``lockstep``;
+* ``auto_operational``: default true.
+
+``bus.arm`` is the emulated arm (fault injection, ground truth). ``shutdown()``
+stops the emulator thread and closes both ends; it is safe to call twice.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import can
+
+if TYPE_CHECKING:
+    from can.typechecking import AutoDetectedConfig
+
+    from berthil.emulator.runner import EmulatedArm
+
+_numbers = itertools.count()
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off")
+
+
+def _strings(value: str | Sequence[str] | None) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [part.strip() for part in value.split(";") if part.strip()]
+    return [str(v) for v in value]
+
+
+def _flag(value: bool | str, name: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    raise can.CanInitializationError(f"berthil: {name} must be true or false, got {value!r}")
+
+
+class BerthilBus(can.BusABC):
+    """A python-can bus with an emulated BERT II arm (see the module docstring).
+
+    Raises:
+        can.CanInitializationError: the config is invalid or the emulator failed to
+            start (the berthil error is the cause).
+    """
+
+    def __init__(
+        self,
+        channel: Any = "berthil",
+        can_filters: Any = None,
+        *,
+        config_files: str | Sequence[str] | None = None,
+        overrides: str | Sequence[str] | None = None,
+        mode: str = "realtime",
+        auto_operational: bool | str = True,
+        receive_own_messages: bool | str = False,
+        **kwargs: Any,
+    ) -> None:
+        from berthil.config import load_config
+        from berthil.emulator.runner import EmulatedArm
+        from berthil.errors import BerthilError
+
+        self._inner: can.BusABC | None = None
+        self.arm: EmulatedArm | None = None
+        name = "berthil" if channel is None else str(channel)
+        private = f"berthil-plugin-{os.getpid()}-{next(_numbers)}"
+        inner = can.Bus(
+            interface="virtual",
+            channel=private,
+            receive_own_messages=_flag(receive_own_messages, "receive_own_messages"),
+        )
+        try:
+            if mode not in ("realtime", "lockstep"):
+                raise can.CanInitializationError(
+                    f"berthil: mode must be 'realtime' or 'lockstep', got {mode!r}"
+                )
+            cfg = load_config(
+                _strings(config_files),
+                [*_strings(overrides), "bus.interface=virtual", f"bus.channel={private}"],
+            )
+            arm = EmulatedArm(
+                cfg,
+                mode=mode,  # type: ignore[arg-type]
+                auto_operational=_flag(auto_operational, "auto_operational"),
+            )
+            arm.start()
+        except BerthilError as exc:
+            inner.shutdown()
+            raise can.CanInitializationError(f"berthil: {exc}") from exc
+        except BaseException:
+            inner.shutdown()
+            raise
+        self._inner = inner
+        self.arm = arm
+        self.channel = name
+        self.channel_info = (
+            f"berthil emulated BERT II arm {name!r} ({mode}, nodes {list(cfg.bus.node_ids)},"
+            f" {cfg.bus.control_rate_hz:g} Hz) on virtual channel {private!r}"
+        )
+        super().__init__(channel=name, can_filters=can_filters, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._inner is None:
+            raise can.CanOperationError("berthil bus is shut down")
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._inner is None:
+            raise can.CanOperationError("berthil bus is shut down")
+        return self._inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        """Stop the emulator thread, close both ends; safe to call twice.
+
+        Raises:
+            the error that stopped the emulator thread, if any (after closing).
+        """
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        arm, self.arm = self.arm, None
+        inner, self._inner = self._inner, None
+        try:
+            if arm is not None:
+                arm.close()
+        finally:
+            if inner is not None:
+                inner.shutdown()
+
+    @staticmethod
+    def _detect_available_configs() -> list[AutoDetectedConfig]:
+        return [{"interface": "berthil", "channel": "berthil"}]
+
+
+__all__ = ["BerthilBus"]

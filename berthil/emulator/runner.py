@@ -1,0 +1,488 @@
+"""The emulated arm on a python-can bus: in a thread of its own, or pumped by the caller.
+
+:class:`EmulatedArm` puts a :class:`~berthil.emulator.node.BusNode` (drives, SDO
+servers, physics) on one bus and serialises everything it does under one lock:
+
+* ``start()`` opens the bus (``bus:`` config, no driver-side filters; the drives'
+  own filters instead), switches the drives on (boot-up heartbeats) and runs a thread:
+
+  - lock-step (``emulator.mode: lockstep``): the thread handles frames as they
+    arrive; each SYNC advances the physics one period. Time is simulated time.
+  - real time (``realtime``): the thread steps the physics every control period by
+    the injected clock and answers SYNCs with the latest readings in between.
+    Drive time is clock time since power-on.
+
+* ``pump()`` does the same work in the caller's thread, for a single-threaded loop
+  (``sync(); arm.pump(); collect(); send_commands()``): it handles every frame already
+  queued and returns. SDO, NMT and bring-up need someone handling frames while the
+  master waits for an answer, so run the thread for those and ``stop()`` it before
+  pumping (the drives keep their state).
+
+Ground truth goes to the subscribers of :attr:`EmulatedArm.truth` (never on the bus);
+faults are injected through :attr:`EmulatedArm.faults` at run time or scripted in
+``emulator.faults``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import can
+
+from berthil.clock import Clock, MonotonicClock
+from berthil.emulator.drive import DriveParams, DriveStats
+from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.errors import EmulatorError
+from berthil.emulator.faults import FaultInjector, FaultStats
+from berthil.emulator.node import BusNode, master_to_drive_filters
+from berthil.emulator.publish import TruthPublisher, TruthSink
+from berthil.emulator.sensors import SensorReadings
+from berthil.emulator.truth import GroundTruth
+from berthil.errors import ConfigError
+from berthil.paths import resolve
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from berthil.config.schema import BerthilConfig
+
+Mode = Literal["lockstep", "realtime"]
+IDLE_WAIT_S = 0.02
+"""Longest receive wait of the thread: bounds how long stop() takes [s]."""
+
+
+class EmulatorBusError(EmulatorError):
+    """The emulator could not send on (or receive from) its bus.
+
+    Attributes:
+        operation: ``"send"`` or ``"receive"``.
+        frame_id: the CAN identifier being sent, or ``None``.
+        channel: the bus channel, as python-can names it.
+    """
+
+    def __init__(
+        self, operation: str, reason: str, *, frame_id: int | None = None, channel: str = ""
+    ) -> None:
+        self.operation = operation
+        self.frame_id = frame_id
+        self.channel = channel
+        frame = f" frame 0x{frame_id:03X}" if frame_id is not None else ""
+        super().__init__(f"emulator bus {channel!r}: {operation}{frame} failed: {reason}")
+
+
+@dataclass(frozen=True, slots=True)
+class DriveStatus:
+    """A snapshot of one emulated drive."""
+
+    node_id: int
+    nmt_state: int
+    operation_enabled: bool
+    fault: bool
+    watchdog_expired: bool
+    current_limit_active: bool
+    status: int
+    statusword: int
+    errors: tuple[int, ...]
+    error_register: int
+    setpoint_ma: int
+    heartbeat_muted: bool
+    params: DriveParams
+    stats: DriveStats
+
+
+@dataclass(frozen=True, slots=True)
+class ArmStats:
+    """What the emulated arm has done so far."""
+
+    cycles: int
+    """SYNCs received."""
+    frames_received: int
+    frames_sent: int
+    unknown_frames: int
+    malformed_frames: int
+    overruns: int
+    """Real time: control periods dropped because the runner was late."""
+    time_s: float
+    """Emulator time [s]."""
+    sim_time_s: float
+    """Simulated physics time [s]."""
+    faults: FaultStats
+    truth_published: int
+
+
+class EmulatedArm:
+    """The emulated BERT II arm on a CAN bus (see the module docstring).
+
+    Args:
+        cfg: the whole config (``bus``, ``drives``, ``model``, ``emulator``).
+        mode: overrides ``emulator.mode``.
+        clock: real-time pacing (default: :class:`~berthil.clock.MonotonicClock`).
+        bus: an open python-can bus to use (not shut down by :meth:`close`); default:
+            opened from ``cfg.bus`` by :meth:`open`.
+        emulator: the physics (default: built from ``cfg``).
+        auto_operational: overrides ``emulator.auto_operational``.
+
+    Raises:
+        ConfigError: node ids do not match the emulated joints, or a scripted fault
+            names a node id that is not on the bus.
+    """
+
+    def __init__(
+        self,
+        cfg: BerthilConfig,
+        *,
+        mode: Mode | None = None,
+        clock: Clock | None = None,
+        bus: can.BusABC | None = None,
+        emulator: ArmEmulator | None = None,
+        auto_operational: bool | None = None,
+    ) -> None:
+        ecfg = cfg.emulator
+        self.cfg = cfg
+        self.mode: Mode = ecfg.mode if mode is None else mode
+        if self.mode not in ("lockstep", "realtime"):
+            raise EmulatorError(f"mode must be 'lockstep' or 'realtime', got {self.mode!r}")
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.emulator = emulator if emulator is not None else ArmEmulator.from_config(cfg)
+        node_ids = tuple(cfg.bus.node_ids)
+        if len(node_ids) != self.emulator.n:
+            raise ConfigError(
+                "config",
+                "bus.node_ids",
+                f"{len(node_ids)} node ids {list(node_ids)} for {self.emulator.n} emulated"
+                f" joints {list(self.emulator.joint_names)}",
+            )
+        _check_fault_nodes(cfg, node_ids)
+        self._t0_s: float | None = None
+        self._lockstep = self.mode == "lockstep"
+        self.faults = FaultInjector.from_config(ecfg.faults, self.time_s, node_ids)
+        """Fault injection at run time (thread-safe); scripted faults are already in."""
+        self.truth = TruthPublisher(ecfg.truth.rate_hz)
+        """Ground-truth publication: ``arm.truth.subscribe(sink)``."""
+        self.node = BusNode(
+            self.emulator,
+            node_ids,
+            eds_path=resolve(ecfg.eds_path),
+            lockstep=self._lockstep,
+            time_s=self.time_s,
+            send=self._bus_send,
+            injector=self.faults,
+            truth=self.truth,
+            auto_operational=(
+                ecfg.auto_operational if auto_operational is None else auto_operational
+            ),
+            command_max_lost_frames=ecfg.command_max_lost_frames,
+        )
+        self.node_ids = node_ids
+        self._bus = bus
+        self._owns_bus = bus is None
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._powered = False
+        self._closed = False
+        self._next_tick_s = math.inf
+        self._max_catch_up = ecfg.realtime_max_catch_up_periods
+        self.overruns = 0
+        self.error: BaseException | None = None
+        """What stopped the thread, if anything did (raised again by stop()/close())."""
+
+    # ------------------------------------------------------------------ time
+
+    def time_s(self) -> float:
+        """Emulator time [s]: lock-step simulated time; real time: clock since power-on."""
+        if self._lockstep:
+            return self.emulator.time_s
+        if self._t0_s is None:
+            return 0.0
+        return self.clock.now_s() - self._t0_s
+
+    @property
+    def period_s(self) -> float:
+        """The control period [s]."""
+        return self.emulator.control_period_s
+
+    # ------------------------------------------------------------------ bus and thread
+
+    @property
+    def bus(self) -> can.BusABC | None:
+        return self._bus
+
+    @property
+    def running(self) -> bool:
+        """The thread is running."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def open(self) -> EmulatedArm:
+        """Open the bus (unless given) and switch the drives on; idempotent."""
+        if self._closed:
+            raise EmulatorError("the emulated arm is closed")
+        if self._bus is None:
+            from berthil.driver.bus import open_bus
+
+            self._bus = open_bus(self.cfg.bus, filters=False)
+        if self._owns_bus:
+            self._bus.set_filters(master_to_drive_filters(self.node_ids))
+        with self._lock:
+            if not self._powered:
+                self._powered = True
+                self._t0_s = self.clock.now_s()
+                self._next_tick_s = self._t0_s + self.period_s
+                self.node.power_on()
+        return self
+
+    def start(self) -> EmulatedArm:
+        """:meth:`open`, then run the emulator in a thread (daemon); returns ``self``."""
+        self.open()
+        if self.running:
+            return self
+        self._raise_error()
+        self._stop.clear()
+        self._thread = threading.Thread(
+            target=self._run, name=f"berthil-emulator-{self.mode}", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread (the bus stays open, the drives keep their state).
+
+        Raises:
+            the error that stopped the thread, if any.
+        """
+        thread = self._thread
+        if thread is not None:
+            self._stop.set()
+            thread.join(5.0)
+            if thread.is_alive():
+                raise EmulatorError("the emulator thread did not stop within 5 s")
+            self._thread = None
+        self._raise_error()
+
+    def close(self) -> None:
+        """Stop the thread and release the bus if this arm opened it; safe twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.stop()
+        finally:
+            if self._owns_bus and self._bus is not None:
+                self._bus.shutdown()
+
+    shutdown = close
+
+    def __enter__(self) -> EmulatedArm:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _raise_error(self) -> None:
+        error, self.error = self.error, None
+        if error is not None:
+            raise error
+
+    # ------------------------------------------------------------------ pumping
+
+    def pump(self, timeout_s: float = 0.0) -> int:
+        """Handle every frame already received (waiting up to ``timeout_s`` for the first).
+
+        Real time: also steps the physics for every control period due by the clock.
+
+        Returns:
+            The number of frames handled.
+
+        Raises:
+            EmulatorError: the thread is running (stop() it first), or the arm is closed.
+        """
+        if self.running:
+            raise EmulatorError("pump() while the emulator thread runs: stop() it first")
+        bus = self.open()._require_bus()
+        handled = 0
+        with self._lock:
+            if not self._lockstep:
+                self._tick_due()
+            wait = timeout_s
+            while True:
+                msg = self._recv(bus, wait)
+                if msg is None:
+                    break
+                wait = 0.0
+                self._on_message(msg)
+                handled += 1
+                if not self._lockstep:
+                    self._tick_due()
+        return handled
+
+    def _require_bus(self) -> can.BusABC:
+        if self._bus is None:
+            raise EmulatorError("the emulated arm has no bus: open() it first")
+        return self._bus
+
+    def _recv(self, bus: can.BusABC, timeout_s: float) -> can.Message | None:
+        try:
+            return bus.recv(timeout_s)
+        except can.CanError as exc:
+            raise EmulatorBusError(
+                "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
+            ) from exc
+
+    def _on_message(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            self.node.unknown_frames += 1
+            return
+        self.node.handle(msg.arbitration_id, bytes(msg.data), extended=msg.is_extended_id)
+
+    def _tick_due(self) -> float:
+        """Real time: step every period due by the clock; returns the next tick time."""
+        now = self.clock.now_s()
+        period = self.period_s
+        if now < self._next_tick_s:
+            return self._next_tick_s
+        behind = int((now - self._next_tick_s) / period) + 1
+        steps = min(behind, self._max_catch_up)
+        for _ in range(steps):
+            self.node.step_physics()
+        self.overruns += behind - steps
+        self._next_tick_s += behind * period
+        return self._next_tick_s
+
+    def _run(self) -> None:
+        bus = self._require_bus()
+        stop = self._stop
+        lock = self._lock
+        try:
+            if self._lockstep:
+                while not stop.is_set():
+                    msg = self._recv(bus, IDLE_WAIT_S)
+                    if msg is not None:
+                        with lock:
+                            self._on_message(msg)
+            else:
+                clock = self.clock
+                while not stop.is_set():
+                    with lock:
+                        next_tick = self._tick_due()
+                    wait = min(max(next_tick - clock.now_s(), 0.0), IDLE_WAIT_S)
+                    msg = self._recv(bus, wait)
+                    if msg is not None:
+                        with lock:
+                            self._on_message(msg)
+        except BaseException as exc:  # noqa: BLE001  (kept in .error, raised by stop()/close())
+            self.error = exc
+
+    def _bus_send(self, cob_id: int, data: bytes) -> None:
+        bus = self._bus
+        if bus is None:
+            raise EmulatorBusError("send", "no bus open", frame_id=cob_id)
+        try:
+            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+        except can.CanError as exc:
+            raise EmulatorBusError(
+                "send", f"{type(exc).__name__}: {exc}", frame_id=cob_id, channel=str(bus)
+            ) from exc
+
+    # ------------------------------------------------------------------ inspection
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[ArmEmulator]:
+        """Hold the emulator still and use it (world events, reset): ``with arm.locked() as em``."""
+        with self._lock:
+            yield self.emulator
+
+    def readings(self) -> SensorReadings:
+        """What the drives report now (the last physics period's readings)."""
+        with self._lock:
+            return self.node.readings
+
+    def truth_now(self) -> GroundTruth:
+        """A ground-truth snapshot now (bypasses the rate limit; for tests and tools)."""
+        with self._lock:
+            return self.emulator.truth()
+
+    def subscribe_truth(self, sink: TruthSink | Callable[[GroundTruth], None]) -> TruthSink:
+        """Receive rate-limited ground truth (``emulator.truth.rate_hz``) in the emulator's
+        thread; see :class:`~berthil.emulator.publish.TruthQueue`."""
+        return self.truth.subscribe(sink)
+
+    def status(self, node_id: int) -> DriveStatus:
+        """A snapshot of the drive with node id ``node_id``."""
+        with self._lock:
+            d = self.node.drive(node_id)
+            return DriveStatus(
+                node_id=d.node_id,
+                nmt_state=int(d.nmt_state),
+                operation_enabled=d.operation_enabled,
+                fault=d.fault,
+                watchdog_expired=d.watchdog_expired,
+                current_limit_active=d.current_limit_active,
+                status=d.status,
+                statusword=d.statusword,
+                errors=d.errors,
+                error_register=d.error_register,
+                setpoint_ma=d.setpoint_ma,
+                heartbeat_muted=d.heartbeat_muted,
+                params=d.params.copy(),
+                stats=DriveStats(
+                    commands_valid=d.stats.commands_valid,
+                    commands_rejected=dict(d.stats.commands_rejected),
+                    syncs=d.stats.syncs,
+                    heartbeats_sent=d.stats.heartbeats_sent,
+                    emcy_sent=d.stats.emcy_sent,
+                    watchdog_trips=d.stats.watchdog_trips,
+                    fault_resets=d.stats.fault_resets,
+                ),
+            )
+
+    def stats(self) -> ArmStats:
+        with self._lock:
+            node = self.node
+            f = self.faults.stats
+            return ArmStats(
+                cycles=node.cycle,
+                frames_received=node.frames_received,
+                frames_sent=node.frames_sent,
+                unknown_frames=node.unknown_frames,
+                malformed_frames=node.malformed_frames,
+                overruns=self.overruns,
+                time_s=self.time_s(),
+                sim_time_s=self.emulator.time_s,
+                faults=FaultStats(**vars(f)),
+                truth_published=self.truth.published,
+            )
+
+
+def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
+    faults = cfg.emulator.faults
+    known = set(node_ids)
+    groups: dict[str, tuple[object, ...]] = {
+        "drop": faults.drop,
+        "delay": faults.delay,
+        "duplicate": faults.duplicate,
+        "corrupt": faults.corrupt,
+        "bridges": faults.bridges,
+        "drive_faults": faults.drive_faults,
+        "heartbeat_loss": faults.heartbeat_loss,
+    }
+    for name, entries in groups.items():
+        for k, entry in enumerate(entries):
+            ids = getattr(entry, "node_ids", None)
+            if ids is None:
+                ids = (entry.node_id,)  # type: ignore[attr-defined]
+                key = f"emulator.faults.{name}[{k}].node_id"
+            else:
+                key = f"emulator.faults.{name}[{k}].node_ids"
+            unknown = [n for n in ids if n not in known]
+            if unknown:
+                raise ConfigError(
+                    "config", key, f"node id(s) {unknown} are not on the bus {list(node_ids)}"
+                )
+
+
+__all__ = ["ArmStats", "DriveStatus", "EmulatedArm", "EmulatorBusError", "Mode"]

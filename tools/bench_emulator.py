@@ -1,0 +1,334 @@
+"""Benchmark: emulated lock-step cycles per second at a 1 kHz control period, over the bus.
+
+Variants, side by side in one run (each on its own python-can ``virtual`` channel):
+
+* ``drive layer + physics, no bus``: :class:`~berthil.emulator.node.BusNode` fed the
+  cycle's frames directly, its answers appended to a list: the emulator's own cost.
+* ``emulator alone, thread``: :class:`~berthil.emulator.runner.EmulatedArm` running its
+  thread; a bare sender (:class:`~berthil.emulator.rawmaster.RawMaster`) sends SYNC,
+  waits for the four TPDO1 and sends four RPDO1 per cycle.
+* ``emulator alone, pump``: the same, single-threaded: SYNC, ``arm.pump()``, read the
+  answers, send the commands (handled by the next pump).
+* ``emulator + DriveClient, thread`` / ``pump``: the full master cycle of
+  :class:`~berthil.driver.DriveClient` (``sync``, ``collect``, ``send_commands``)
+  against the emulator thread, or with ``arm.pump()`` after ``sync``.
+
+Every variant runs the same precomputed commands (gravity compensation at the start
+pose plus slow sinusoids of a few hundred mA), ``repeats`` times ``iterations``
+cycles, interleaved repeat by repeat so that the noise of a shared machine hits them
+alike; median and min-max over the repeats.
+
+    python tools/bench_emulator.py               # print the Markdown section
+    python tools/bench_emulator.py --write       # also update BENCHMARKS.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import platform
+import statistics
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from importlib.metadata import version
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from berthil.clock import ManualClock
+from berthil.config import BerthilConfig, load_config
+from berthil.driver import DriveClient, DriverState
+from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.node import BusNode
+from berthil.emulator.rawmaster import RawMaster
+from berthil.emulator.runner import EmulatedArm
+from berthil.paths import REPO_ROOT
+from berthil.protocol.codec import ControlBit, CycleCodec, NmtCommand, encode_nmt
+
+MARK_BEGIN = "<!-- bench_emulator -->"
+MARK_END = "<!-- /bench_emulator -->"
+DEFAULT_OUTPUT = REPO_ROOT / "BENCHMARKS.md"
+RATE_HZ = 1000.0
+OVERRIDES = (
+    f"bus.control_rate_hz={RATE_HZ:g}",
+    "bus.accept_overload=true",  # 1 kHz exceeds the bus-load limit; a virtual bus has none
+    "driver.feedback_timeout_s=0.5",
+    "emulator.mode=lockstep",
+)
+ENABLE = int(ControlBit.ENABLE_OPERATION)
+IntArray = npt.NDArray[np.int64]
+
+
+def make_config() -> BerthilConfig:
+    return load_config(overrides=[*OVERRIDES, f"bus.channel=bench{uuid.uuid4().hex[:10]}"])
+
+
+def make_commands(cfg: BerthilConfig, iterations: int) -> list[list[int]]:
+    """Gravity compensation at the start pose plus slow sinusoids [mA], one row per cycle."""
+    em = ArmEmulator.from_config(cfg)
+    hold_ma = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
+    t = np.arange(iterations)[:, None] / RATE_HZ
+    wiggle = 300.0 * np.sin(2.0 * np.pi * np.array([0.5, 0.7, 0.3, 0.9]) * t)
+    rows: IntArray = np.rint(np.clip(hold_ma + wiggle, -3000, 3000)).astype(np.int64)
+    return rows.tolist()  # type: ignore[no-any-return]
+
+
+class Variant:
+    """One way of running cycles; :meth:`run` times ``len(commands)`` of them [s/cycle]."""
+
+    name = ""
+
+    def __init__(self, commands: list[list[int]]) -> None:
+        self.commands = commands
+
+    def cycle_fn(self) -> Callable[[list[int]], None]:
+        raise NotImplementedError
+
+    def run(self) -> float:
+        step = self.cycle_fn()
+        commands = self.commands
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            start = time.perf_counter_ns()
+            for cmd in commands:
+                step(cmd)
+            elapsed_ns = time.perf_counter_ns() - start
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        return elapsed_ns * 1e-9 / len(commands)
+
+    def close(self) -> None:
+        pass
+
+
+class NoBus(Variant):
+    name = "drive layer + physics, no bus"
+
+    def __init__(self, commands: list[list[int]]) -> None:
+        super().__init__(commands)
+        self.sent: list[tuple[int, bytes]] = []
+        arm = EmulatedArm(make_config())
+        self.node = BusNode(
+            arm.emulator,
+            arm.node_ids,
+            eds_path=REPO_ROOT / "drivers" / "bert2_drive.eds",
+            lockstep=True,
+            time_s=lambda: arm.emulator.time_s,
+            send=lambda c, d: self.sent.append((c, d)),
+        )
+        self.node.power_on()
+        self.node.handle(0x000, encode_nmt(NmtCommand.START, 0))
+        self.codec = CycleCodec(arm.node_ids)
+
+    def cycle_fn(self) -> Callable[[list[int]], None]:
+        handle = self.node.handle
+        codec = self.codec
+        ids = codec.cob_ids_command
+        sent = self.sent
+
+        def step(cmd: list[int]) -> None:
+            handle(0x080, b"")
+            for i, c in enumerate(cmd):
+                handle(ids[i], codec.encode_command(i, c, ENABLE))
+            sent.clear()
+
+        return step
+
+
+class Alone(Variant):
+    def __init__(self, commands: list[list[int]], pumped: bool) -> None:
+        super().__init__(commands)
+        self.pumped = pumped
+        self.name = f"emulator alone, {'pump' if pumped else 'thread'}"
+        cfg = make_config()
+        self.master = RawMaster(channel=str(cfg.bus.channel))
+        self.arm = EmulatedArm(cfg)
+        if pumped:
+            self.arm.open()
+        else:
+            self.arm.start()
+        self.master.nmt(NmtCommand.START)
+        if pumped:
+            self.arm.pump()
+        self.master.wait_for(lambda fs: len(fs) >= 4)  # boot-ups
+
+    def cycle_fn(self) -> Callable[[list[int]], None]:
+        master = self.master
+        arm = self.arm
+        recv = master.bus.recv
+        if self.pumped:
+            pump = arm.pump
+
+            def step(cmd: list[int]) -> None:
+                master.sync()
+                pump()
+                got = 0
+                while got < 4:
+                    msg = recv(0.0)
+                    if msg is None:
+                        raise RuntimeError("pumped emulator did not answer the SYNC")
+                    got += 0x181 <= msg.arbitration_id <= 0x184
+                master.command_all(cmd, ENABLE)
+
+        else:
+
+            def step(cmd: list[int]) -> None:
+                master.sync()
+                got = 0
+                while got < 4:
+                    msg = recv(1.0)
+                    if msg is None:
+                        raise RuntimeError("emulator thread did not answer the SYNC")
+                    got += 0x181 <= msg.arbitration_id <= 0x184
+                master.command_all(cmd, ENABLE)
+
+        return step
+
+    def close(self) -> None:
+        self.arm.close()
+        self.master.close()
+
+
+class WithClient(Variant):
+    def __init__(self, commands: list[list[int]], pumped: bool) -> None:
+        super().__init__(commands)
+        self.pumped = pumped
+        self.name = f"emulator + DriveClient, {'pump' if pumped else 'thread'}"
+        cfg = make_config()
+        self.clock = ManualClock(0.0)
+        self.arm = EmulatedArm(cfg).start()  # bring-up needs an answering emulator
+        self.client = DriveClient.from_config(cfg, clock=self.clock)
+        self.client.bring_up()
+        if pumped:
+            self.arm.stop()
+
+    def cycle_fn(self) -> Callable[[list[int]], None]:
+        client = self.client
+        clock = self.clock
+        period = client.cycle_period_s
+        pump = self.arm.pump if self.pumped else None
+
+        def step(cmd: list[int]) -> None:
+            clock.advance(period)
+            client.sync()
+            if pump is not None:
+                pump()
+            fb = client.collect()
+            client.send_commands(cmd)
+            if fb.state is not DriverState.ENABLED or fb.degraded:
+                raise RuntimeError(f"{self.name}: cycle {fb.cycle} not ok: {fb.faults}")
+
+        return step
+
+    def close(self) -> None:
+        if self.pumped:
+            self.arm.start()  # shutdown's stop cycles need an answering emulator
+        self.client.shutdown()
+        self.arm.close()
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def run(iterations: int, repeats: int) -> str:
+    """Run every variant ``repeats`` times, interleaved; return the Markdown section body."""
+    commands = make_commands(make_config(), iterations)
+    variants: list[Variant] = [
+        NoBus(commands),
+        Alone(commands, pumped=False),
+        Alone(commands, pumped=True),
+        WithClient(commands, pumped=False),
+        WithClient(commands, pumped=True),
+    ]
+    samples: dict[str, list[float]] = {v.name: [] for v in variants}
+    try:
+        for v in variants:  # warm up
+            v.run()
+        for _ in range(repeats):
+            for v in variants:
+                samples[v.name].append(1.0 / v.run())
+    finally:
+        for v in variants:
+            v.close()
+    lines = [
+        f"Lock-step emulated cycles per second at a {1e3 / RATE_HZ:g} ms control period "
+        "(4 drives; one cycle = SYNC, physics step, 4 TPDO1 (+ TPDO2 every 50th), 4 RPDO1). "
+        "*no bus*: the drive layer and physics fed frames directly; *alone*: a bare sender "
+        "(SYNC, wait for the 4 TPDO1, 4 commands) on a python-can `virtual` channel; "
+        "*+ DriveClient*: the master's full cycle (`sync`, `collect`, `send_commands`); "
+        "*thread*: the emulator's own thread answers; *pump*: `arm.pump()` after the SYNC "
+        f"in the caller's thread. {repeats} repeats x {iterations} cycles per variant, "
+        "interleaved; median and min-max over the repeats; real-time factor = median "
+        "cycles/s x control period.",
+        "",
+        "| variant | median [cycles/s] | min-max [cycles/s] | median [us/cycle] "
+        "| real-time factor |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for v in variants:
+        values = samples[v.name]
+        median = statistics.median(values)
+        lines.append(
+            f"| {v.name} | {median:,.0f} | {min(values):,.0f}-{max(values):,.0f} "
+            f"| {1e6 / median:.1f} | {median / RATE_HZ:.2f}x |"
+        )
+    lines += [
+        "",
+        f"Machine: {_cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}; "
+        f"Python {platform.python_version()}, python-can {version('python-can')}, "
+        f"canopen {version('canopen')}, numpy {np.__version__}, mujoco {mujoco.__version__}; "
+        f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+    ]
+    return "\n".join(lines)
+
+
+def write_section(path: Path, body: str) -> None:
+    """Put ``body`` between this tool's markers in ``path``, leaving the rest alone."""
+    section = (
+        f"{MARK_BEGIN}\n## Emulator on the bus (tools/bench_emulator.py)\n\n{body}\n{MARK_END}"
+    )
+    if not path.exists():
+        path.write_text(f"# Benchmarks\n\n{section}\n")
+        return
+    text = path.read_text()
+    begin, end = text.find(MARK_BEGIN), text.find(MARK_END)
+    if begin >= 0 and end > begin:
+        text = text[:begin] + section + text[end + len(MARK_END) :]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    path.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
+    parser.add_argument("--iterations", type=int, default=2000, help="cycles per repeat")
+    parser.add_argument("--repeats", type=int, default=7, help="repeats per variant")
+    parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
+    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
+    args = parser.parse_args(argv)
+    if args.iterations < 1 or args.repeats < 1:
+        parser.error("--iterations and --repeats must be >= 1")
+    body = run(args.iterations, args.repeats)
+    print(body)
+    if args.write:
+        write_section(args.output, body)
+        print(f"\nwrote {args.output}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
