@@ -17,30 +17,25 @@ scaling and choice lookup, the fastest way to use cantools.
 
 from __future__ import annotations
 
-import argparse
 import gc
 import os
 import platform
 import statistics
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import cantools
+from benchlib import bench_main
 
-from berthil.paths import DRIVERS_DIR, REPO_ROOT
+from berthil.paths import DRIVERS_DIR
 from berthil.protocol import codec
 from berthil.protocol.codec import CycleCodec
 from berthil.protocol.crc import e2e_crc8
 
 NODES = (1, 2, 3, 4)
 FRAMES_PER_CYCLE = 1 + 3 * len(NODES)
-MARK_BEGIN = "<!-- bench_codec -->"
-MARK_END = "<!-- /bench_codec -->"
-DEFAULT_OUTPUT = REPO_ROOT / "BENCHMARKS.md"
 
 # One cycle's raw values per node: current [mA], control, position [counts],
 # velocity [mrad/s], bridge [counts], status bits, applied current [mA], statusword.
@@ -253,36 +248,15 @@ def run(iterations: int, repeats: int) -> str:
     return "\n".join(lines)
 
 
-def write_section(path: Path, body: str) -> None:
-    """Put ``body`` between this tool's markers in ``path``, leaving the rest alone."""
-    section = f"{MARK_BEGIN}\n## Frame codec (tools/bench_codec.py)\n\n{body}\n{MARK_END}"
-    if not path.exists():
-        path.write_text(f"# Benchmarks\n\n{section}\n")
-        return
-    text = path.read_text()
-    begin, end = text.find(MARK_BEGIN), text.find(MARK_END)
-    if begin >= 0 and end > begin:
-        text = text[:begin] + section + text[end + len(MARK_END) :]
-    else:
-        text = text.rstrip("\n") + "\n\n" + section + "\n"
-    path.write_text(text)
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--iterations", type=int, default=2000, help="cycles per repeat")
-    parser.add_argument("--repeats", type=int, default=7, help="repeats per variant")
-    parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
-    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
-    args = parser.parse_args(argv)
-    if args.iterations < 1 or args.repeats < 1:
-        parser.error("--iterations and --repeats must be >= 1")
-    body = run(args.iterations, args.repeats)
-    print(body)
-    if args.write:
-        write_section(args.output, body)
-        print(f"\nwrote {args.output}", file=sys.stderr)
-    return 0
+    return bench_main(
+        name="bench_codec",
+        title="Frame codec (tools/bench_codec.py)",
+        doc=__doc__,
+        run=run,
+        default_iterations=2000,
+        argv=argv,
+    )
 
 
 if __name__ == "__main__":

@@ -20,12 +20,10 @@ repeat by repeat so that the noise of a shared machine hits them alike:
 
 from __future__ import annotations
 
-import argparse
 import gc
 import os
 import platform
 import statistics
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,14 +32,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from benchlib import bench_main
 
 from berthil.config import load_config
 from berthil.emulator import ArmEmulator
-from berthil.paths import REPO_ROOT
 
-MARK_BEGIN = "<!-- bench_plant -->"
-MARK_END = "<!-- /bench_plant -->"
-DEFAULT_OUTPUT = REPO_ROOT / "BENCHMARKS.md"
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -160,36 +155,15 @@ def run(iterations: int, repeats: int) -> str:
     return "\n".join(lines)
 
 
-def write_section(path: Path, body: str) -> None:
-    """Put ``body`` between this tool's markers in ``path``, leaving the rest alone."""
-    section = f"{MARK_BEGIN}\n## Emulated plant (tools/bench_plant.py)\n\n{body}\n{MARK_END}"
-    if not path.exists():
-        path.write_text(f"# Benchmarks\n\n{section}\n")
-        return
-    text = path.read_text()
-    begin, end = text.find(MARK_BEGIN), text.find(MARK_END)
-    if begin >= 0 and end > begin:
-        text = text[:begin] + section + text[end + len(MARK_END) :]
-    else:
-        text = text.rstrip("\n") + "\n\n" + section + "\n"
-    path.write_text(text)
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
-    parser.add_argument("--iterations", type=int, default=5000, help="cycles per repeat")
-    parser.add_argument("--repeats", type=int, default=7, help="repeats per scenario")
-    parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
-    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
-    args = parser.parse_args(argv)
-    if args.iterations < 1 or args.repeats < 1:
-        parser.error("--iterations and --repeats must be >= 1")
-    body = run(args.iterations, args.repeats)
-    print(body)
-    if args.write:
-        write_section(args.output, body)
-        print(f"\nwrote {args.output}", file=sys.stderr)
-    return 0
+    return bench_main(
+        name="bench_plant",
+        title="Emulated plant (tools/bench_plant.py)",
+        doc=__doc__,
+        run=run,
+        default_iterations=5000,
+        argv=argv,
+    )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,60 @@
+"""What every benchmark under tools/ shares: the command line and its section in BENCHMARKS.md.
+
+Each benchmark owns one section of BENCHMARKS.md between ``<!-- NAME -->`` and
+``<!-- /NAME -->``; ``--write`` replaces that section and leaves the rest alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from berthil.paths import REPO_ROOT
+
+DEFAULT_OUTPUT = REPO_ROOT / "BENCHMARKS.md"
+
+
+def write_section(path: Path, name: str, title: str, body: str) -> None:
+    """Put ``body`` under ``title`` between the markers of ``name`` in ``path``."""
+    begin_mark, end_mark = f"<!-- {name} -->", f"<!-- /{name} -->"
+    section = f"{begin_mark}\n## {title}\n\n{body}\n{end_mark}"
+    if not path.exists():
+        path.write_text(f"# Benchmarks\n\n{section}\n")
+        return
+    text = path.read_text()
+    begin, end = text.find(begin_mark), text.find(end_mark)
+    if begin >= 0 and end > begin:
+        text = text[:begin] + section + text[end + len(end_mark) :]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    path.write_text(text)
+
+
+def bench_main(
+    *,
+    name: str,
+    title: str,
+    doc: str | None,
+    run: Callable[[int, int], str],
+    default_iterations: int,
+    argv: list[str] | None = None,
+) -> int:
+    """Parse ``--iterations --repeats --write --output``, run, print, and write if asked."""
+    parser = argparse.ArgumentParser(description=(doc or "").split("\n\n")[0])
+    parser.add_argument(
+        "--iterations", type=int, default=default_iterations, help="cycles per repeat"
+    )
+    parser.add_argument("--repeats", type=int, default=7, help="repeats per variant")
+    parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
+    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
+    args = parser.parse_args(argv)
+    if args.iterations < 1 or args.repeats < 1:
+        parser.error("--iterations and --repeats must be >= 1")
+    body = run(args.iterations, args.repeats)
+    print(body)
+    if args.write:
+        write_section(args.output, name, title, body)
+        print(f"\nwrote {args.output}", file=sys.stderr)
+    return 0
