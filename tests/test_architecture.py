@@ -8,7 +8,14 @@ import sys
 import pytest
 
 EDGE_MODULES = ("can", "zenoh", "mcap", "mujoco", "cantools", "canopen")
-PURE = ("berthil.config", "berthil.drives", "berthil.clock", "berthil.errors", "berthil.model")
+PURE = (
+    "berthil.config",
+    "berthil.drives",
+    "berthil.clock",
+    "berthil.errors",
+    "berthil.model",
+    "berthil.protocol",
+)
 
 
 @pytest.mark.parametrize("module", PURE)
