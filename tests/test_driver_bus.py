@@ -145,11 +145,11 @@ def test_os_error_on_open_is_wrapped(monkeypatch: pytest.MonkeyPatch) -> None:
         raise OSError(errno.EAFNOSUPPORT, "Address family not supported by protocol")
 
     monkeypatch.setattr(can, "Bus", refuse)
-    cfg = rig_config(channel="chan_x")
+    cfg = rig_config("bus.interface=socketcan", channel="chan_x")
     with pytest.raises(BusError, match=r"OSError: .*Address family") as info:
         open_bus(cfg.bus)
     assert (info.value.interface, info.value.channel, info.value.operation) == (
-        "virtual",
+        "socketcan",
         "chan_x",
         "open",
     )
@@ -206,3 +206,27 @@ def test_client_reports_the_load_it_was_configured_for() -> None:
     assert any("accepted on request" in w for w in over.bus_load_warnings)
     ok.shutdown()
     over.shutdown()
+
+
+def test_open_bus_virtual_talks_to_plain_python_can_virtual_buses() -> None:
+    """open_bus's cheaper-copy virtual bus is python-can's virtual bus on the wire."""
+    from berthil.driver.virtual import FastVirtualBus
+
+    channel = unique_channel()
+    cfg = rig_config(channel=channel)
+    with (
+        open_bus(cfg.bus, filters=False) as ours,
+        can.Bus(interface="virtual", channel=channel) as plain,
+    ):
+        assert isinstance(ours, FastVirtualBus)
+        sent = can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False)
+        ours.send(sent)
+        got = plain.recv(1.0)
+        assert got is not None
+        assert got.equals(sent, timestamp_delta=None, check_channel=False)
+        assert got.channel == channel and got.is_rx
+        got.data[0] = 0xFF  # each receiver has its own copy
+        assert sent.data[0] == 0
+        plain.send(can.Message(arbitration_id=0x201, data=b"\x01\x02", is_extended_id=False))
+        back = ours.recv(1.0)
+        assert back is not None and back.arbitration_id == 0x201 and bytes(back.data) == b"\x01\x02"

@@ -177,6 +177,12 @@ def open_bus(
     if interface is None:  # defensive: load_config refuses a missing interface itself
         raise BusError(None, channel, "open", _NO_INTERFACE)
     try:
+        if interface == "virtual":
+            from berthil.driver.virtual import FastVirtualBus
+
+            rest = {k: v for k, v in kwargs.items() if k != "interface"}
+            bus: can.BusABC = FastVirtualBus(**rest)
+            return bus
         return can.Bus(ignore_config=True, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(interface, channel, "open", f"{type(exc).__name__}: {exc}") from exc

@@ -93,8 +93,9 @@ class BerthilBus(can.BusABC):
         self.arm: EmulatedArm | None = None
         name = "berthil" if channel is None else str(channel)
         private = f"berthil-plugin-{os.getpid()}-{next(_numbers)}"
-        inner = can.Bus(
-            interface="virtual",
+        from berthil.driver.virtual import FastVirtualBus
+
+        inner = FastVirtualBus(
             channel=private,
             receive_own_messages=_flag(receive_own_messages, "receive_own_messages"),
         )

@@ -55,10 +55,12 @@ class RawMaster:
     ) -> None:
         if (bus is None) == (channel is None):
             raise ValueError("give exactly one of bus and channel")
-        self.bus: can.BusABC = (
-            bus if bus is not None else can.Bus(interface="virtual", channel=channel)
-        )
         self._owns_bus = bus is None
+        if bus is None:
+            from berthil.driver.virtual import FastVirtualBus
+
+            bus = FastVirtualBus(channel=str(channel))
+        self.bus: can.BusABC = bus
         self.node_ids = tuple(node_ids)
         self.codec = CycleCodec(self.node_ids)
         """Encodes commands with per-node alive counters (``codec.reset_alive()``)."""
