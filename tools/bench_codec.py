@@ -18,8 +18,6 @@ scaling and choice lookup, the fastest way to use cantools.
 from __future__ import annotations
 
 import gc
-import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -27,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import cantools
-from benchlib import bench_main
+from benchlib import bench_main, machine_line
 
 from berthil.paths import DRIVERS_DIR
 from berthil.protocol import codec
@@ -240,10 +238,7 @@ def run(iterations: int, repeats: int) -> str:
         )
     lines += [
         "",
-        f"Machine: {platform.platform()}, {platform.machine()}, "
-        f"Python {platform.python_version()} ({platform.python_implementation()}), "
-        f"{os.cpu_count()} CPUs; cantools {cantools.__version__}; "
-        f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        machine_line("cantools"),
     ]
     return "\n".join(lines)
 

@@ -25,19 +25,14 @@ alike; median and min-max over the repeats.
 from __future__ import annotations
 
 import gc
-import os
-import platform
 import statistics
 import time
 import uuid
 from collections.abc import Callable
-from importlib.metadata import version
-from pathlib import Path
 
-import mujoco
 import numpy as np
 import numpy.typing as npt
-from benchlib import bench_main
+from benchlib import bench_main, machine_line
 
 from berthil.clock import ManualClock
 from berthil.config import BerthilConfig, load_config
@@ -230,16 +225,6 @@ class WithClient(Variant):
         self.arm.close()
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def run(iterations: int, repeats: int) -> str:
     """Run every variant ``repeats`` times, interleaved; return the Markdown section body."""
     commands = make_commands(make_config(), iterations)
@@ -284,10 +269,7 @@ def run(iterations: int, repeats: int) -> str:
         )
     lines += [
         "",
-        f"Machine: {_cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}; "
-        f"Python {platform.python_version()}, python-can {version('python-can')}, "
-        f"canopen {version('canopen')}, numpy {np.__version__}, mujoco {mujoco.__version__}; "
-        f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        machine_line("python-can", "canopen", "numpy", "mujoco"),
     ]
     return "\n".join(lines)
 

@@ -21,18 +21,14 @@ repeat by repeat so that the noise of a shared machine hits them alike:
 from __future__ import annotations
 
 import gc
-import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
-import mujoco
 import numpy as np
 import numpy.typing as npt
-from benchlib import bench_main
+from benchlib import bench_main, machine_line
 
 from berthil.config import load_config
 from berthil.emulator import ArmEmulator
@@ -108,16 +104,6 @@ class Bench:
         return elapsed_ns * 1e-9 / len(commands)
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def run(iterations: int, repeats: int) -> str:
     """Run every scenario ``repeats`` times, interleaved; return the Markdown section body."""
     benches = [Bench(s, iterations) for s in SCENARIOS]
@@ -148,9 +134,7 @@ def run(iterations: int, repeats: int) -> str:
         )
     lines += [
         "",
-        f"Machine: {_cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}; "
-        f"Python {platform.python_version()}, numpy {np.__version__}, "
-        f"mujoco {mujoco.__version__}; run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        machine_line("numpy", "mujoco"),
     ]
     return "\n".join(lines)
 

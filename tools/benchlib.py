@@ -7,13 +7,38 @@ Each benchmark owns one section of BENCHMARKS.md between ``<!-- NAME -->`` and
 from __future__ import annotations
 
 import argparse
+import os
+import platform
 import sys
+import time
 from collections.abc import Callable
+from importlib.metadata import version
 from pathlib import Path
 
 from berthil.paths import REPO_ROOT
 
 DEFAULT_OUTPUT = REPO_ROOT / "BENCHMARKS.md"
+
+
+def cpu_model() -> str:
+    """The processor's model name (from /proc/cpuinfo where there is one)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def machine_line(*packages: str) -> str:
+    """One line naming the machine, Python, the given packages' versions and the time."""
+    versions = "".join(f", {name} {version(name)}" for name in packages)
+    return (
+        f"Machine: {cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}; "
+        f"{platform.python_implementation()} {platform.python_version()}{versions}; "
+        f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}."
+    )
 
 
 def write_section(path: Path, name: str, title: str, body: str) -> None:
