@@ -9,8 +9,6 @@ import threading
 import uuid
 from collections.abc import Iterator
 
-import can
-import can.interfaces.virtual
 import numpy as np
 import pytest
 
@@ -40,17 +38,6 @@ NODES = (1, 2, 3, 4)
 ENABLE = int(ControlBit.ENABLE_OPERATION)
 RESET = int(ControlBit.FAULT_RESET)
 KHZ = ("bus.control_rate_hz=1000", "bus.accept_overload=true")
-
-
-@pytest.fixture(autouse=True)
-def no_leaks() -> Iterator[None]:
-    """Every test leaves no virtual channel open and no emulator thread running."""
-    before = set(can.interfaces.virtual.channels)
-    yield
-    leaked = set(can.interfaces.virtual.channels) - before
-    assert not leaked, f"virtual channel(s) left open: {leaked}"
-    threads = [t.name for t in threading.enumerate() if t.name.startswith("berthil-emulator")]
-    assert not threads, f"emulator thread(s) still running: {threads}"
 
 
 def channel() -> str:

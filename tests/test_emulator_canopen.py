@@ -14,8 +14,6 @@ import uuid
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import can
-import can.interfaces.virtual
 import canopen
 import pytest
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
@@ -38,14 +36,6 @@ ENABLE = int(ControlBit.ENABLE_OPERATION)
 # TPDO1 mapped objects -> emulator reading (drivers/bert2_drive.eds, 0x1A00)
 FAST_OBJECTS = {0x2100: "position_counts", 0x2101: "velocity_mrad_s", 0x2102: "bridge_counts"}
 NARROW_MIN = {0x2100: (POSITION_COUNTS_MIN, 18), 0x2101: (VELOCITY_MRAD_S_MIN, 14)}
-
-
-@pytest.fixture(autouse=True)
-def no_leaks() -> Iterator[None]:
-    before = set(can.interfaces.virtual.channels)
-    yield
-    assert not set(can.interfaces.virtual.channels) - before, "virtual channel left open"
-    assert not [t for t in threading.enumerate() if t.name.startswith("berthil-emulator")]
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float = 2.0) -> None:

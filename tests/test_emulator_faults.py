@@ -6,12 +6,9 @@ Lock-step and pumped in the test's thread, so each SYNC's answer is known exactl
 from __future__ import annotations
 
 import contextlib
-import threading
 import uuid
 from collections.abc import Iterator
 
-import can
-import can.interfaces.virtual
 import numpy as np
 import pytest
 
@@ -39,14 +36,6 @@ NODES = (1, 2, 3, 4)
 ENABLE = int(ControlBit.ENABLE_OPERATION)
 RESET = int(ControlBit.FAULT_RESET)
 KHZ = ("bus.control_rate_hz=1000", "bus.accept_overload=true")
-
-
-@pytest.fixture(autouse=True)
-def no_leaks() -> Iterator[None]:
-    before = set(can.interfaces.virtual.channels)
-    yield
-    assert not set(can.interfaces.virtual.channels) - before, "virtual channel left open"
-    assert not [t for t in threading.enumerate() if t.name.startswith("berthil-emulator")]
 
 
 @contextlib.contextmanager

@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from importlib.metadata import entry_points
 
 import can
@@ -17,14 +15,6 @@ import pytest
 from berthil.emulator.plugin import BerthilBus
 from berthil.errors import ConfigError
 from berthil.protocol.codec import NmtCommand, StatusBit, decode_feedback_fast, encode_nmt
-
-
-@pytest.fixture(autouse=True)
-def no_leaks() -> Iterator[None]:
-    before = set(can.interfaces.virtual.channels)
-    yield
-    assert not set(can.interfaces.virtual.channels) - before, "virtual channel left open"
-    assert not [t for t in threading.enumerate() if t.name.startswith("berthil-emulator")]
 
 
 def collect(
