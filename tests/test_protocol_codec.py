@@ -627,3 +627,28 @@ def test_importing_protocol_loads_no_io_library() -> None:
         env={"PYTHONPATH": str(root)},
     )
     assert result.stdout.strip() == ""
+
+
+def test_cycle_codec_never_writes_a_rejected_frame_into_its_buffers() -> None:
+    """A repeated or skipped alive counter re-syncs but leaves the last accepted values."""
+    master = CycleCodec((1,))
+    fast = [codec.encode_feedback_fast(1, 100 + k, 0, 10 * k, 1, alive=k) for k in range(4)]
+    slow = [codec.encode_feedback_slow(1, 50 + k, 0x0007, alive=k) for k in range(4)]
+    cmd = [codec.encode_command(1, 200 + k, 1, alive=k) for k in range(4)]
+    assert master.decode_feedback_fast_into(0, fast[0]).accepted
+    assert master.decode_feedback_slow_into(0, slow[0]).accepted
+    assert master.decode_command_into(0, cmd[0]).accepted
+    # skipped (0 -> 2): rejected, buffers keep frame 0
+    assert not master.decode_feedback_fast_into(0, fast[2]).accepted
+    assert not master.decode_feedback_slow_into(0, slow[2]).accepted
+    assert not master.decode_command_into(0, cmd[2]).accepted
+    assert master.feedback_fast.position_counts[0] == 100
+    assert master.feedback_slow.current_ma[0] == 50
+    assert master.command.current_ma[0] == 200
+    # re-synced: frame 3 follows frame 2 and is accepted
+    assert master.decode_feedback_fast_into(0, fast[3]).accepted
+    assert master.feedback_fast.position_counts[0] == 103
+    # repeated (3 again, other content): rejected, buffer keeps 103
+    again = codec.encode_feedback_fast(1, 999, 0, 0, 1, alive=3)
+    assert master.decode_feedback_fast_into(0, again).reason == "repeated"
+    assert master.feedback_fast.position_counts[0] == 103

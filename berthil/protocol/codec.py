@@ -1001,7 +1001,9 @@ class CycleCodec:
     range, not an ``int``, ``saturate=True``) falls back to the frame functions'
     code, which raises the same :class:`ProtocolError`. A frame that fails its
     length, CRC or reserved-bit check raises and leaves the buffers and the
-    alive-counter history untouched.
+    alive-counter history untouched. A frame whose alive counter is rejected
+    (repeated or skipped) re-syncs the expected counter but is never written
+    into the buffers: they hold the last accepted frame only.
     """
 
     __slots__ = (
@@ -1109,14 +1111,16 @@ class CycleCodec:
             )
         if b2 & CONTROL_RESERVED_MASK:
             _unpack_command(self.cob_ids_command[index], self.node_ids[index], data)  # raises
-        buffer = self.command
-        buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
-        buffer.control[index] = b2 & 0x7
         alive = b2 >> 4
-        buffer.alive[index] = alive
         expected = self._rx_command[index]
         self._rx_command[index] = (alive + 1) & 0xF
-        return _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+        verdict = _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+        if verdict.accepted:
+            buffer = self.command
+            buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
+            buffer.control[index] = b2 & 0x7
+            buffer.alive[index] = alive
+        return verdict
 
     # drive -> master ------------------------------------------------------------------------
 
@@ -1212,17 +1216,19 @@ class CycleCodec:
             raise _crc_error(
                 "TPDO1 feedback", data, self.cob_ids_feedback_fast[index], self.node_ids[index]
             )
-        low, bridge_counts, _, _ = _S_FAST.unpack(data)
-        buffer = self.feedback_fast
-        buffer.position_counts[index] = ((low & 0x3FFFF) ^ 0x20000) - 0x20000
-        buffer.velocity_mrad_s[index] = ((low >> 18) ^ 0x2000) - 0x2000
-        buffer.bridge_counts[index] = bridge_counts
-        buffer.status[index] = b6 & 0xF
         alive = b6 >> 4
-        buffer.alive[index] = alive
         expected = self._rx_fast[index]
         self._rx_fast[index] = (alive + 1) & 0xF
-        return _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+        verdict = _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+        if verdict.accepted:
+            low, bridge_counts, _, _ = _S_FAST.unpack(data)
+            buffer = self.feedback_fast
+            buffer.position_counts[index] = ((low & 0x3FFFF) ^ 0x20000) - 0x20000
+            buffer.velocity_mrad_s[index] = ((low >> 18) ^ 0x2000) - 0x2000
+            buffer.bridge_counts[index] = bridge_counts
+            buffer.status[index] = b6 & 0xF
+            buffer.alive[index] = alive
+        return verdict
 
     def decode_feedback_slow_into(
         self, index: int, data: bytes | bytearray | memoryview
@@ -1244,10 +1250,12 @@ class CycleCodec:
             )
         if b4 & 0xF0:
             _unpack_feedback_slow(self.cob_ids_feedback_slow[index], self.node_ids[index], data)
-        buffer = self.feedback_slow
-        buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
-        buffer.statusword[index] = b2 | (b3 << 8)
-        buffer.alive[index] = b4
         expected = self._rx_slow[index]
         self._rx_slow[index] = (b4 + 1) & 0xF
-        return _FIRST[b4] if expected < 0 else _VERDICTS[expected][b4]
+        verdict = _FIRST[b4] if expected < 0 else _VERDICTS[expected][b4]
+        if verdict.accepted:
+            buffer = self.feedback_slow
+            buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
+            buffer.statusword[index] = b2 | (b3 << 8)
+            buffer.alive[index] = b4
+        return verdict
