@@ -16,6 +16,7 @@ Pure: stdlib only (the snapshot itself comes from the emulator).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections import deque
@@ -26,6 +27,9 @@ from berthil.emulator.errors import EmulatorError
 
 if TYPE_CHECKING:
     from berthil.emulator.truth import GroundTruth
+
+
+_log = logging.getLogger(__name__)
 
 
 class TruthSink(Protocol):
@@ -127,6 +131,7 @@ class TruthPublisher:
             except Exception as exc:  # noqa: BLE001  (kept in .errors, sink removed)
                 self.errors.append((sink, exc))
                 self.unsubscribe(sink)
+                _log.warning("ground-truth sink %r failed and was removed: %r", sink, exc)
 
     def after_period(self, time_s: float, snapshot: Callable[[], GroundTruth]) -> None:
         """Once per period: take and publish a snapshot if :meth:`due`."""
