@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from crc_reference import crc8_bitwise
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -28,19 +29,6 @@ from berthil.protocol.ids import FrameKind
 PROTOCOL_DIR = Path(codec.__file__).parent
 
 # --------------------------------------------------------------------------- independent helpers
-
-
-def crc8_bitwise(data: bytes) -> int:
-    """CRC-8 SAE-J1850 bit by bit, written from the definition (poly 0x1D, init/xor 0xFF)."""
-    register = 0xFF
-    for byte in data:
-        register ^= byte
-        for _ in range(8):
-            carry = register & 0x80
-            register = (register << 1) & 0xFF
-            if carry:
-                register ^= 0x1D
-    return register ^ 0xFF
 
 
 def e2e_bitwise(cob_id: int, payload: bytes) -> int:

@@ -16,6 +16,7 @@ from typing import Any
 import canopen
 import cantools
 import pytest
+from crc_reference import crc8_bitwise
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -123,19 +124,6 @@ def db() -> Any:
 @pytest.fixture(scope="module")
 def od() -> Any:
     return canopen.import_od(str(EDS_PATH), node_id=1)
-
-
-def crc8_bitwise(data: bytes) -> int:
-    """CRC-8 SAE-J1850 bit by bit (poly 0x1D, init 0xFF, final xor 0xFF)."""
-    register = 0xFF
-    for byte in data:
-        register ^= byte
-        for _ in range(8):
-            carry = register & 0x80
-            register = (register << 1) & 0xFF
-            if carry:
-                register ^= 0x1D
-    return register ^ 0xFF
 
 
 def to_signals(kind: str, fields: dict[str, int]) -> dict[str, int]:

@@ -68,10 +68,10 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import can
 import canopen
@@ -133,6 +133,7 @@ from berthil.protocol.ids import (
 )
 
 _log = logging.getLogger(__name__)
+_F = TypeVar("_F")
 
 if TYPE_CHECKING:
     from berthil.config.schema import BerthilConfig
@@ -1090,19 +1091,26 @@ class DriveClient:
             self._rx_emcy(i, msg.data)
         # _KIND_SDO: canopen's SDO client (next listener) takes it.
 
-    def _rx_fast(self, i: int, cob_id: int, data: bytearray) -> None:
-        node_id = self.node_ids[i]
-        h = self._health.drives[i]
-        if len(data) != DLC_FEEDBACK_FAST:
+    def _decode_or_reject(
+        self, decode: Callable[[int, bytearray], _F], dlc: int, i: int, cob_id: int, data: bytearray
+    ) -> _F | None:
+        """``decode(node_id, data)``, or ``None`` with the rejection counted by reason."""
+        if len(data) != dlc:
             with self._lock:
-                h.reject(RejectReason.WRONG_LENGTH)
-            return
+                self._health.drives[i].reject(RejectReason.WRONG_LENGTH)
+            return None
         try:
-            fb = decode_feedback_fast(node_id, data)
+            return decode(self.node_ids[i], data)
         except ProtocolError:
             with self._lock:
-                h.reject(_crc_or_malformed(cob_id, data))
+                self._health.drives[i].reject(_crc_or_malformed(cob_id, data))
+            return None
+
+    def _rx_fast(self, i: int, cob_id: int, data: bytearray) -> None:
+        fb = self._decode_or_reject(decode_feedback_fast, DLC_FEEDBACK_FAST, i, cob_id, data)
+        if fb is None:
             return
+        h = self._health.drives[i]
         now = self._clock.now_s()
         with self._lock:
             if not self._accept(self._fast_check[i].check(fb.alive), i, h):
@@ -1129,35 +1137,19 @@ class DriveClient:
         if verdict.reason == "skipped" and 0 < verdict.missing <= self._lost_budget[i]:
             h.accepted_after_loss += 1
             return True
-        h.reject(
-            RejectReason.REPEATED_COUNTER
-            if verdict.reason == "repeated"
-            else RejectReason.SKIPPED_COUNTER
-        )
+        h.reject(_counter_reason(verdict))
         return False
 
     def _rx_slow(self, i: int, cob_id: int, data: bytearray) -> None:
-        node_id = self.node_ids[i]
+        fb = self._decode_or_reject(decode_feedback_slow, DLC_FEEDBACK_SLOW, i, cob_id, data)
+        if fb is None:
+            return
         h = self._health.drives[i]
-        if len(data) != DLC_FEEDBACK_SLOW:
-            with self._lock:
-                h.reject(RejectReason.WRONG_LENGTH)
-            return
-        try:
-            fb = decode_feedback_slow(node_id, data)
-        except ProtocolError:
-            with self._lock:
-                h.reject(_crc_or_malformed(cob_id, data))
-            return
         now = self._clock.now_s()
         with self._lock:
             verdict = self._slow_check[i].check(fb.alive)
             if not verdict.accepted:
-                h.reject(
-                    RejectReason.REPEATED_COUNTER
-                    if verdict.reason == "repeated"
-                    else RejectReason.SKIPPED_COUNTER
-                )
+                h.reject(_counter_reason(verdict))
                 return
             self._slow_current[i] = fb.current_ma
             self._statusword[i] = fb.statusword
@@ -1253,6 +1245,15 @@ class DriveClient:
             # Handled here: do not let canopen's Network.check() re-raise it on every send.
             self._network.notifier.exception = None
         self._rx_backoff.wait(_RX_ERROR_BACKOFF_S)
+
+
+def _counter_reason(verdict: Any) -> RejectReason:
+    """The reject reason of an alive-counter verdict that was not accepted."""
+    return (
+        RejectReason.REPEATED_COUNTER
+        if verdict.reason == "repeated"
+        else RejectReason.SKIPPED_COUNTER
+    )
 
 
 def _crc_or_malformed(cob_id: int, data: bytes | bytearray) -> RejectReason:
