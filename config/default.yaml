@@ -21,7 +21,7 @@ bus:
 
 driver:                       # the master-side drive client (berthil/driver)
   eds_path: drivers/bert2_drive.eds  # CANopen object dictionary of the drives (SDO phase)
-  feedback_timeout_s: 0.0015  # real-time wait after SYNC for the cycle's TPDOs; below 1/control_rate_hz
+  feedback_timeout_s: null    # real-time wait after SYNC for the cycle's TPDOs [s], below 1/bus.control_rate_hz; null = 0.75 of the period (1.5 ms at 500 Hz); lock-step ignores it
   max_missed_cycles: 3        # consecutive cycles without valid TPDO1 before a fault (facts.md: ~3)
   boot_timeout_s: 2.0         # wait for every boot-up heartbeat after NMT reset communication
   sdo_timeout_s: 0.1          # one SDO response during bring-up
@@ -127,3 +127,7 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
     heartbeat_loss: []
     # {cob_id, rate_hz, start_s, duration_s, max_frames}: a babbling node floods one identifier
     babble: []
+
+session:                      # how the arm is run (berthil/session); lock-step needs none of it
+  late_threshold_fraction: 0.25  # real time: a cycle whose SYNC goes out more than this fraction of the control period after its deadline is late (0.5 ms at 500 Hz)
+  gil_switch_interval_s: 0.0005  # real time with the emulator in a thread of this process: Python's GIL switch interval while the session runs (interpreter default 5 ms); null = leave it

@@ -7,12 +7,17 @@ plays every configured drive:
   (identity, heartbeat time, TPDO2 type, watchdog, current limit); writes are
   recorded in :attr:`FakeNode.writes`.
 * NMT: reset (boot-up heartbeat), start, stop, pre-operational.
-* Heartbeats every producer time by the shared clock, checked on every SYNC (so a
-  :class:`~berthil.clock.ManualClock` run is deterministic) and by a 5 ms ticker.
+* Heartbeats every producer time by the shared clock, checked whenever the drives
+  run (so a :class:`~berthil.clock.ManualClock` run is deterministic).
 * SYNC: TPDO1 from every operational drive, TPDO2 every N-th SYNC since NMT
   start, all built by :mod:`berthil.protocol.codec`.
 * RPDO1: decoded and recorded; enable, fault reset (rising edge), current limit,
   command watchdog by the clock.
+
+No thread: the drives run when :meth:`FakeDrives.pump` is called. The rig hands
+``pump`` to the client as its idle hook, so the client runs the drives in its own
+thread whenever it would wait for them (single-threaded, deterministic, and a
+silent drive costs no waiting).
 
 Switches per drive (:class:`FakeNode`) corrupt, drop, repeat or skip single
 TPDO1 frames, keep a drive silent, mute its heartbeat, refuse to enable or
@@ -25,7 +30,6 @@ from __future__ import annotations
 import contextlib
 import itertools
 import struct
-import threading
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -68,15 +72,13 @@ from berthil.protocol.ids import (
 )
 
 EDS_PATH = DRIVERS_DIR / "bert2_drive.eds"
-TICK_S = 0.005
 _channel_numbers = itertools.count()
 
-#: Overrides every driver test starts from: real-time waits generous enough for a
-#: loaded 2-core machine, a TPDO2 every 5 SYNCs so it shows up in short runs.
+#: Overrides every driver test starts from: a TPDO2 every 5 SYNCs so it shows up in
+#: short runs (the fake drives are pumped by the client: no real-time waits).
 TEST_OVERRIDES: tuple[str, ...] = (
     "bus.interface=virtual",
     "bus.tpdo2_every_n_syncs=5",
-    "driver.feedback_timeout_s=0.3",
     "driver.boot_timeout_s=2.0",
     "driver.sdo_timeout_s=0.5",
     "driver.stop_cycles=3",
@@ -163,15 +165,14 @@ class _NoTask:
 
 
 class _FakeNetwork(canopen.Network):
-    """canopen network whose periodic sends do nothing: the fake sends its own heartbeats."""
-
-    NOTIFIER_CYCLE = 0.05
+    """canopen network (never connected: no notifier) whose periodic sends do nothing:
+    the fake sends its own heartbeats."""
 
     def send_periodic(self, *args: Any, **kwargs: Any) -> Any:
         return _NoTask()
 
 
-class FakeDrives(can.Listener):
+class FakeDrives:
     """The scripted drives on ``channel``; use as a context manager or call :meth:`close`."""
 
     def __init__(
@@ -188,8 +189,6 @@ class FakeDrives(can.Listener):
         self.rx_log: list[tuple[int, bytes]] = []
         """Every frame the drives received: (COB-ID, data)."""
         self.syncs = 0
-        self._lock = threading.RLock()
-        self._cond = threading.Condition(self._lock)
         self.bus: Any = can.Bus(interface="virtual", channel=channel)  # a VirtualBus
         self.network = _FakeNetwork(self.bus)
         self.local: dict[int, canopen.LocalNode] = {}
@@ -198,12 +197,6 @@ class FakeDrives(can.Listener):
             local.add_write_callback(self._recorder(self.nodes[node_id]))
             self.network.add_node(local)
             self.local[node_id] = local
-        listeners: list[Any] = self.network.listeners
-        listeners.insert(0, self)
-        self.network.connect()
-        self._stop = threading.Event()
-        self._ticker = threading.Thread(target=self._tick, name="fake-drives-ticker", daemon=True)
-        self._ticker.start()
 
     # ---------------------------------------------------------------- scripting
 
@@ -211,13 +204,12 @@ class FakeDrives(can.Listener):
         return self.nodes[node_id]
 
     def set(self, node_id: int, **attrs: Any) -> None:
-        """Change switches or values of a drive atomically with respect to its threads."""
-        with self._lock:
-            node = self.nodes[node_id]
-            for name, value in attrs.items():
-                if not hasattr(node, name):
-                    raise AttributeError(f"FakeNode has no attribute {name!r}")
-                setattr(node, name, value)
+        """Change switches or values of a drive (checked names)."""
+        node = self.nodes[node_id]
+        for name, value in attrs.items():
+            if not hasattr(node, name):
+                raise AttributeError(f"FakeNode has no attribute {name!r}")
+            setattr(node, name, value)
 
     def set_identity(self, node_id: int, *, vendor_id: int) -> None:
         """Make the drive report another vendor id (0x1018:01)."""
@@ -225,10 +217,9 @@ class FakeDrives(can.Listener):
 
     def emergency(self, node_id: int, code: int) -> None:
         """Latch a fault in the drive (power stage off) and send its EMCY."""
-        with self._lock:
-            node = self.nodes[node_id]
-            node.fault = True
-            node.enabled = False
+        node = self.nodes[node_id]
+        node.fault = True
+        node.enabled = False
         register = int(EMCY_ERROR_REGISTER.get(code, 0x01))  # type: ignore[call-overload]
         self._send(COB_ID_EMCY_BASE + node_id, encode_emcy(node_id, code, register))
 
@@ -246,38 +237,28 @@ class FakeDrives(can.Listener):
         self.bus.send(msg)
 
     def commands(self, node_id: int) -> list[Command]:
-        with self._lock:
-            return [c for _, c in self.nodes[node_id].commands]
+        return [c for _, c in self.nodes[node_id].commands]
 
-    def wait_for(self, predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
-        """Block (real time) until ``predicate()`` holds under the drives' lock."""
-        with self._cond:
-            if not self._cond.wait_for(predicate, timeout_s):
-                raise AssertionError(f"fake drives: condition not met within {timeout_s} s")
+    def pump(self) -> int:
+        """Run the drives once: heartbeats due, then every frame queued for them.
 
-    def wait_for_commands(self, count: int, timeout_s: float = 5.0) -> None:
-        """Until every drive has received at least ``count`` valid commands in total."""
-        self.wait_for(lambda: all(len(n.commands) >= count for n in self.nodes.values()), timeout_s)
-
-    def settle(self, timeout_s: float = 5.0) -> None:
-        """Until the drives have handled every frame already queued for them.
-
-        The virtual bus puts a frame into every receiver's queue inside ``send()``;
-        ``queue.unfinished_tasks`` counts every put (nobody calls ``task_done``), and
-        every frame the drives handle is logged in :attr:`rx_log`.
+        Returns the number of frames handled and sent (0: nothing happened), as the
+        client's idle hook expects.
         """
-        queue = self.bus.queue
-        self.wait_for(lambda: len(self.rx_log) >= queue.unfinished_tasks, timeout_s)
+        count = 0
+        for frame in self._heartbeats_due(self.clock.now_s()):
+            self._send(*frame)
+            count += 1
+        recv = self.bus.recv
+        while (msg := recv(0.0)) is not None:
+            count += 1 + self.on_message_received(msg)
+        return count
 
-    def command_count(self) -> int:
-        with self._lock:
-            return min(len(n.commands) for n in self.nodes.values())
+    def settle(self) -> None:
+        """Handle every frame already sent to the drives."""
+        self.pump()
 
     def close(self) -> None:
-        self._stop.set()
-        self._ticker.join(2.0)
-        if self.network.notifier is not None:
-            self.network.notifier.stop(2.0)
         self.bus.shutdown()
 
     def __enter__(self) -> FakeDrives:
@@ -288,28 +269,27 @@ class FakeDrives(can.Listener):
 
     # ---------------------------------------------------------------- device side
 
-    def on_message_received(self, msg: can.Message) -> None:
+    def on_message_received(self, msg: can.Message) -> int:
+        """Handle one frame (SDO requests go to canopen's servers); returns frames sent."""
         cob_id = msg.arbitration_id
         data = bytes(msg.data)
-        with self._cond:
-            self.rx_log.append((cob_id, data))
-            if cob_id == COB_ID_SYNC:
-                out = self._on_sync()
-            elif cob_id == COB_ID_NMT:
-                out = self._on_nmt(data)
-            elif COB_ID_RPDO1_BASE < cob_id <= COB_ID_RPDO1_BASE + 127:
-                self._on_command(cob_id - COB_ID_RPDO1_BASE, data)
-                out = []
-            else:
-                out = []
-            self._cond.notify_all()
+        self.rx_log.append((cob_id, data))
+        out: list[tuple[int, bytes]] = []
+        if cob_id == COB_ID_SYNC:
+            out = self._on_sync()
+        elif cob_id == COB_ID_NMT:
+            out = self._on_nmt(data)
+        elif COB_ID_RPDO1_BASE < cob_id <= COB_ID_RPDO1_BASE + 127:
+            self._on_command(cob_id - COB_ID_RPDO1_BASE, data)
+        else:
+            self.network.notify(cob_id, msg.data, msg.timestamp)  # SDO servers answer
         for frame in out:
             self._send(*frame)
+        return len(out)
 
     def _recorder(self, node: FakeNode) -> Callable[..., None]:
         def on_write(index: int, subindex: int, od: Any, data: bytes, **_: Any) -> None:
-            with self._lock:
-                node.writes[(index, subindex)] = int(od.decode_raw(data))
+            node.writes[(index, subindex)] = int(od.decode_raw(data))
 
         return on_write
 
@@ -331,14 +311,6 @@ class FakeDrives(can.Listener):
                     )
                 )
         return out
-
-    def _tick(self) -> None:
-        # Sends under the lock: once set(node, mute_heartbeat=True) returns, no
-        # heartbeat of that node is still on its way.
-        while not self._stop.wait(TICK_S):
-            with self._lock:
-                for frame in self._heartbeats_due(self.clock.now_s()):
-                    self._send(*frame)
 
     def _on_nmt(self, data: bytes) -> list[tuple[int, bytes]]:
         try:
@@ -499,8 +471,7 @@ class Rig:
     def mark(self) -> dict[int, int]:
         """Per drive, how many commands it has received, once it has caught up with the bus."""
         self.fake.settle()
-        with self.fake._lock:
-            return {i: len(n.commands) for i, n in self.fake.nodes.items()}
+        return {i: len(n.commands) for i, n in self.fake.nodes.items()}
 
     def commands_since(self, mark: dict[int, int]) -> dict[int, list[tuple[int, int]]]:
         """``(current_ma, control)`` each drive received after ``mark`` (caught up first)."""
@@ -537,7 +508,7 @@ def make_rig(
     clk = clock if clock is not None else ManualClock(100.0)
     fake = FakeDrives(channel, cfg.bus.node_ids, clock=clk, watchdog=watchdog)
     bus = client_bus(cfg) if client_bus is not None else None
-    client = DriveClient.from_config(cfg, clock=clk, bus=bus)
+    client = DriveClient.from_config(cfg, clock=clk, bus=bus, idle=fake.pump)
     try:
         if bring_up:
             client.bring_up()

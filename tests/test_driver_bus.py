@@ -13,8 +13,8 @@ from fake_drive import rig_config, unique_channel
 
 from berthil.driver import (
     BusError,
-    drive_filters,
-    master_filters,
+    drive_to_master_filters,
+    master_to_drive_filters,
     open_bus,
     resolve_bus_kwargs,
 )
@@ -31,20 +31,25 @@ def no_python_can_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Non
         monkeypatch.delenv(var, raising=False)
 
 
-def test_drive_filters_are_exact_ids_of_every_drive_to_master_frame() -> None:
-    filters = drive_filters((1, 2, 3, 4))
+def test_drive_to_master_filters_are_exact_ids_of_every_drive_to_master_frame() -> None:
+    filters = drive_to_master_filters((1, 2, 3, 4))
     assert {f["can_id"] for f in filters} == DRIVE_IDS
     assert len(filters) == 20
     assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in filters)
 
 
-def test_drive_side_filters_pass_exactly_what_the_master_sends() -> None:
-    filters = master_filters((1, 2, 3, 4))
+def test_master_to_drive_filters_pass_what_the_master_sends_and_every_heartbeat() -> None:
+    filters = master_to_drive_filters((1, 2, 3, 4))
     expected = {0x000, 0x080} | {b + n for b in (0x200, 0x600) for n in (1, 2, 3, 4)}
-    assert {f["can_id"] for f in filters} == expected and len(filters) == 10
+    exact = [f for f in filters if f["can_mask"] == 0x7FF]
+    assert {f["can_id"] for f in exact} == expected and len(exact) == 10
+    # one mask filter: the heartbeats of every node (0x700..0x77F), for the drives'
+    # heartbeat consumer
+    (masked,) = [f for f in filters if f["can_mask"] != 0x7FF]
+    assert (masked["can_id"], masked["can_mask"], masked["extended"]) == (0x700, 0x780, False)
     cfg = rig_config(channel="x")
     kwargs = resolve_bus_kwargs(cfg.bus, role="drive")
-    assert {f["can_id"] for f in kwargs["can_filters"]} == expected
+    assert kwargs["can_filters"] == filters
 
 
 def test_kwargs_from_berthil_config_win(
@@ -210,7 +215,7 @@ def test_client_reports_the_load_it_was_configured_for() -> None:
 
 def test_open_bus_virtual_talks_to_plain_python_can_virtual_buses() -> None:
     """open_bus's cheaper-copy virtual bus is python-can's virtual bus on the wire."""
-    from berthil.driver.virtual import FastVirtualBus
+    from berthil.bus import FastVirtualBus
 
     channel = unique_channel()
     cfg = rig_config(channel=channel)

@@ -306,6 +306,35 @@ def test_emcy_puts_that_drive_in_fault_and_stops_the_arm() -> None:
         assert not rig.fake.node(2).fault
 
 
+def test_fault_bit_in_tpdo1_without_emcy_stops_the_arm() -> None:
+    with make_rig() as rig:
+        rig.cycle(np.full(4, 800.0))
+        rig.fake.set(3, fault=True)  # the status bit alone, no EMCY
+        mark = rig.mark()
+        fb, report = rig.cycle(np.full(4, 800.0))
+        assert rig.client.state is DriverState.FAULT
+        (fault,) = faults_of(rig, FaultReason.DRIVE_FAULT)
+        assert fault.node_id == 3 and not faults_of(rig, FaultReason.EMERGENCY)
+        assert fb.drive_fault.tolist() == [False, False, True, False]
+        assert not report.applied
+        assert rig.commands_since(mark) == {n: [ZERO_OFF] for n in ALL}
+
+
+@pytest.mark.parametrize("watchdog", [False, True])
+def test_a_drive_dropping_operation_enabled_while_enabled_stops_the_arm(watchdog: bool) -> None:
+    with make_rig() as rig:
+        rig.cycle(np.full(4, 800.0))
+        rig.fake.set(1, enabled=False, watchdog_expired=watchdog, ignore_enable=True)
+        mark = rig.mark()
+        _, report = rig.cycle(np.full(4, 800.0))
+        assert rig.client.state is DriverState.FAULT
+        (fault,) = faults_of(rig, FaultReason.DISABLED)
+        assert fault.node_id == 1
+        assert ("command watchdog expired" in str(fault)) is watchdog
+        assert not report.applied
+        assert rig.commands_since(mark) == {n: [ZERO_OFF] for n in ALL}
+
+
 class FlakyBus:
     """Wraps the client's virtual bus: send (or receive) raises like a bus-off adapter."""
 
@@ -318,7 +347,7 @@ class FlakyBus:
 
     def open(self, cfg: BerthilConfig) -> can.BusABC:
         bus = open_bus(cfg.bus)
-        send, recv_internal = bus.send, bus._recv_internal
+        send, recv = bus.send, bus.recv
 
         def flaky_send(msg: can.Message, timeout: float | None = None) -> None:
             if self.fail_all_sends or msg.arbitration_id == self.fail_send_id:
@@ -326,15 +355,15 @@ class FlakyBus:
                 raise can.CanOperationError("Failed to transmit: bus-off (simulated)")
             send(msg, timeout)
 
-        def flaky_recv(timeout: float | None) -> Any:
+        def flaky_recv(timeout: float | None = None) -> Any:
             if self.fail_recv:
                 self.fail_recv = False
                 self.recv_failed.set()
                 raise can.CanOperationError("Error receiving: bus-off (simulated)")
-            return recv_internal(timeout)
+            return recv(timeout)
 
         bus.send = flaky_send  # type: ignore[method-assign]
-        bus._recv_internal = flaky_recv  # type: ignore[method-assign]
+        bus.recv = flaky_recv  # type: ignore[method-assign]
         self.bus = bus
         return bus
 
@@ -388,10 +417,10 @@ def test_receive_failure_is_a_bus_error_at_the_next_collect_and_stops_the_arm() 
     flaky = FlakyBus()
     with make_rig(client_bus=flaky.open) as rig:
         rig.cycle()
-        flaky.fail_recv = True
-        assert flaky.recv_failed.wait(5.0)
+        flaky.fail_recv = True  # the client's next read of the bus (before the SYNC) fails
         rig.manual_clock.advance(rig.client.cycle_period_s)
         rig.client.sync()
+        assert flaky.recv_failed.is_set()
         mark = rig.mark()
         with pytest.raises(BusError) as info:
             rig.client.collect()
@@ -400,3 +429,21 @@ def test_receive_failure_is_a_bus_error_at_the_next_collect_and_stops_the_arm() 
         assert rig.commands_since(mark) == {n: [ZERO_OFF] for n in ALL}
         rig.client.reenable()
         assert rig.client.state is DriverState.ENABLED
+
+
+def test_receive_failure_while_collecting_is_a_bus_error_and_stops_the_arm() -> None:
+    flaky = FlakyBus()
+    with make_rig(client_bus=flaky.open) as rig:
+        rig.cycle()
+        rig.manual_clock.advance(rig.client.cycle_period_s)
+        rig.client.sync()
+        flaky.fail_recv = True  # fails inside collect's read of the cycle's frames
+        mark = rig.mark()
+        with pytest.raises(BusError) as info:
+            rig.client.collect()
+        assert info.value.operation == "receive"
+        assert rig.client.state is DriverState.FAULT
+        assert rig.commands_since(mark) == {n: [ZERO_OFF] for n in ALL}
+        fb, report = rig.cycle(np.full(4, 300.0))  # latched until reenable
+        assert fb.state is DriverState.FAULT and fb.faults == (info.value,)
+        assert not report.applied

@@ -15,11 +15,11 @@ import pytest
 from berthil.cli.main import main
 from berthil.clock import Clock, ManualClock, MonotonicClock
 from berthil.config import BerthilConfig, load_config
-from berthil.driver import DriveClient, DriverState
+from berthil.driver import DriverState
+from berthil.driver.rawmaster import RawMaster, WireFrame
 from berthil.drives import DriveSet
 from berthil.emulator.errors import EmulatorError
 from berthil.emulator.publish import TruthQueue
-from berthil.emulator.rawmaster import RawMaster, WireFrame
 from berthil.emulator.runner import EmulatedArm, Mode
 from berthil.errors import ConfigError
 from berthil.paths import resolve
@@ -33,6 +33,7 @@ from berthil.protocol.codec import (
     decode_feedback_fast,
 )
 from berthil.protocol.ids import FrameKind
+from berthil.session import LockstepSession
 
 NODES = (1, 2, 3, 4)
 ENABLE = int(ControlBit.ENABLE_OPERATION)
@@ -343,57 +344,36 @@ def test_no_truth_is_computed_without_subscribers() -> None:
 
 # --------------------------------------------------------------------------- drive client
 
-CLIENT = (
-    "bus.tpdo2_every_n_syncs=5",
-    "driver.feedback_timeout_s=0.5",
-    "driver.boot_timeout_s=2.0",
-    "driver.sdo_timeout_s=0.5",
-    "driver.stop_cycles=3",
-)
+CLIENT = ("bus.tpdo2_every_n_syncs=5", "driver.stop_cycles=3")
 
 
-@pytest.mark.parametrize("pumped", [True, False], ids=["pump", "thread"])
-def test_drive_client_brings_the_arm_up_and_cycles_in_lockstep(pumped: bool) -> None:
-    ch = channel()
-    cfg = config(*CLIENT, ch=ch)
-    drives = DriveSet.load(resolve(cfg.drives.params_path))
-    clock = ManualClock(10.0)
-    arm = EmulatedArm(cfg).start()  # the thread answers NMT and SDO during bring-up
-    client = DriveClient.from_config(cfg, clock=clock)
-    try:
-        client.bring_up()
-        assert client.state is DriverState.ENABLED
-        if pumped:
-            arm.stop()
+def test_drive_client_brings_the_arm_up_and_cycles_in_lockstep() -> None:
+    cfg = config(*CLIENT, ch=channel())
+    with LockstepSession.from_config(cfg) as session:
+        drives = session.drives
+        arm = session.arm
+        fb = session.start()
+        assert fb.state is DriverState.ENABLED
         currents = np.array([600.0, -400.0, 300.0, -150.0])
         for _ in range(40):
-            clock.advance(client.cycle_period_s)
-            client.sync()
-            if pumped:
-                arm.pump()
-            fb = client.collect()
-            client.send_commands(currents)
+            fb = session.step(currents)
             assert fb.ok, fb.faults
-        truth = arm.truth_now()
+        truth = session.truth()
         np.testing.assert_allclose(truth.applied_current_ma, currents)
         np.testing.assert_allclose(
             truth.motor_torque_n_m, currents * drives.torque_per_current_n_m_per_ma
         )
         np.testing.assert_allclose(fb.q_rad, truth.q_rad, atol=2 * drives.rad_per_count.max())
         np.testing.assert_array_equal(fb.applied_current_ma, currents)
-        health = client.health()
+        health = session.health()
         assert all(d.rejected_total == 0 and d.missed_cycles == 0 for d in health.drives)
         for n in NODES:
             status = arm.status(n)
             assert status.params.tpdo2_transmission_type == 5
             assert status.params.command_watchdog_time_ms == cfg.driver.command_watchdog_time_ms
-        if pumped:
-            arm.start()  # shutdown's NMT and stop cycles need an answering emulator
-        client.shutdown()
+        session.client.shutdown()  # what close() does first: stop, NMT pre-operational
+        arm.pump()  # lock-step: the drives handle the last frames when run
         assert {arm.status(n).nmt_state for n in NODES} == {NmtState.PRE_OPERATIONAL}
-    finally:
-        client.shutdown()
-        arm.close()
 
 
 # --------------------------------------------------------------------------- CLI

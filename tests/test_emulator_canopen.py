@@ -19,7 +19,7 @@ import pytest
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from berthil.config import load_config
-from berthil.emulator.rawmaster import RawMaster
+from berthil.driver.rawmaster import RawMaster
 from berthil.emulator.runner import EmulatedArm
 from berthil.paths import DRIVERS_DIR
 from berthil.protocol.codec import (

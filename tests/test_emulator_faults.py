@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from berthil.config import load_config
+from berthil.driver.rawmaster import RawMaster, WireFrame
 from berthil.emulator.drive import CommandReject
 from berthil.emulator.errors import EmulatorError
-from berthil.emulator.rawmaster import RawMaster, WireFrame
 from berthil.emulator.runner import EmulatedArm
 from berthil.errors import ConfigError, ProtocolError
 from berthil.protocol.codec import (

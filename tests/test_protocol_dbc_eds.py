@@ -466,6 +466,8 @@ def test_canopen_pdo_decoding_equals_codec(frame: tuple[str, int, dict[str, int]
 def test_eds_serves_sdo_through_canopen_local_node() -> None:
     channel = f"berthil-eds-{uuid.uuid4().hex}"
     drive_net, master_net = canopen.Network(), canopen.Network()
+    for net in (drive_net, master_net):
+        net.NOTIFIER_CYCLE = 0.05  # disconnect() waits up to one notifier cycle (default 1 s)
     drive_net.connect(interface="virtual", channel=channel)
     master_net.connect(interface="virtual", channel=channel)
     try:

@@ -5,13 +5,13 @@ Variants, side by side in one run (each on its own python-can ``virtual`` channe
 * ``drive layer + physics, no bus``: :class:`~berthil.emulator.node.BusNode` fed the
   cycle's frames directly, its answers appended to a list: the emulator's own cost.
 * ``emulator alone, thread``: :class:`~berthil.emulator.runner.EmulatedArm` running its
-  thread; a bare sender (:class:`~berthil.emulator.rawmaster.RawMaster`) sends SYNC,
+  thread; a bare sender (:class:`~berthil.driver.rawmaster.RawMaster`) sends SYNC,
   waits for the four TPDO1 and sends four RPDO1 per cycle.
 * ``emulator alone, pump``: the same, single-threaded: SYNC, ``arm.pump()``, read the
   answers, send the commands (handled by the next pump).
-* ``emulator + DriveClient, thread`` / ``pump``: the full master cycle of
-  :class:`~berthil.driver.DriveClient` (``sync``, ``collect``, ``send_commands``)
-  against the emulator thread, or with ``arm.pump()`` after ``sync``.
+
+The full cycle with the drive client (the lock-step session) is measured by
+``tools/bench_cycle.py``, beside the plant alone.
 
 Every variant runs the same precomputed commands (gravity compensation at the start
 pose plus slow sinusoids of a few hundred mA), ``repeats`` times ``iterations``
@@ -34,12 +34,10 @@ import numpy as np
 import numpy.typing as npt
 from benchlib import bench_main, machine_line
 
-from berthil.clock import ManualClock
 from berthil.config import BerthilConfig, load_config
-from berthil.driver import DriveClient, DriverState
+from berthil.driver.rawmaster import RawMaster
 from berthil.emulator.emulator import ArmEmulator
 from berthil.emulator.node import BusNode
-from berthil.emulator.rawmaster import RawMaster
 from berthil.emulator.runner import EmulatedArm
 from berthil.paths import REPO_ROOT
 from berthil.protocol.codec import ControlBit, CycleCodec, NmtCommand, encode_nmt
@@ -48,7 +46,6 @@ RATE_HZ = 1000.0
 OVERRIDES = (
     f"bus.control_rate_hz={RATE_HZ:g}",
     "bus.accept_overload=true",  # 1 kHz exceeds the bus-load limit; a virtual bus has none
-    "driver.feedback_timeout_s=0.5",
     "emulator.mode=lockstep",
 )
 ENABLE = int(ControlBit.ENABLE_OPERATION)
@@ -187,44 +184,6 @@ class Alone(Variant):
         self.master.close()
 
 
-class WithClient(Variant):
-    def __init__(self, commands: list[list[int]], pumped: bool) -> None:
-        super().__init__(commands)
-        self.pumped = pumped
-        self.name = f"emulator + DriveClient, {'pump' if pumped else 'thread'}"
-        cfg = make_config()
-        self.clock = ManualClock(0.0)
-        self.arm = EmulatedArm(cfg).start()  # bring-up needs an answering emulator
-        self.client = DriveClient.from_config(cfg, clock=self.clock)
-        self.client.bring_up()
-        if pumped:
-            self.arm.stop()
-
-    def cycle_fn(self) -> Callable[[list[int]], None]:
-        client = self.client
-        clock = self.clock
-        period = client.cycle_period_s
-        pump = self.arm.pump if self.pumped else None
-
-        def step(cmd: list[int]) -> None:
-            clock.advance(period)
-            client.sync()
-            if pump is not None:
-                pump()
-            fb = client.collect()
-            client.send_commands(cmd)
-            if fb.state is not DriverState.ENABLED or fb.degraded:
-                raise RuntimeError(f"{self.name}: cycle {fb.cycle} not ok: {fb.faults}")
-
-        return step
-
-    def close(self) -> None:
-        if self.pumped:
-            self.arm.start()  # shutdown's stop cycles need an answering emulator
-        self.client.shutdown()
-        self.arm.close()
-
-
 def run(iterations: int, repeats: int) -> str:
     """Run every variant ``repeats`` times, interleaved; return the Markdown section body."""
     commands = make_commands(make_config(), iterations)
@@ -232,8 +191,6 @@ def run(iterations: int, repeats: int) -> str:
         NoBus(commands),
         Alone(commands, pumped=False),
         Alone(commands, pumped=True),
-        WithClient(commands, pumped=False),
-        WithClient(commands, pumped=True),
     ]
     samples: dict[str, list[float]] = {v.name: [] for v in variants}
     try:
@@ -250,11 +207,11 @@ def run(iterations: int, repeats: int) -> str:
         "(4 drives; one cycle = SYNC, physics step, 4 TPDO1 (+ TPDO2 every 50th), 4 RPDO1). "
         "*no bus*: the drive layer and physics fed frames directly; *alone*: a bare sender "
         "(SYNC, wait for the 4 TPDO1, 4 commands) on a python-can `virtual` channel; "
-        "*+ DriveClient*: the master's full cycle (`sync`, `collect`, `send_commands`); "
         "*thread*: the emulator's own thread answers; *pump*: `arm.pump()` after the SYNC "
         f"in the caller's thread. {repeats} repeats x {iterations} cycles per variant, "
         "interleaved; median and min-max over the repeats; real-time factor = median "
-        "cycles/s x control period.",
+        "cycles/s x control period. The full cycle with the drive client: "
+        "`tools/bench_cycle.py`.",
         "",
         "| variant | median [cycles/s] | min-max [cycles/s] | median [us/cycle] "
         "| real-time factor |",

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run_load(args: argparse.Namespace) -> int:
-    from berthil.driver.bus import BUS_LOAD_WARN_ABOVE, configured_bus_load
+    from berthil.bus.factory import BUS_LOAD_WARN_ABOVE, configured_bus_load
 
     cfg = load_config_from_args(args)
     # Raises BusLoadError (exit 2, the message carries the arithmetic) above 80 %.
@@ -39,7 +39,7 @@ def run_load(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from berthil.driver.bus import resolve_bus_kwargs
+    from berthil.bus.factory import resolve_bus_kwargs
     from berthil.drives import DriveSet
     from berthil.paths import resolve
     from berthil.protocol import ids
@@ -62,7 +62,8 @@ def run_info(args: argparse.Namespace) -> int:
         f" TPDO2 every {bus.tpdo2_every_n_syncs} SYNC",
         f"heartbeat  producer {bus.heartbeat_producer_time_ms} ms,"
         f" consumer {bus.heartbeat_consumer_time_ms} ms",
-        f"driver     feedback timeout {drv.feedback_timeout_s * 1000:g} ms, fault after"
+        f"driver     feedback timeout {drv.feedback_timeout_for(period_ms / 1000.0) * 1000:g} ms,"
+        " fault after"
         f" {drv.max_missed_cycles} missed cycles, command watchdog"
         f" {drv.command_watchdog_time_ms} ms, enable timeout {drv.enable_timeout_s:g} s",
         f"filters    {len(kwargs['can_filters'] or [])} exact 11-bit ids (drive to master)",

@@ -17,6 +17,9 @@ from berthil.errors import ConfigError
 
 MakeErrorFn = Callable[[str, str], ConfigError]
 
+FEEDBACK_TIMEOUT_PERIOD_FRACTION = 0.75
+"""``driver.feedback_timeout_s: null`` waits this fraction of the control period."""
+
 
 @dataclass(frozen=True, slots=True)
 class DriverConfig:
@@ -24,9 +27,12 @@ class DriverConfig:
 
     eds_path: str
     """CANopen EDS of the drives (object dictionary for the SDO phase)."""
-    feedback_timeout_s: float = field(
-        metadata=bounds(gt=0.0, le=1.0, doc="wait for one cycle's TPDOs after SYNC")
+    feedback_timeout_s: float | None = field(
+        metadata=bounds(gt=0.0, le=1.0, doc="real-time wait for one cycle's TPDOs after SYNC")
     )
+    """Real-time wait for a cycle's feedback after its SYNC [s]; ``None``: a fraction
+    :data:`FEEDBACK_TIMEOUT_PERIOD_FRACTION` of the control period. Must stay below the
+    control period (checked by :class:`~berthil.config.schema.BerthilConfig`)."""
     max_missed_cycles: int = field(
         metadata=bounds(ge=0, le=1000, doc="consecutive cycles without feedback before a fault")
     )
@@ -43,6 +49,12 @@ class DriverConfig:
     stop_cycles: int = field(
         metadata=bounds(ge=1, le=10_000, doc="cycles of 0 mA, enable off, sent by stop()")
     )
+
+    def feedback_timeout_for(self, control_period_s: float) -> float:
+        """The feedback wait at this control period [s] (``feedback_timeout_s`` or its default)."""
+        if self.feedback_timeout_s is not None:
+            return self.feedback_timeout_s
+        return FEEDBACK_TIMEOUT_PERIOD_FRACTION * control_period_s
 
     def validate(self, make_error: MakeErrorFn) -> None:
         if not self.eds_path:

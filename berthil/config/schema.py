@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from berthil.config.driver_schema import DriverConfig
+from berthil.config.driver_schema import FEEDBACK_TIMEOUT_PERIOD_FRACTION, DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
+from berthil.config.session_schema import SessionConfig
 from berthil.config.typed import bounds
 from berthil.errors import ConfigError
 
@@ -118,3 +119,16 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    session: SessionConfig
+
+    def validate(self, make_error: MakeError) -> None:
+        period_s = 1.0 / self.bus.control_rate_hz
+        timeout_s = self.driver.feedback_timeout_s
+        if timeout_s is not None and timeout_s >= period_s:
+            raise make_error(
+                "driver.feedback_timeout_s",
+                f"{timeout_s:g} s must be below the control period 1 / bus.control_rate_hz ="
+                f" {period_s:g} s (bus.control_rate_hz = {self.bus.control_rate_hz:g}): a cycle"
+                " must end before the next SYNC is due; null waits"
+                f" {FEEDBACK_TIMEOUT_PERIOD_FRACTION:g} of the period",
+            )

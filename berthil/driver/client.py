@@ -1,6 +1,6 @@
 """The master side of the BERT II drive bus: bring-up, the SYNC cycle, faults.
 
-States (:class:`DriverState`)::
+States (:class:`~berthil.driver.types.DriverState`)::
 
     DISCONNECTED --connect--> CONNECTED --configure--> CONFIGURING --> PRE_OPERATIONAL
     PRE_OPERATIONAL --start--> OPERATIONAL --enable--> ENABLED
@@ -13,34 +13,37 @@ caller runs, once per control period, :meth:`DriveClient.sync`,
 :meth:`DriveClient.collect` (one consistent :class:`FeedbackSet`) and
 :meth:`DriveClient.send_commands`. Only ENABLED applies the currents asked
 for; every other cycling state sends 0 mA with the enable bit off, which keeps
-the drives' command watchdogs fed while the arm is stopped.
+the drives' command watchdogs fed while the arm is stopped. (Most callers use a
+session, :mod:`berthil.session`, which runs this cycle.)
 
-One reader of the bus
----------------------
-The client uses ``canopen.Network`` for the SDO phase (identity checks and
-writes, against ``drivers/bert2_drive.eds``). Its ``can.Notifier`` thread is
-the **only** reader of the bus, for the whole session. The client puts its own
-listener first in that notifier: every frame is classified by COB-ID and
-dispatched as it arrives (TPDO1, TPDO2, EMCY and heartbeat into the client's
-state and health counters, SDO responses on to canopen's SDO client), whether
-or not a cycle is being collected, so nothing is dropped while waiting for
-one id. :meth:`collect` waits on a condition variable that the listener
-notifies when the cycle's last expected frame is in. The cost is one thread
-hand-off per cycle (notifier thread -> caller): median ~0.2 ms, p99 ~1.2 ms on
-the shared 2-core test machine with the virtual bus. In exchange SDO keeps
-working at any time (re-configuring a drive after a heartbeat loss needs no
-second reader) and heartbeats are time-stamped when they arrive, not when the
-loop next looks.
+One reader, in the caller's thread
+----------------------------------
+The client reads the bus itself (:mod:`berthil.driver.receive`): ``sync``
+first takes in whatever is already queued, ``collect`` reads until the cycle's
+frames are in or its deadline passes, and every wait of the bring-up (boot-up,
+SDO response, enable) reads the same way. Every frame is classified by COB-ID
+and dispatched as it is read (TPDO1, TPDO2, heartbeat, EMCY into the state and
+health counters, SDO responses to canopen's SDO client), so nothing is dropped
+while waiting for one id, and there is no thread hand-off per cycle. canopen
+(:mod:`berthil.driver.bringup`) does the SDO protocol without its notifier
+thread, so SDO works between any two cycles, in every mode.
+
+With an *idle hook* (``idle=``, e.g. the in-process emulator's ``pump``) the
+client runs the device side in its own thread whenever it would wait
+(lock-step): a cycle's feedback is fresh when the emulator answered that SYNC,
+decided by the frames, not by a clock.
 
 Time
 ----
 Ages, deadlines (heartbeat consumer time, enable timeout) and the pacing of
 the client's own loops (enable, stop, re-enable) use the injected
-:class:`~berthil.clock.Clock`. The one exception is the *wait* for frames in
-:meth:`collect` and for the boot-up: a thread blocked on I/O can only be woken
-by the OS, so ``timeout_s`` there is a real-time bound; a
-:class:`~berthil.clock.ManualClock` therefore still sees every frame that
-arrives and every age it asserts is exact.
+:class:`~berthil.clock.Clock`. The one exception is the real-time *wait* for
+frames (no idle hook): a thread blocked on I/O can only be woken by the OS, so
+``driver.feedback_timeout_s`` (from the SYNC) and the SDO and boot timeouts are
+wall-clock bounds. With a real-time clock, a frame's arrival is taken from its
+python-can receive stamp (a heartbeat read a period late keeps its true age);
+with a simulated clock (:class:`~berthil.clock.ManualClock`) it is the clock's
+time when read, so every age a test asserts is exact.
 
 Frame checks
 ------------
@@ -54,228 +57,98 @@ other skip, and every repeated counter, is rejected. The client's own RPDO1
 counter advances only when a frame was sent, so a failed send never makes the
 stop command after it look skipped to the drive.
 
+Faults
+------
+At the end of each collect, :func:`~berthil.driver.judge.judge_cycle` (pure)
+turns the cycle's numbers into faults; a new fault is latched, 0 mA with enable
+off goes to every drive for that cycle at once, and the state is FAULT.
+
 Cycle membership
 ----------------
-The bus has no SYNC counter, so a TPDO1 belongs to the cycle during whose
-collect it arrives; one that arrives after its collect gave up is taken into
-the state (if valid) and counted as late, and the cycle stays degraded. TPDO2
-phase is learnt: after a drive's first TPDO2 the client expects the next one
-``bus.tpdo2_every_n_syncs`` SYNCs later and waits for it in that cycle.
+The bus has no SYNC counter, so a TPDO1 belongs to the cycle in whose collect
+it is read; one still queued when the next SYNC is about to go out is taken
+into the state (if valid) and counted as late, and its cycle stayed degraded.
+TPDO2 phase is learnt: after a drive's first TPDO2 the client expects the next
+one ``bus.tpdo2_every_n_syncs`` SYNCs later and waits for it in that cycle.
+
+Not thread-safe: one thread runs the client (``health()`` may be called from
+another; it copies counters).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
-import threading
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from enum import Enum
-from typing import TYPE_CHECKING, Any, TypeVar
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import can
-import canopen
 import numpy as np
 import numpy.typing as npt
 from canopen.sdo.exceptions import SdoError as CanopenSdoError
 
+from berthil.bus.factory import configured_bus_load, describe_bus, open_bus
+from berthil.bus.od import (
+    OD_COMMAND_WATCHDOG_TIME_MS,
+    OD_CURRENT_LIMIT_MA,
+    OD_HEARTBEAT_PRODUCER_TIME_MS,
+    OD_TPDO2_TRANSMISSION_TYPE,
+    ObjectAddress,
+)
 from berthil.clock import Clock, MonotonicClock
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.schema import BusConfig
-from berthil.driver.bus import configured_bus_load, describe_bus, open_bus
+from berthil.driver.bringup import MasterNetwork, MasterNode, check_eds, configure_drive
 from berthil.driver.errors import (
     BootTimeout,
     BusError,
     CommandError,
-    DeviceMismatch,
     DriveFault,
     DriverError,
     EnableTimeout,
+    Fault,
     FaultReason,
     SdoError,
     StateError,
 )
-from berthil.driver.health import HealthMonitor, HealthSnapshot, RejectReason
+from berthil.driver.health import HealthMonitor, HealthSnapshot
+from berthil.driver.judge import judge_cycle
+from berthil.driver.receive import FrameTap, IdleHook, Receiver
+from berthil.driver.types import (
+    CYCLING_STATES,
+    BoolArray,
+    CommandReport,
+    DriverState,
+    FeedbackSet,
+    FloatArray,
+    IntArray,
+)
 from berthil.drives import DriveSet
-from berthil.errors import ConfigError, ProtocolError
+from berthil.errors import ConfigError
 from berthil.paths import resolve
 from berthil.protocol.codec import (
     CURRENT_MA_VALID,
-    DLC_EMCY,
-    DLC_FEEDBACK_FAST,
-    DLC_FEEDBACK_SLOW,
-    DLC_HEARTBEAT,
-    AliveCounterCheck,
     ControlBit,
     NmtCommand,
-    NmtState,
     StatusBit,
-    decode_emcy,
-    decode_feedback_fast,
-    decode_feedback_slow,
-    decode_heartbeat,
-    emcy_name,
     encode_command,
     encode_nmt,
     encode_sync,
 )
-from berthil.protocol.crc import CRC8_RESIDUE, crc8_update, e2e_seed_for_cob_id
-from berthil.protocol.ids import (
-    COB_ID_EMCY_BASE,
-    COB_ID_HEARTBEAT_BASE,
-    COB_ID_NMT,
-    COB_ID_RPDO1_BASE,
-    COB_ID_SDO_REQUEST_BASE,
-    COB_ID_SDO_RESPONSE_BASE,
-    COB_ID_SYNC,
-    COB_ID_TPDO1_BASE,
-    COB_ID_TPDO2_BASE,
-)
-
-_log = logging.getLogger(__name__)
-_F = TypeVar("_F")
+from berthil.protocol.ids import COB_ID_NMT, COB_ID_RPDO1_BASE, COB_ID_SYNC
 
 if TYPE_CHECKING:
     from berthil.config.schema import BerthilConfig
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
+_log = logging.getLogger(__name__)
 
-# Objects of drivers/bert2_drive.eds the bring-up reads or writes.
-OD_DEVICE_TYPE = (0x1000, 0)
-OD_VENDOR_ID = (0x1018, 1)
-OD_PRODUCT_CODE = (0x1018, 2)
-OD_HEARTBEAT_PRODUCER_TIME_MS = (0x1017, 0)
-OD_TPDO2_TRANSMISSION_TYPE = (0x1801, 2)
-OD_COMMAND_WATCHDOG_TIME_MS = (0x2201, 0)
-OD_CURRENT_LIMIT_MA = (0x2202, 0)
-_BRING_UP_OBJECTS = (
-    OD_DEVICE_TYPE,
-    OD_VENDOR_ID,
-    OD_PRODUCT_CODE,
-    OD_HEARTBEAT_PRODUCER_TIME_MS,
-    OD_TPDO2_TRANSMISSION_TYPE,
-    OD_COMMAND_WATCHDOG_TIME_MS,
-    OD_CURRENT_LIMIT_MA,
-)
-
-NOTIFIER_CYCLE_S = 0.05
-"""Longest idle wait of the notifier thread: bounds how long shutdown() takes [s]."""
-_RX_ERROR_BACKOFF_S = 0.01
-"""Pause of the notifier thread after a receive error, so a dead bus cannot spin [s]."""
-
-_KIND_FAST = 0
-_KIND_SLOW = 1
-_KIND_EMCY = 2
-_KIND_HEARTBEAT = 3
-_KIND_SDO = 4
-
-
-class DriverState(Enum):
-    """Where the client is in its life cycle (see the module docstring)."""
-
-    DISCONNECTED = "disconnected"
-    CONNECTED = "connected"
-    CONFIGURING = "configuring"
-    PRE_OPERATIONAL = "pre_operational"
-    OPERATIONAL = "operational"
-    ENABLED = "enabled"
-    STOPPED = "stopped"
-    FAULT = "fault"
-    CLOSED = "closed"
-
-
-CYCLING_STATES = frozenset(
-    {DriverState.OPERATIONAL, DriverState.ENABLED, DriverState.STOPPED, DriverState.FAULT}
-)
-"""States in which SYNC and PDOs flow."""
-
-
-@dataclass(frozen=True, slots=True)
-class FeedbackSet:
-    """One cycle's feedback from all drives; arrays have shape (n,) in joint order.
-
-    A drive whose TPDO1 did not arrive (valid) in this cycle keeps its last
-    values (``fresh[i]`` False, "held") and the set is ``degraded``.
-    """
-
-    cycle: int
-    """Index of the cycle, +1 per SYNC."""
-    t_sync_s: float
-    """Clock time the SYNC was sent [s]."""
-    t_s: float
-    """Clock time the set was collected [s]."""
-    state: DriverState
-    """Client state after this collect."""
-    q_rad: FloatArray
-    """Joint positions [rad]."""
-    v_rad_s: FloatArray
-    """Joint velocities [rad/s]."""
-    bridge_counts: IntArray
-    """Raw strain-gauge bridge readings [ADC counts] (not torques: calibrate first)."""
-    applied_current_ma: IntArray
-    """Current applied by each drive, from its last TPDO2 [mA]."""
-    statusword: IntArray
-    """CiA 402 statusword, from the last TPDO2."""
-    status: IntArray
-    """TPDO1 status bits, see :class:`~berthil.protocol.codec.StatusBit`."""
-    operation_enabled: BoolArray
-    drive_fault: BoolArray
-    """TPDO1 fault bit, or a fault the client latched for that drive."""
-    current_limit_active: BoolArray
-    watchdog_expired: BoolArray
-    fresh: BoolArray
-    """A valid TPDO1 arrived in this cycle."""
-    slow_fresh: BoolArray
-    """A valid TPDO2 arrived in this cycle."""
-    age_s: FloatArray
-    """Age of each drive's last valid TPDO1 at ``t_s`` [s] (NaN before the first)."""
-    degraded: bool
-    """At least one drive's feedback is held."""
-    faults: tuple[DriverError, ...]
-    """Latched faults (empty unless ``state`` is FAULT)."""
-
-    @property
-    def held(self) -> BoolArray:
-        """Drives whose values were held from an earlier cycle."""
-        return ~self.fresh
-
-    @property
-    def ok(self) -> bool:
-        """Enabled, no fault, every drive fresh: the controller may act on this set."""
-        return self.state is DriverState.ENABLED and not self.degraded
-
-
-@dataclass(frozen=True, slots=True)
-class CommandReport:
-    """What :meth:`DriveClient.send_commands` put on the wire; arrays of shape (n,)."""
-
-    cycle: int
-    current_ma: IntArray
-    """Setpoints sent [mA]."""
-    control: int
-    """Control bits sent to every drive (:class:`~berthil.protocol.codec.ControlBit`)."""
-    clamped: BoolArray
-    """Entries clamped to the drive's current limit."""
-    applied: bool
-    """False when the state forced 0 mA with the enable bit off (not ENABLED)."""
-
-
-class _RxListener(can.Listener):
-    """Hands every frame of the notifier thread to the client; must never raise."""
-
-    def __init__(self, client: DriveClient) -> None:
-        self._client = client
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._client._on_frame(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self._client._on_rx_error(exc)
-
-    def stop(self) -> None:
-        """Nothing to release: the client owns the state."""
+_ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
+_ST_FAULT = int(StatusBit.FAULT)
+_ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
+_ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
+_ENABLE = int(ControlBit.ENABLE_OPERATION)
 
 
 class DriveClient:
@@ -289,6 +162,11 @@ class DriveClient:
         clock: time source for ages, deadlines and pacing (default: monotonic).
         bus: an open python-can bus to use instead of opening one from
             ``bus_cfg``; the caller keeps ownership and shuts it down.
+        idle: lock-step: the in-process device side to run whenever the client would
+            wait for frames (see :data:`~berthil.driver.receive.IdleHook`); ``None``:
+            wait in real time.
+        rx_timestamps: place received frames on ``clock`` by their python-can receive
+            stamps; default: when ``clock`` is a real-time :class:`MonotonicClock`.
 
     Raises:
         ConfigError: node ids of ``drives`` and ``bus_cfg`` differ, or the EDS
@@ -305,6 +183,8 @@ class DriveClient:
         *,
         clock: Clock | None = None,
         bus: can.BusABC | None = None,
+        idle: IdleHook | None = None,
+        rx_timestamps: bool | None = None,
     ) -> None:
         if tuple(drives.node_ids) != tuple(bus_cfg.node_ids):
             raise ConfigError(
@@ -318,7 +198,7 @@ class DriveClient:
         self._drives = drives
         self._clock: Clock = clock if clock is not None else MonotonicClock()
         self._eds_path = resolve(driver_cfg.eds_path)
-        self._od_check()
+        check_eds(self._eds_path)
         self.bus_load, self.bus_load_warnings = configured_bus_load(bus_cfg)
         """The worst-case bus load this run is configured for, and its warnings."""
         _log.info(
@@ -334,13 +214,13 @@ class DriveClient:
         self.joint_names: tuple[str, ...] = drives.joint_names
         self.cycle_period_s: float = 1.0 / bus_cfg.control_rate_hz
         """Control period [s]."""
+        self.feedback_timeout_s: float = driver_cfg.feedback_timeout_for(self.cycle_period_s)
+        """Real-time wait for a cycle's feedback, counted from its SYNC [s]."""
         n = len(self.node_ids)
         self._n = n
         self._limit_ma: FloatArray = np.minimum(
             drives.current_limit_ma, float(CURRENT_MA_VALID)
         ).astype(np.float64)
-        self._consumer_s = bus_cfg.heartbeat_consumer_time_ms / 1000.0
-        self._tpdo2_n = bus_cfg.tpdo2_every_n_syncs
 
         self._bus: can.BusABC | None = bus
         self._owns_bus = bus is None
@@ -348,52 +228,32 @@ class DriveClient:
         self._channel: str | None = bus_cfg.channel
         if bus is not None:
             self._iface, self._channel = describe_bus(bus)
-        self._network: canopen.Network | None = None
-        self._nodes: dict[int, canopen.RemoteNode] = {}
-        self._listener = _RxListener(self)
-        self._rx_backoff = threading.Event()
-        self._lookup: dict[int, tuple[int, int]] = {}
-        for i, node_id in enumerate(self.node_ids):
-            self._lookup[COB_ID_TPDO1_BASE + node_id] = (_KIND_FAST, i)
-            self._lookup[COB_ID_TPDO2_BASE + node_id] = (_KIND_SLOW, i)
-            self._lookup[COB_ID_EMCY_BASE + node_id] = (_KIND_EMCY, i)
-            self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (_KIND_HEARTBEAT, i)
-            self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (_KIND_SDO, i)
-
-        # Shared with the notifier thread, guarded by _lock.
-        self._lock = threading.Lock()
-        self._cond = threading.Condition(self._lock)
+        self._network: MasterNetwork | None = None
+        self._nodes: dict[int, MasterNode] = {}
         self._health = HealthMonitor(self.node_ids)
-        self._pos = [0] * n
-        self._vel = [0] * n
-        self._bridge = [0] * n
-        self._status = [0] * n
-        self._fast_cycle = [-1] * n
-        self._fast_rx_s = [math.nan] * n
-        self._fast_check = [AliveCounterCheck() for _ in range(n)]
-        self._lost_budget = [0] * n
-        self._slow_current = [0] * n
-        self._statusword = [0] * n
-        self._slow_cycle = [-1] * n
-        self._slow_due: list[int | None] = [None] * n
-        self._slow_check = [AliveCounterCheck() for _ in range(n)]
-        self._pending_fast = 0
-        self._pending_slow = 0
-        self._cycle = 0
-        self._collected = True
-        self._bootup = [False] * n
-        self._nmt_started = False
-        self._hb_operational = [False] * n
-        self._events: list[DriverError] = []
-        self._rx_failure: DriverError | None = None
+        self._rx = Receiver(
+            self.node_ids,
+            tpdo2_every_n_syncs=bus_cfg.tpdo2_every_n_syncs,
+            health=self._health,
+            clock=self._clock,
+            sdo_notify=self._sdo_notify,
+            rx_timestamps=(
+                isinstance(self._clock, MonotonicClock) if rx_timestamps is None else rx_timestamps
+            ),
+        )
+        self._rx.idle = idle
+        self._rx.bus = bus
+        self._rx.interface, self._rx.channel = self._iface, self._channel
+        self._rx_failure: BusError | None = None
+        """A receive error met outside collect (the drain before a SYNC), raised by collect."""
 
-        # Caller thread only.
         self._state = DriverState.DISCONNECTED
-        self._faults: list[DriverError] = []
+        self._faults: list[Fault] = []
         self._cob_ids_command = tuple(COB_ID_RPDO1_BASE + node_id for node_id in self.node_ids)
         self._tx_alive = [0] * n
         """Next RPDO1 alive counter per drive; advanced only when the frame was sent."""
         self._t_sync_s = math.nan
+        self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
@@ -405,23 +265,16 @@ class DriveClient:
 
     @classmethod
     def from_config(
-        cls, cfg: BerthilConfig, *, clock: Clock | None = None, bus: can.BusABC | None = None
+        cls,
+        cfg: BerthilConfig,
+        *,
+        clock: Clock | None = None,
+        bus: can.BusABC | None = None,
+        idle: IdleHook | None = None,
     ) -> DriveClient:
         """A client for the whole berthil config (drive parameters from ``drives.params_path``)."""
         drives = DriveSet.load(resolve(cfg.drives.params_path))
-        return cls(cfg.bus, cfg.driver, drives, clock=clock, bus=bus)
-
-    def _od_check(self) -> None:
-        if not self._eds_path.is_file():
-            raise ConfigError("driver", "driver.eds_path", f"no such file: {self._eds_path}")
-        od = canopen.import_od(str(self._eds_path), node_id=1)
-        for index, sub in _BRING_UP_OBJECTS:
-            if od.get_variable(index, sub) is None:
-                raise ConfigError(
-                    str(self._eds_path),
-                    "driver.eds_path",
-                    f"object 0x{index:04X}:{sub:02X} needed for the bring-up is missing",
-                )
+        return cls(cfg.bus, cfg.driver, drives, clock=clock, bus=bus, idle=idle)
 
     # ------------------------------------------------------------------ properties
 
@@ -430,7 +283,7 @@ class DriveClient:
         return self._state
 
     @property
-    def faults(self) -> tuple[DriverError, ...]:
+    def faults(self) -> tuple[Fault, ...]:
         """Latched faults, oldest first (empty unless the state is FAULT)."""
         return tuple(self._faults)
 
@@ -440,6 +293,29 @@ class DriveClient:
         return self._bus
 
     @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    @property
+    def idle(self) -> IdleHook | None:
+        """The lock-step idle hook (``None``: real-time waits); may be changed any time."""
+        return self._rx.idle
+
+    @idle.setter
+    def idle(self, hook: IdleHook | None) -> None:
+        self._rx.idle = hook
+
+    @property
+    def cycle(self) -> int:
+        """Index of the last SYNC sent (0 before the first since NMT start)."""
+        return self._rx.cycle
+
+    @property
+    def last_sync_s(self) -> float:
+        """Clock time the last SYNC was sent [s] (NaN before the first)."""
+        return self._t_sync_s
+
+    @property
     def current_limit_ma(self) -> FloatArray:
         """Per-joint current limit applied by :meth:`send_commands` [mA], shape (n,)."""
         limit: FloatArray = self._limit_ma.copy()
@@ -447,8 +323,18 @@ class DriveClient:
 
     def health(self) -> HealthSnapshot:
         """Counters and ages at the clock's current time."""
-        with self._lock:
-            return self._health.snapshot(self._clock.now_s())
+        return self._health.snapshot(self._clock.now_s())
+
+    def add_frame_tap(self, tap: FrameTap) -> None:
+        """Call ``tap(t_s, cob_id, data, is_rx)`` for every frame sent or received.
+
+        ``t_s`` is the client's clock time (simulated time in lock-step). Taps run in
+        the client's thread, in bus order; keep them cheap. No tap, no cost.
+        """
+        self._rx.taps.append(tap)
+
+    def remove_frame_tap(self, tap: FrameTap) -> None:
+        self._rx.taps.remove(tap)
 
     def __enter__(self) -> DriveClient:
         return self
@@ -459,28 +345,25 @@ class DriveClient:
     # ------------------------------------------------------------------ bring-up
 
     def connect(self) -> None:
-        """Open the bus (unless one was given), start the notifier, attach the drives' ODs."""
+        """Open the bus (unless one was given) and attach the drives' object dictionaries."""
         self._require({DriverState.DISCONNECTED}, "connect")
         if self._bus is None:
             self._bus = open_bus(self._bus_cfg)
             self._iface, self._channel = describe_bus(self._bus)
         try:
-            network = canopen.Network(self._bus)
-            network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
-            listeners: list[Any] = network.listeners  # first: the cycle's latency
-            listeners.insert(0, self._listener)
+            network = MasterNetwork(self._bus, self._send_raw)
             for node_id in self.node_ids:
-                node = canopen.RemoteNode(node_id, str(self._eds_path))
-                node.sdo.RESPONSE_TIMEOUT = self._cfg.sdo_timeout_s
+                node = MasterNode(node_id, self._eds_path, self._rx.wait, self._cfg.sdo_timeout_s)
                 network.add_node(node)
                 self._nodes[node_id] = node
-            network.connect()
         except BaseException:
             if self._owns_bus and self._bus is not None:
                 self._bus.shutdown()
                 self._bus = None
             raise
         self._network = network
+        self._rx.bus = self._bus
+        self._rx.interface, self._rx.channel = self._iface, self._channel
         self._state = DriverState.CONNECTED
 
     def configure(self) -> None:
@@ -507,50 +390,46 @@ class DriveClient:
             "configure",
         )
         self._state = DriverState.CONFIGURING
-        with self._lock:
-            self._nmt_started = False
-            self._bootup = [False] * self._n
+        rx = self._rx
+        rx.nmt_started = False
+        rx.collecting = False
+        rx.drain()  # frames of before the reset: heartbeats of the old state
+        rx.bootup = [False] * self._n
         for node_id in self.node_ids:
             self._send(COB_ID_NMT, encode_nmt(NmtCommand.RESET_COMMUNICATION, node_id))
-        with self._cond:
-            booted = self._cond.wait_for(lambda: all(self._bootup), self._cfg.boot_timeout_s)
-            missing = tuple(n for n, b in zip(self.node_ids, self._bootup, strict=True) if not b)
-        if not booted:
+        deadline = time.perf_counter() + self._cfg.boot_timeout_s
+        if not rx.wait(rx.all_booted, deadline):
+            missing = tuple(n for n, b in zip(self.node_ids, rx.bootup, strict=True) if not b)
             raise BootTimeout(missing, self._cfg.boot_timeout_s)
         for i, node_id in enumerate(self.node_ids):
-            self._configure_node(node_id, int(self._limit_ma[i]))
+            configure_drive(
+                node_id,
+                self._nodes[node_id].object_dictionary,
+                self._bring_up_writes(int(self._limit_ma[i])),
+                self._sdo_read,
+                self._sdo_write,
+            )
         self._state = DriverState.PRE_OPERATIONAL
 
-    def _configure_node(self, node_id: int, current_limit_ma: int) -> None:
-        od = self._nodes[node_id].object_dictionary
-        for (index, sub), what in (
-            (OD_DEVICE_TYPE, "0x1000 device type"),
-            (OD_VENDOR_ID, "0x1018:01 vendor id"),
-            (OD_PRODUCT_CODE, "0x1018:02 product code"),
-        ):
-            entry: Any = od.get_variable(index, sub)  # present: checked in __init__
-            expected = int(entry.default)
-            actual = self._sdo_read(node_id, index, sub)
-            if actual != expected:
-                raise DeviceMismatch(node_id, what, expected, actual)
-        for (index, sub), value, what in (
+    def _bring_up_writes(self, current_limit_ma: int) -> tuple[tuple[ObjectAddress, int, str], ...]:
+        return (
             (
                 OD_HEARTBEAT_PRODUCER_TIME_MS,
                 self._bus_cfg.heartbeat_producer_time_ms,
                 "0x1017 heartbeat producer time [ms]",
             ),
-            (OD_TPDO2_TRANSMISSION_TYPE, self._tpdo2_n, "0x1801:02 TPDO2 transmission type"),
+            (
+                OD_TPDO2_TRANSMISSION_TYPE,
+                self._bus_cfg.tpdo2_every_n_syncs,
+                "0x1801:02 TPDO2 transmission type",
+            ),
             (
                 OD_COMMAND_WATCHDOG_TIME_MS,
                 self._cfg.command_watchdog_time_ms,
                 "0x2201 command watchdog time [ms]",
             ),
             (OD_CURRENT_LIMIT_MA, current_limit_ma, "0x2202 current limit [mA]"),
-        ):
-            self._sdo_write(node_id, index, sub, value)
-            actual = self._sdo_read(node_id, index, sub)
-            if actual != value:
-                raise DeviceMismatch(node_id, f"{what} read back", value, actual)
+        )
 
     def _sdo_var(self, node_id: int, index: int, sub: int) -> Any:
         var = self._nodes[node_id].sdo.get_variable(index, sub)
@@ -564,8 +443,6 @@ class DriveClient:
             return int(var.raw)
         except CanopenSdoError as exc:
             raise SdoError(node_id, index, sub, f"read: {exc}") from exc
-        except can.CanError as exc:
-            raise self._bus_error("send", exc, COB_ID_SDO_REQUEST_BASE + node_id) from exc
 
     def _sdo_write(self, node_id: int, index: int, sub: int, value: int) -> None:
         var = self._sdo_var(node_id, index, sub)
@@ -573,18 +450,17 @@ class DriveClient:
             var.raw = value
         except CanopenSdoError as exc:
             raise SdoError(node_id, index, sub, f"write {value}: {exc}") from exc
-        except can.CanError as exc:
-            raise self._bus_error("send", exc, COB_ID_SDO_REQUEST_BASE + node_id) from exc
 
     def sdo_read(self, node_id: int, index: int, subindex: int = 0) -> int:
         """Read an integer object from a drive by SDO (any state after :meth:`connect`).
 
-        SDO responses are dispatched by the notifier while cycles run, so this is
-        safe between two cycles (it blocks the caller for one SDO round trip).
+        The wait for the response reads the bus in this thread (lock-step: runs the
+        idle hook), dispatching every other frame as usual, so this is safe between
+        two cycles in every mode (it takes one SDO round trip).
 
         Raises:
             SdoError: timeout, abort, or the object is not in the EDS.
-            BusError: the request could not be sent.
+            BusError: the request could not be sent or the bus failed.
         """
         self._require_node(node_id, "sdo_read")
         return self._sdo_read(node_id, index, subindex)
@@ -598,21 +474,9 @@ class DriveClient:
     def start(self) -> None:
         """NMT start every drive: PDOs flow from the next SYNC; power stages stay off."""
         self._require({DriverState.PRE_OPERATIONAL}, "start")
-        with self._lock:
-            for check in (*self._fast_check, *self._slow_check):
-                check.reset()
-            n = self._n
-            self._fast_cycle = [-1] * n
-            self._slow_cycle = [-1] * n
-            self._slow_due = [None] * n
-            self._lost_budget = [0] * n
-            self._hb_operational = [False] * n
-            for h in self._health.drives:
-                h.missed_streak = 0
-            self._cycle = 0
-            self._collected = True
-            self._events = []
-            self._nmt_started = True
+        self._rx.reset_for_start()
+        for h in self._health.drives:
+            h.missed_streak = 0
         self._tx_alive = [0] * self._n
         self._commands_cycle = -1
         self._faults = []
@@ -623,7 +487,8 @@ class DriveClient:
     def enable(self) -> FeedbackSet:
         """Run cycles with the enable bit and 0 mA until every drive reports operation enabled.
 
-        Paced at the control rate by the clock. On success the state is ENABLED.
+        Paced at the control rate by the clock. On success the state is ENABLED and the
+        returned cycle's commands are the caller's to send (:meth:`send_commands`).
 
         Raises:
             EnableTimeout: not all drives enabled within ``driver.enable_timeout_s``
@@ -638,7 +503,6 @@ class DriveClient:
         clock = self._clock
         deadline = clock.now_s() + self._cfg.enable_timeout_s
         t_next = clock.now_s()
-        enable = int(ControlBit.ENABLE_OPERATION)
         while True:
             t_next += self.cycle_period_s
             fb = self._paced_collect(t_next)
@@ -647,8 +511,7 @@ class DriveClient:
             ready = fb.fresh & fb.operation_enabled
             if bool(np.all(ready)):
                 self._state = DriverState.ENABLED
-                self._send_once(self._zero_ma, enable)
-                return fb
+                return dataclasses.replace(fb, state=DriverState.ENABLED)
             if clock.now_s() >= deadline:
                 self._send_once(self._zero_ma, 0)
                 self._state = DriverState.STOPPED
@@ -659,10 +522,13 @@ class DriveClient:
                     if n in stuck
                 )
                 raise EnableTimeout(stuck, self._cfg.enable_timeout_s, detail)
-            self._send_once(self._zero_ma, enable)
+            self._send_once(self._zero_ma, _ENABLE)
 
     def bring_up(self) -> FeedbackSet:
-        """connect (if needed), configure, start and enable: DISCONNECTED to ENABLED."""
+        """connect (if needed), configure, start and enable: DISCONNECTED to ENABLED.
+
+        Returns the first ENABLED cycle's feedback; its commands are the caller's to send.
+        """
         if self._state is DriverState.DISCONNECTED:
             self.connect()
         self.configure()
@@ -693,10 +559,9 @@ class DriveClient:
             self.start()
         self._faults = []
         self._state = DriverState.OPERATIONAL
-        with self._lock:
-            self._events = []
-            for h in self._health.drives:
-                h.missed_streak = 0
+        self._rx.events = []
+        for h in self._health.drives:
+            h.missed_streak = 0
         fb = self._paced_collect(self._clock.now_s() + self.cycle_period_s)
         self._send_once(self._zero_ma, int(ControlBit.FAULT_RESET))
         if fb.faults:
@@ -708,27 +573,33 @@ class DriveClient:
     def sync(self) -> None:
         """Start a cycle: send SYNC (the drives answer with TPDO1, TPDO2 when due).
 
+        Frames still queued from earlier cycles are taken in first.
+
         Raises:
             StateError: not a cycling state, or the previous cycle was not collected.
             BusError: the SYNC could not be sent (the arm is stopped, state FAULT).
         """
         self._require(CYCLING_STATES, "sync")
-        with self._lock:
-            if not self._collected:
-                raise StateError("sync", self._state.name, "collect() the previous cycle first")
-            self._cycle += 1
-            cycle = self._cycle
-            self._collected = False
-            self._pending_fast = self._n
-            self._pending_slow = sum(1 for due in self._slow_due if due == cycle)
-            self._t_sync_s = self._clock.now_s()
+        rx = self._rx
+        if rx.collecting:
+            raise StateError("sync", self._state.name, "collect() the previous cycle first")
+        if self._rx_failure is None:
+            try:
+                rx.drain()
+            except BusError as exc:
+                self._rx_failure = exc  # raised by collect, after the cycle is judged
+        rx.begin_cycle()
+        self._t_sync_s = self._clock.now_s()
+        self._t_sync_wall_s = time.perf_counter()
         self._send(COB_ID_SYNC, encode_sync())
 
     def collect(self, timeout_s: float | None = None) -> FeedbackSet:
-        """Wait for this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.
+        """Read this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.
 
         Args:
-            timeout_s: real-time bound of the wait [s]; default ``driver.feedback_timeout_s``.
+            timeout_s: real-time bound of the wait, counted from the SYNC [s]; default
+                ``driver.feedback_timeout_s``. Ignored in lock-step (idle hook): there
+                the wait ends when the device side has answered.
 
         Returns:
             The cycle's feedback. If this collect detects a fault (feedback lost for
@@ -742,122 +613,100 @@ class DriveClient:
             BusError: the receive path failed (the arm is stopped, state FAULT).
         """
         self._require(CYCLING_STATES, "collect")
-        timeout = self._cfg.feedback_timeout_s if timeout_s is None else timeout_s
-        with self._cond:
-            if self._collected:
-                raise StateError("collect", self._state.name, "sync() first")
-            self._cond.wait_for(self._cycle_complete, timeout)
-            now = self._clock.now_s()
-            self._collected = True
-            cycle = self._cycle
-            fresh = [c == cycle for c in self._fast_cycle]
-            slow_fresh = [c == cycle for c in self._slow_cycle]
-            degraded = not all(fresh)
-            lost_streaks: list[int] = []
-            for i, h in enumerate(self._health.drives):
-                if fresh[i]:
-                    h.missed_streak = 0
-                else:
-                    h.missed_cycles += 1
-                    h.missed_streak += 1
-                    self._lost_budget[i] += 1
-                lost_streaks.append(h.missed_streak)
-                if self._slow_due[i] == cycle and not slow_fresh[i]:
-                    h.missed_slow += 1
-                    self._slow_due[i] = cycle + self._tpdo2_n
-            self._health.bus.cycles += 1
-            if degraded:
-                self._health.bus.degraded_cycles += 1
-            hb_s = [h.last_heartbeat_s for h in self._health.drives]
-            events, self._events = self._events, []
-            rx_failure, self._rx_failure = self._rx_failure, None
-            pos = np.array(self._pos, dtype=np.float64)
-            vel = np.array(self._vel, dtype=np.float64)
-            bridge = np.array(self._bridge, dtype=np.int64)
-            status = np.array(self._status, dtype=np.int64)
-            slow_current = np.array(self._slow_current, dtype=np.int64)
-            statusword = np.array(self._statusword, dtype=np.int64)
-            age = now - np.array(self._fast_rx_s, dtype=np.float64)
-        fresh_a = np.array(fresh, dtype=bool)
-        op_enabled = (status & int(StatusBit.OPERATION_ENABLED)) != 0
-        fault_bit = (status & int(StatusBit.FAULT)) != 0
-
-        new: list[DriverError] = list(events)
-        for i, node_id in enumerate(self.node_ids):
-            hb_age = now - hb_s[i]
-            if not hb_age <= self._consumer_s:  # NaN (never) counts as lost
-                new.append(
-                    DriveFault(
-                        node_id,
-                        FaultReason.HEARTBEAT_LOST,
-                        f"last heartbeat {hb_age:.3f} s ago, consumer time"
-                        f" {self._bus_cfg.heartbeat_consumer_time_ms} ms",
-                        t_s=now,
-                    )
-                )
-            if lost_streaks[i] > self._cfg.max_missed_cycles:
-                new.append(
-                    DriveFault(
-                        node_id,
-                        FaultReason.FEEDBACK_LOST,
-                        f"no valid TPDO1 for {lost_streaks[i]} consecutive cycles"
-                        f" (max_missed_cycles {self._cfg.max_missed_cycles})",
-                        t_s=now,
-                    )
-                )
-            if self._state is DriverState.ENABLED and fresh[i]:
-                if fault_bit[i]:
-                    new.append(
-                        DriveFault(node_id, FaultReason.DRIVE_FAULT, "TPDO1 reports fault", t_s=now)
-                    )
-                elif not op_enabled[i]:
-                    wd = (
-                        " (command watchdog expired)"
-                        if status[i] & StatusBit.WATCHDOG_EXPIRED
-                        else ""
-                    )
-                    new.append(
-                        DriveFault(
-                            node_id,
-                            FaultReason.DISABLED,
-                            f"operation enabled dropped while the arm was enabled{wd}",
-                            t_s=now,
-                        )
-                    )
+        rx = self._rx
+        if not rx.collecting:
+            raise StateError("collect", self._state.name, "sync() first")
+        rx_failure, self._rx_failure = self._rx_failure, None
+        if rx_failure is None:
+            timeout = self.feedback_timeout_s if timeout_s is None else timeout_s
+            try:
+                rx.wait(rx.cycle_complete, self._t_sync_wall_s + timeout)
+                rx.drain()  # whatever else is already in (heartbeats, EMCY)
+            except BusError as exc:
+                rx_failure = exc
+        now = self._clock.now_s()
+        rx.collecting = False
+        cycle = rx.cycle
+        fresh = [c == cycle for c in rx.fast_cycle]
+        slow_fresh = [c == cycle for c in rx.slow_cycle]
+        degraded = not all(fresh)
+        streaks: list[int] = []
+        for i, h in enumerate(self._health.drives):
+            if fresh[i]:
+                h.missed_streak = 0
+            else:
+                h.missed_cycles += 1
+                h.missed_streak += 1
+                rx.lost_budget[i] += 1
+            streaks.append(h.missed_streak)
+            if rx.slow_due[i] == cycle and not slow_fresh[i]:
+                h.missed_slow += 1
+                rx.slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
+        bus_health = self._health.bus
+        bus_health.cycles += 1
+        if degraded:
+            bus_health.degraded_cycles += 1
+        events, rx.events = rx.events, []
+        status = rx.status
+        new: list[Fault] = list(
+            judge_cycle(
+                node_ids=self.node_ids,
+                now_s=now,
+                last_heartbeat_s=[h.last_heartbeat_s for h in self._health.drives],
+                heartbeat_consumer_time_ms=self._bus_cfg.heartbeat_consumer_time_ms,
+                missed_streak=streaks,
+                max_missed_cycles=self._cfg.max_missed_cycles,
+                enabled=self._state is DriverState.ENABLED,
+                fresh=fresh,
+                status=status,
+                events=events,
+            )
+        )
         if rx_failure is not None:
             new.append(rx_failure)
         if new:
             self._latch(new)
-        latched = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
-        drive_fault = fault_bit | np.array([n in latched for n in self.node_ids], dtype=bool)
-        fb = FeedbackSet(
-            cycle=cycle,
-            t_sync_s=self._t_sync_s,
-            t_s=now,
-            state=self._state,
-            q_rad=self._drives.counts_to_rad(pos),
-            v_rad_s=vel * 1e-3,
-            bridge_counts=bridge,
-            applied_current_ma=slow_current,
-            statusword=statusword,
-            status=status,
-            operation_enabled=op_enabled,
-            drive_fault=drive_fault,
-            current_limit_active=(status & int(StatusBit.CURRENT_LIMIT_ACTIVE)) != 0,
-            watchdog_expired=(status & int(StatusBit.WATCHDOG_EXPIRED)) != 0,
-            fresh=fresh_a,
-            slow_fresh=np.array(slow_fresh, dtype=bool),
-            age_s=age,
-            degraded=degraded,
-            faults=tuple(self._faults),
-        )
+        fb = self._feedback_set(cycle, now, fresh, slow_fresh, degraded)
         if rx_failure is not None:
             raise rx_failure
         return fb
 
-    def _cycle_complete(self) -> bool:
-        return (self._pending_fast <= 0 and self._pending_slow <= 0) or (
-            self._rx_failure is not None
+    def _feedback_set(
+        self,
+        cycle: int,
+        now: float,
+        fresh: list[bool],
+        slow_fresh: list[bool],
+        degraded: bool,
+    ) -> FeedbackSet:
+        rx = self._rx
+        status = np.array(rx.status, dtype=np.int64)
+        fault_bit = (status & _ST_FAULT) != 0
+        if self._faults:
+            latched = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
+            drive_fault = fault_bit | np.array([n in latched for n in self.node_ids], dtype=bool)
+        else:
+            drive_fault = fault_bit
+        return FeedbackSet(
+            cycle=cycle,
+            t_sync_s=self._t_sync_s,
+            t_s=now,
+            state=self._state,
+            q_rad=self._drives.counts_to_rad(np.array(rx.pos, dtype=np.float64)),
+            v_rad_s=np.array(rx.vel, dtype=np.float64) * 1e-3,
+            bridge_counts=np.array(rx.bridge, dtype=np.int64),
+            applied_current_ma=np.array(rx.slow_current, dtype=np.int64),
+            statusword=np.array(rx.statusword, dtype=np.int64),
+            status=status,
+            operation_enabled=(status & _ST_ENABLED) != 0,
+            drive_fault=drive_fault,
+            current_limit_active=(status & _ST_LIMIT) != 0,
+            watchdog_expired=(status & _ST_WATCHDOG) != 0,
+            fresh=np.array(fresh, dtype=bool),
+            slow_fresh=np.array(slow_fresh, dtype=bool),
+            age_s=now - np.array(rx.fast_rx_s, dtype=np.float64),
+            degraded=degraded,
+            faults=tuple(self._faults),
         )
 
     def send_commands(self, current_ma: npt.ArrayLike) -> CommandReport:
@@ -877,18 +726,17 @@ class DriveClient:
             BusError: a frame could not be sent (the arm is stopped, state FAULT).
         """
         self._require(CYCLING_STATES, "send_commands")
-        if self._commands_cycle == self._cycle:
+        if self._commands_cycle == self._rx.cycle:
             return self._last_report
         enabled = self._state is DriverState.ENABLED
-        control = int(ControlBit.ENABLE_OPERATION) if enabled else 0
+        control = _ENABLE if enabled else 0
         values = np.asarray(current_ma, dtype=np.float64)
         if values.shape != (self._n,):
             self._send_all(self._zero_ma, control, applied=False)
             raise CommandError((), (), f"expected shape ({self._n},), got {values.shape}")
         bad = ~np.isfinite(values)
         if bool(bad.any()):
-            with self._lock:
-                self._health.bus.refused_commands += 1
+            self._health.bus.refused_commands += 1
             self._send_all(self._zero_ma, control, applied=False)
             raise CommandError(
                 tuple(n for n, b in zip(self.node_ids, bad, strict=True) if b),
@@ -901,8 +749,7 @@ class DriveClient:
         clamped = np.abs(values) > limit
         sent = np.rint(np.clip(values, -limit, limit)).astype(np.int64)
         if bool(clamped.any()):
-            with self._lock:
-                self._health.bus.clamped_commands += int(clamped.sum())
+            self._health.bus.clamped_commands += int(clamped.sum())
         return self._send_all(sent, control, clamped=clamped)
 
     def stop(self) -> None:
@@ -913,9 +760,9 @@ class DriveClient:
         self._require(CYCLING_STATES, "stop")
         if self._state is not DriverState.FAULT:
             self._state = DriverState.STOPPED
-        if not self._collected:  # the caller stopped mid-cycle: finish it with 0 mA
+        if self._rx.collecting:  # the caller stopped mid-cycle: finish it with 0 mA
             self.collect()
-            self._send_once(self._zero_ma, 0)
+        self._send_once(self._zero_ma, 0)
         t_next = self._clock.now_s()
         for _ in range(self._cfg.stop_cycles):
             t_next += self.cycle_period_s
@@ -930,7 +777,7 @@ class DriveClient:
         """
         if self._state is DriverState.CLOSED:
             return
-        error: DriverError | None = None
+        error: DriverError | BusError | None = None
         try:
             if self._state in CYCLING_STATES and not any(
                 isinstance(f, BusError) for f in self._faults
@@ -938,13 +785,11 @@ class DriveClient:
                 self.stop()
                 for node_id in self.node_ids:
                     self._send(COB_ID_NMT, encode_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, node_id))
-        except DriverError as exc:
+        except (DriverError, BusError) as exc:
             error = exc
         finally:
             self._state = DriverState.CLOSED
-            self._rx_backoff.set()
-            if self._network is not None and self._network.notifier is not None:
-                self._network.notifier.stop(NOTIFIER_CYCLE_S * 40)
+            self._rx.idle = None
             if self._owns_bus and self._bus is not None:
                 self._bus.shutdown()
         if error is not None:
@@ -960,7 +805,7 @@ class DriveClient:
 
     def _send_once(self, current_ma: IntArray, control: int) -> None:
         """Command this cycle unless a fault detected in collect already sent 0 mA."""
-        if self._commands_cycle != self._cycle:
+        if self._commands_cycle != self._rx.cycle:
             self._send_all(current_ma, control, applied=False)
 
     def _send_all(
@@ -971,9 +816,10 @@ class DriveClient:
         clamped: BoolArray | None = None,
         applied: bool = True,
     ) -> CommandReport:
-        self._commands_cycle = self._cycle
+        cycle = self._rx.cycle
+        self._commands_cycle = cycle
         report = CommandReport(
-            cycle=self._cycle,
+            cycle=cycle,
             current_ma=current_ma,
             control=control,
             clamped=self._no_clamp if clamped is None else clamped,
@@ -984,39 +830,46 @@ class DriveClient:
             self._send_command(i, int(current_ma[i]), control)
         return report
 
-    def _encode_command(self, i: int, current_ma: int, control: int) -> can.Message:
-        data = encode_command(self.node_ids[i], current_ma, control, self._tx_alive[i])
-        return can.Message(arbitration_id=self._cob_ids_command[i], data=data, is_extended_id=False)
-
     def _send_command(self, i: int, current_ma: int, control: int) -> None:
         # The alive counter advances only once the frame is out: a failed send must
         # not make the drive see a skipped counter on the stop command that follows.
-        self._send_msg(self._encode_command(i, current_ma, control))
+        data = encode_command(self.node_ids[i], current_ma, control, self._tx_alive[i])
+        self._send(self._cob_ids_command[i], data)
         self._tx_alive[i] = (self._tx_alive[i] + 1) & 0xF
 
     def _send(self, cob_id: int, data: bytes) -> None:
-        self._send_msg(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-
-    def _send_msg(self, msg: can.Message) -> None:
-        if self._bus is None:
-            raise StateError("send", self._state.name, "connect() first")
+        """Send one frame; a failure is a bus error that stops the arm while cycling."""
         try:
-            self._bus.send(msg)
-        except can.CanError as exc:
-            err = self._bus_error("send", exc, msg.arbitration_id)
+            self._send_raw(cob_id, data)
+        except BusError as err:
             self._on_bus_error(err)
-            raise err from exc
+            raise
 
-    def _bus_error(self, operation: str, exc: BaseException, frame_id: int | None) -> BusError:
-        with self._lock:
+    def _send_raw(self, cob_id: int, data: bytes) -> None:
+        """Send one frame (taps see it first); a failure raises BusError, nothing else."""
+        bus = self._bus
+        if bus is None:
+            raise StateError("send", self._state.name, "connect() first")
+        taps = self._rx.taps
+        if taps:
+            t = self._clock.now_s()
+            for tap in taps:
+                tap(t, cob_id, data, False)
+        try:
+            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+        except can.CanError as exc:
             self._health.bus.bus_errors += 1
-        return BusError(
-            self._iface,
-            self._channel,
-            operation,
-            f"{type(exc).__name__}: {exc}",
-            frame_id=frame_id,
-        )
+            raise BusError(
+                self._iface,
+                self._channel,
+                "send",
+                f"{type(exc).__name__}: {exc}",
+                frame_id=cob_id,
+            ) from exc
+
+    def _sdo_notify(self, cob_id: int, data: bytearray, t_s: float) -> None:
+        if self._network is not None:
+            self._network.notify(cob_id, data, t_s)
 
     def _on_bus_error(self, err: BusError) -> None:
         """Latch a bus error and try to stop the arm (the drives' watchdogs are the backstop)."""
@@ -1029,20 +882,22 @@ class DriveClient:
         """0 mA, enable off, to every drive; frames that fail are counted, not retried."""
         if self._bus is None:
             return
-        self._commands_cycle = self._cycle
+        self._commands_cycle = self._rx.cycle
         self._last_report = CommandReport(
-            self._cycle, self._zero_ma, 0, self._no_clamp, applied=False
+            self._rx.cycle, self._zero_ma, 0, self._no_clamp, applied=False
         )
         for i in range(self._n):
             try:
-                self._bus.send(self._encode_command(i, 0, 0))
-            except can.CanError:
-                with self._lock:
-                    self._health.bus.bus_errors += 1
+                self._send_raw(
+                    self._cob_ids_command[i],
+                    encode_command(self.node_ids[i], 0, 0, self._tx_alive[i]),
+                )
+            except BusError:
+                pass  # counted in _send_raw
             else:
                 self._tx_alive[i] = (self._tx_alive[i] + 1) & 0xF
 
-    def _latch(self, new: Sequence[DriverError]) -> None:
+    def _latch(self, new: Sequence[Fault]) -> None:
         known = {_fault_key(f) for f in self._faults}
         added = False
         for fault in new:
@@ -1065,216 +920,11 @@ class DriveClient:
         if self._state not in allowed:
             raise StateError(op, self._state.name, hint)
 
-    # ------------------------------------------------------------------ internals: receiving
 
-    def _on_frame(self, msg: can.Message) -> None:
-        """Notifier thread: classify and dispatch one frame; never raises on bad input."""
-        if msg.is_error_frame:
-            with self._lock:
-                self._health.bus.error_frames += 1
-            return
-        entry = None
-        if not (msg.is_extended_id or msg.is_remote_frame):
-            entry = self._lookup.get(msg.arbitration_id)
-        if entry is None:
-            with self._lock:
-                self._health.bus.unknown_id += 1
-            return
-        kind, i = entry
-        if kind == _KIND_FAST:
-            self._rx_fast(i, msg.arbitration_id, msg.data)
-        elif kind == _KIND_SLOW:
-            self._rx_slow(i, msg.arbitration_id, msg.data)
-        elif kind == _KIND_HEARTBEAT:
-            self._rx_heartbeat(i, msg.data)
-        elif kind == _KIND_EMCY:
-            self._rx_emcy(i, msg.data)
-        # _KIND_SDO: canopen's SDO client (next listener) takes it.
-
-    def _decode_or_reject(
-        self, decode: Callable[[int, bytearray], _F], dlc: int, i: int, cob_id: int, data: bytearray
-    ) -> _F | None:
-        """``decode(node_id, data)``, or ``None`` with the rejection counted by reason."""
-        if len(data) != dlc:
-            with self._lock:
-                self._health.drives[i].reject(RejectReason.WRONG_LENGTH)
-            return None
-        try:
-            return decode(self.node_ids[i], data)
-        except ProtocolError:
-            with self._lock:
-                self._health.drives[i].reject(_crc_or_malformed(cob_id, data))
-            return None
-
-    def _rx_fast(self, i: int, cob_id: int, data: bytearray) -> None:
-        fb = self._decode_or_reject(decode_feedback_fast, DLC_FEEDBACK_FAST, i, cob_id, data)
-        if fb is None:
-            return
-        h = self._health.drives[i]
-        now = self._clock.now_s()
-        with self._lock:
-            if not self._accept(self._fast_check[i].check(fb.alive), i, h):
-                return
-            self._lost_budget[i] = 0
-            self._pos[i] = fb.position_counts
-            self._vel[i] = fb.velocity_mrad_s
-            self._bridge[i] = fb.bridge_counts
-            self._status[i] = fb.status
-            self._fast_rx_s[i] = now
-            h.accepted_fast += 1
-            h.last_valid_rx_s = now
-            if self._collected:
-                self._health.bus.late_frames += 1
-            elif self._fast_cycle[i] != self._cycle:
-                self._fast_cycle[i] = self._cycle
-                self._pending_fast -= 1
-                if self._pending_fast <= 0 and self._pending_slow <= 0:
-                    self._cond.notify_all()
-
-    def _accept(self, verdict: Any, i: int, h: Any) -> bool:
-        if verdict.accepted:
-            return True
-        if verdict.reason == "skipped" and 0 < verdict.missing <= self._lost_budget[i]:
-            h.accepted_after_loss += 1
-            return True
-        h.reject(_counter_reason(verdict))
-        return False
-
-    def _rx_slow(self, i: int, cob_id: int, data: bytearray) -> None:
-        fb = self._decode_or_reject(decode_feedback_slow, DLC_FEEDBACK_SLOW, i, cob_id, data)
-        if fb is None:
-            return
-        h = self._health.drives[i]
-        now = self._clock.now_s()
-        with self._lock:
-            verdict = self._slow_check[i].check(fb.alive)
-            if not verdict.accepted:
-                h.reject(_counter_reason(verdict))
-                return
-            self._slow_current[i] = fb.current_ma
-            self._statusword[i] = fb.statusword
-            h.accepted_slow += 1
-            h.last_valid_rx_s = now
-            if self._collected:
-                return
-            cycle = self._cycle
-            was_due = self._slow_due[i] == cycle
-            if self._slow_cycle[i] != cycle:
-                self._slow_cycle[i] = cycle
-                if was_due:
-                    self._pending_slow -= 1
-            self._slow_due[i] = cycle + self._tpdo2_n
-            if self._pending_fast <= 0 and self._pending_slow <= 0:
-                self._cond.notify_all()
-
-    def _rx_heartbeat(self, i: int, data: bytearray) -> None:
-        node_id = self.node_ids[i]
-        h = self._health.drives[i]
-        if len(data) != DLC_HEARTBEAT:
-            with self._lock:
-                h.reject(RejectReason.WRONG_LENGTH)
-            return
-        try:
-            state = decode_heartbeat(node_id, data).state
-        except ProtocolError:
-            with self._lock:
-                h.reject(RejectReason.MALFORMED)
-            return
-        now = self._clock.now_s()
-        with self._lock:
-            h.heartbeats += 1
-            h.last_heartbeat_s = now
-            h.last_valid_rx_s = now
-            h.heartbeat_state = state
-            if state == NmtState.BOOT_UP:
-                self._bootup[i] = True
-                self._cond.notify_all()
-            if not self._nmt_started:
-                return
-            if state == NmtState.OPERATIONAL:
-                self._hb_operational[i] = True
-            elif state == NmtState.BOOT_UP or self._hb_operational[i]:
-                self._events.append(
-                    DriveFault(
-                        node_id,
-                        FaultReason.NMT_STATE,
-                        f"heartbeat reports NMT state {NmtState(state).name}",
-                        t_s=now,
-                    )
-                )
-
-    def _rx_emcy(self, i: int, data: bytearray) -> None:
-        node_id = self.node_ids[i]
-        h = self._health.drives[i]
-        if len(data) != DLC_EMCY:
-            with self._lock:
-                h.reject(RejectReason.WRONG_LENGTH)
-            return
-        emcy = decode_emcy(node_id, data)
-        now = self._clock.now_s()
-        with self._lock:
-            h.emergencies += 1
-            h.last_emcy_code = emcy.error_code
-            h.last_valid_rx_s = now
-            if emcy.error_code != 0:
-                self._events.append(
-                    DriveFault(
-                        node_id,
-                        FaultReason.EMERGENCY,
-                        f"EMCY {emcy_name(emcy.error_code)}, error register"
-                        f" 0x{emcy.error_register:02X}",
-                        error_code=emcy.error_code,
-                        t_s=now,
-                    )
-                )
-
-    def _on_rx_error(self, exc: Exception) -> None:
-        """Notifier thread: a receive failed (or a bug in the dispatch): record it for collect."""
-        if isinstance(exc, (can.CanError, OSError)):
-            err: DriverError = BusError(
-                self._iface, self._channel, "receive", f"{type(exc).__name__}: {exc}"
-            )
-        else:
-            err = DriverError(f"receive path failed: {type(exc).__name__}: {exc}")
-        with self._cond:
-            self._health.bus.bus_errors += 1
-            if self._rx_failure is None:
-                self._rx_failure = err
-            self._cond.notify_all()
-        if self._network is not None and self._network.notifier is not None:
-            # Handled here: do not let canopen's Network.check() re-raise it on every send.
-            self._network.notifier.exception = None
-        self._rx_backoff.wait(_RX_ERROR_BACKOFF_S)
-
-
-def _counter_reason(verdict: Any) -> RejectReason:
-    """The reject reason of an alive-counter verdict that was not accepted."""
-    return (
-        RejectReason.REPEATED_COUNTER
-        if verdict.reason == "repeated"
-        else RejectReason.SKIPPED_COUNTER
-    )
-
-
-def _crc_or_malformed(cob_id: int, data: bytes | bytearray) -> RejectReason:
-    """Why a frame of the right length failed to decode: CRC, or reserved bits."""
-    if crc8_update(e2e_seed_for_cob_id(cob_id), data) != CRC8_RESIDUE:
-        return RejectReason.BAD_CRC
-    return RejectReason.MALFORMED
-
-
-def _fault_key(fault: DriverError) -> tuple[object, ...]:
+def _fault_key(fault: Fault) -> tuple[object, ...]:
     if isinstance(fault, DriveFault):
         return ("drive", fault.node_id, fault.reason)
-    if isinstance(fault, BusError):
-        return ("bus", fault.operation)
-    return ("other", str(fault))
+    return ("bus", fault.operation)
 
 
-__all__ = [
-    "CYCLING_STATES",
-    "CommandReport",
-    "DriveClient",
-    "DriverState",
-    "FeedbackSet",
-]
+__all__ = ["DriveClient"]

@@ -1,8 +1,9 @@
 """Typed errors of the drive client; each carries the node, channel or object concerned.
 
-All derive from :class:`DriverError`, itself a :class:`~berthil.errors.BerthilError`.
-The faults a running client detects (lost feedback, lost heartbeat, EMCY, a drive
-that reports a fault or drops out of operation, a bus error) are
+All derive from :class:`DriverError`, itself a :class:`~berthil.errors.BerthilError`,
+except :class:`~berthil.bus.errors.BusError`, the bus layer's own error (re-exported
+here). The faults a running client detects (lost feedback, lost heartbeat, EMCY, a
+drive that reports a fault or drops out of operation, a bus error) are
 :class:`DriveFault` or :class:`BusError` instances: the client latches them,
 stops the arm and returns them in every :class:`~berthil.driver.FeedbackSet`
 until :meth:`~berthil.driver.DriveClient.reenable` clears them.
@@ -12,43 +13,12 @@ from __future__ import annotations
 
 from enum import Enum
 
+from berthil.bus.errors import BusError
 from berthil.errors import BerthilError
 
 
 class DriverError(BerthilError):
     """Root of the drive client's errors."""
-
-
-class BusError(DriverError):
-    """python-can could not open, send on or receive from the CAN bus.
-
-    Attributes:
-        interface: the python-can interface (``socketcan``, ``virtual``, ...), or ``None``.
-        channel: the channel (``can0``, ``vcan0``, ...), or ``None``.
-        operation: what was attempted: ``"open"``, ``"send"`` or ``"receive"``.
-        frame_id: the CAN identifier being sent, or ``None``.
-        reason: the underlying error's text.
-    """
-
-    def __init__(
-        self,
-        interface: str | None,
-        channel: object,
-        operation: str,
-        reason: str,
-        *,
-        frame_id: int | None = None,
-    ) -> None:
-        self.interface = interface
-        self.channel = None if channel is None else str(channel)
-        self.operation = operation
-        self.frame_id = frame_id
-        self.reason = reason
-        frame = f" frame 0x{frame_id:03X}" if frame_id is not None else ""
-        super().__init__(
-            f"CAN bus interface={interface!r} channel={self.channel!r}: {operation}{frame}"
-            f" failed: {reason}"
-        )
 
 
 class StateError(DriverError):
@@ -206,3 +176,21 @@ class DriveFault(DriverError):
         self.t_s = t_s
         code = f" 0x{error_code:04X}" if error_code is not None else ""
         super().__init__(f"[node {node_id}] drive fault {reason.value}{code}: {detail}")
+
+
+Fault = DriveFault | BusError
+"""What the client latches while cycling: a drive's fault or the bus's."""
+
+__all__ = [
+    "BootTimeout",
+    "BusError",
+    "CommandError",
+    "DeviceMismatch",
+    "DriveFault",
+    "DriverError",
+    "EnableTimeout",
+    "Fault",
+    "FaultReason",
+    "SdoError",
+    "StateError",
+]

@@ -31,7 +31,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
@@ -65,9 +65,6 @@ from berthil.protocol.ids import (
     NODE_ID_MAX,
 )
 
-if TYPE_CHECKING:
-    from can.typechecking import CanFilter
-
 SendFn = Callable[[int, bytes], None]
 
 ABORT_VALUE_RANGE = 0x06090030
@@ -89,17 +86,6 @@ _K_SYNC = 1
 _K_COMMAND = 2
 _K_SDO = 3
 _K_HEARTBEAT = 4
-
-
-def master_to_drive_filters(node_ids: Sequence[int]) -> list[CanFilter]:
-    """python-can filters for what the drives listen to: NMT, SYNC, their RPDO1 and SDO
-    requests, and every heartbeat (for the heartbeat consumer)."""
-    exact = [COB_ID_NMT, COB_ID_SYNC]
-    exact += [COB_ID_RPDO1_BASE + n for n in node_ids]
-    exact += [COB_ID_SDO_REQUEST_BASE + n for n in node_ids]
-    filters: list[CanFilter] = [{"can_id": c, "can_mask": 0x7FF, "extended": False} for c in exact]
-    filters.append({"can_id": COB_ID_HEARTBEAT_BASE, "can_mask": 0x780, "extended": False})
-    return filters
 
 
 class _NoTask:
@@ -506,4 +492,4 @@ class BusNode:
                 raise SdoAbortedError(ABORT_DEVICE_STATE)
 
 
-__all__ = ["BusNode", "load_drive_defaults", "master_to_drive_filters"]
+__all__ = ["BusNode", "load_drive_defaults"]

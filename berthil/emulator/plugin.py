@@ -93,7 +93,7 @@ class BerthilBus(can.BusABC):
         self.arm: EmulatedArm | None = None
         name = "berthil" if channel is None else str(channel)
         private = f"berthil-plugin-{os.getpid()}-{next(_numbers)}"
-        from berthil.driver.virtual import FastVirtualBus
+        from berthil.bus.virtual import FastVirtualBus
 
         inner = FastVirtualBus(
             channel=private,

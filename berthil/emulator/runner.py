@@ -12,11 +12,12 @@ servers, physics) on one bus and serialises everything it does under one lock:
     the injected clock and answers SYNCs with the latest readings in between.
     Drive time is clock time since power-on.
 
-* ``pump()`` does the same work in the caller's thread, for a single-threaded loop
-  (``sync(); arm.pump(); collect(); send_commands()``): it handles every frame already
-  queued and returns. SDO, NMT and bring-up need someone handling frames while the
-  master waits for an answer, so run the thread for those and ``stop()`` it before
-  pumping (the drives keep their state).
+* ``pump()`` does the same work in the caller's thread, for a single-threaded loop: it
+  handles every frame already queued (answering each at once) and returns how many it
+  handled. :class:`~berthil.session.LockstepSession` hands it to the master as its idle
+  hook, so bring-up (NMT, SDO) and cycling all run in one thread with no emulator
+  thread at all. ``stop()`` a running thread before pumping (the drives keep their
+  state).
 
 Ground truth goes to the subscribers of :attr:`EmulatedArm.truth` (never on the bus);
 faults are injected through :attr:`EmulatedArm.faults` at run time or scripted in
@@ -34,12 +35,13 @@ from typing import TYPE_CHECKING, Literal
 
 import can
 
+from berthil.bus.filters import master_to_drive_filters
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveParams, DriveStats
 from berthil.emulator.emulator import ArmEmulator
 from berthil.emulator.errors import EmulatorError
 from berthil.emulator.faults import FaultInjector, FaultStats
-from berthil.emulator.node import BusNode, master_to_drive_filters
+from berthil.emulator.node import BusNode
 from berthil.emulator.publish import TruthPublisher, TruthSink
 from berthil.emulator.sensors import SensorReadings
 from berthil.emulator.truth import GroundTruth
@@ -223,7 +225,7 @@ class EmulatedArm:
         if self._closed:
             raise EmulatorError("the emulated arm is closed")
         if self._bus is None:
-            from berthil.driver.bus import open_bus
+            from berthil.bus.factory import open_bus
 
             self._bus = open_bus(self.cfg.bus, filters=False)
         if self._owns_bus:

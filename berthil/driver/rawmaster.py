@@ -1,6 +1,6 @@
 """A bare master for scripts, tests and benchmarks: raw frames in, raw frames out.
 
-:class:`RawMaster` is no drive client (see :mod:`berthil.driver` for that): it sends
+:class:`RawMaster` is no drive client (:class:`~berthil.driver.DriveClient` is): it sends
 exactly what it is told (NMT, SYNC, RPDO1 with correct or deliberately wrong E2E
 fields, any raw frame) and hands back every frame it received, in order, with the
 receive time. It is what ``tools/bench_emulator.py`` uses as the "bare sender" and
@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import can
 
+from berthil.bus.virtual import FastVirtualBus
 from berthil.protocol.codec import CycleCodec, NmtCommand, encode_nmt
 from berthil.protocol.ids import COB_ID_NMT, COB_ID_SYNC, FrameKind, classify
 
@@ -57,8 +58,6 @@ class RawMaster:
             raise ValueError("give exactly one of bus and channel")
         self._owns_bus = bus is None
         if bus is None:
-            from berthil.driver.virtual import FastVirtualBus
-
             bus = FastVirtualBus(channel=str(channel))
         self.bus: can.BusABC = bus
         self.node_ids = tuple(node_ids)

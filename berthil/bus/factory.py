@@ -24,82 +24,29 @@ configuration decides: :func:`resolve_bus_kwargs` calls
 ``/etc/can.conf``, ``~/.can``, ``~/.canrc``). Values set in berthil's config
 win over all of these.
 
-Filters: one exact 11-bit filter per identifier the other end sends. The
-master (``role="master"``, the drive client) receives TPDO1, TPDO2, EMCY,
-heartbeat and SDO responses of every configured node; the drive side
-(``role="drive"``, the emulator) receives NMT, SYNC, RPDO1 and SDO requests.
-python-can applies them in the kernel or the adapter where the backend can
-and in software otherwise. A filter matches the identifier only, not the RTR
-bit: remote frames with a matching id still pass.
+Filters (:mod:`berthil.bus.filters`): the master (``role="master"``, the drive
+client) receives what the drives send (:func:`drive_to_master_filters`); the drive
+side (``role="drive"``, the emulator) receives what the master sends, plus every
+heartbeat (:func:`master_to_drive_filters`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any, Literal
 
 import can
 
+from berthil.bus.errors import BusError
+from berthil.bus.filters import drive_to_master_filters, master_to_drive_filters
 from berthil.config.schema import BusConfig
-from berthil.driver.errors import BusError
 from berthil.protocol.busload import BusLoadReport, check, compute_bus_load
-from berthil.protocol.ids import (
-    COB_ID_EMCY_BASE,
-    COB_ID_HEARTBEAT_BASE,
-    COB_ID_NMT,
-    COB_ID_RPDO1_BASE,
-    COB_ID_SDO_REQUEST_BASE,
-    COB_ID_SDO_RESPONSE_BASE,
-    COB_ID_SYNC,
-    COB_ID_TPDO1_BASE,
-    COB_ID_TPDO2_BASE,
-)
 
 Role = Literal["master", "drive"]
 
-DRIVE_TO_MASTER_BASES: tuple[int, ...] = (
-    COB_ID_TPDO1_BASE,
-    COB_ID_TPDO2_BASE,
-    COB_ID_EMCY_BASE,
-    COB_ID_HEARTBEAT_BASE,
-    COB_ID_SDO_RESPONSE_BASE,
-)
-"""Function-code bases of the frames a drive sends to the master."""
-MASTER_TO_DRIVE_BASES: tuple[int, ...] = (COB_ID_RPDO1_BASE, COB_ID_SDO_REQUEST_BASE)
-"""Function-code bases of the per-node frames the master sends to a drive."""
-
-_EXACT_11_BIT_MASK = 0x7FF
 _NO_INTERFACE = (
     "no interface: set bus.interface, or configure python-can"
     " (CAN_INTERFACE, can.rc, ~/can.conf or ~/.canrc)"
 )
-
-
-def _exact(cob_ids: Sequence[int]) -> list[dict[str, Any]]:
-    return [
-        {"can_id": cob_id, "can_mask": _EXACT_11_BIT_MASK, "extended": False} for cob_id in cob_ids
-    ]
-
-
-def drive_filters(node_ids: Sequence[int]) -> list[dict[str, Any]]:
-    """python-can filters passing exactly the drive-to-master frames of ``node_ids``.
-
-    What the master listens to. Returns one ``{"can_id", "can_mask": 0x7FF,
-    "extended": False}`` per COB-ID, in order of function code then node id
-    (5 per node).
-    """
-    return _exact([base + n for base in DRIVE_TO_MASTER_BASES for n in node_ids])
-
-
-def master_filters(node_ids: Sequence[int]) -> list[dict[str, Any]]:
-    """python-can filters passing exactly the master-to-drive frames for ``node_ids``.
-
-    What the drive side (the emulator) listens to: NMT, SYNC, then RPDO1 and SDO
-    requests per node (2 + 2 per node).
-    """
-    return _exact(
-        [COB_ID_NMT, COB_ID_SYNC, *(b + n for b in MASTER_TO_DRIVE_BASES for n in node_ids)]
-    )
 
 
 def resolve_bus_kwargs(
@@ -134,9 +81,9 @@ def resolve_bus_kwargs(
     if not filters:
         kwargs["can_filters"] = None
     elif role == "master":
-        kwargs["can_filters"] = drive_filters(cfg.node_ids)
+        kwargs["can_filters"] = drive_to_master_filters(cfg.node_ids)
     elif role == "drive":
-        kwargs["can_filters"] = master_filters(cfg.node_ids)
+        kwargs["can_filters"] = master_to_drive_filters(cfg.node_ids)
     else:
         raise ValueError(f"role must be 'master' or 'drive', got {role!r}")
     return kwargs
@@ -156,8 +103,8 @@ def open_bus(
         receive_own_messages: also receive the frames this bus sends.
         filters: install the filters of ``role`` (False: receive everything, e.g.
             a logger or a diagnostic tool).
-        role: ``"master"`` (:func:`drive_filters`, the drive client) or ``"drive"``
-            (:func:`master_filters`, the emulator's end of the bus).
+        role: ``"master"`` (:func:`drive_to_master_filters`, the drive client) or
+            ``"drive"`` (:func:`master_to_drive_filters`, the emulator's end of the bus).
 
     Returns:
         An open python-can bus; use it as a context manager (``with open_bus(cfg)
@@ -178,7 +125,7 @@ def open_bus(
         raise BusError(None, channel, "open", _NO_INTERFACE)
     try:
         if interface == "virtual":
-            from berthil.driver.virtual import FastVirtualBus
+            from berthil.bus.virtual import FastVirtualBus
 
             rest = {k: v for k, v in kwargs.items() if k != "interface"}
             bus: can.BusABC = FastVirtualBus(**rest)

@@ -1,0 +1,433 @@
+"""The master's receive path: one reader of the bus, in the caller's thread.
+
+:class:`Receiver` reads the bus itself (``bus.recv``) whenever the drive client
+has to wait for frames (a cycle's feedback, a boot-up, an SDO response) and
+before every SYNC. There is no background thread: every frame is read, checked
+and dispatched in the thread that runs the cycle.
+
+Dispatch by COB-ID: TPDO1, TPDO2, heartbeat and EMCY go into the master's view
+of each drive and the health counters; SDO responses go on to canopen's SDO
+client; anything else is counted as an unknown id. A frame that fails a check
+(length, E2E CRC-8, reserved bits, alive counter) is counted under its
+:class:`~berthil.driver.health.RejectReason` and never reaches the state.
+
+Waiting (:meth:`Receiver.wait`):
+
+* **real time** (no idle hook): read until the condition holds or a real-time
+  deadline passes. A thread blocked on I/O can only be woken by the OS, so this
+  bound is wall-clock time (``time.perf_counter``), not the injected clock.
+* **lock-step** (an *idle hook*, e.g. :meth:`EmulatedArm.pump
+  <berthil.emulator.runner.EmulatedArm.pump>`): whenever the bus has nothing
+  queued, the hook runs the in-process device side in this thread; once it
+  reports that it handled nothing, nothing more can come and the wait ends at
+  once. Whether the device answered is then decided by the frames, never by a
+  clock, so lock-step runs are exactly reproducible.
+
+Time stamps: with ``rx_timestamps`` (a real-time clock) a frame is placed on the
+client's clock by its python-can receive stamp (:func:`berthil.bus.frame_age_s`),
+so a heartbeat read one period late still has its true age; otherwise (a
+simulated clock) a frame arrives at the clock's time when it is read.
+
+Cycle membership: the bus has no SYNC counter, so a TPDO1 belongs to the cycle
+in whose collect it is read; frames still queued when the next SYNC is about to
+go out are read first (:meth:`Receiver.drain` in ``sync``): a valid TPDO1 among
+them is taken into the state but counted late, not fresh.
+
+Not thread-safe: one thread (the caller's) uses it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import can
+
+from berthil.bus.errors import BusError
+from berthil.bus.timestamps import frame_age_s
+from berthil.clock import Clock
+from berthil.driver.errors import DriveFault, DriverError, FaultReason
+from berthil.driver.health import HealthMonitor, RejectReason
+from berthil.errors import ProtocolError
+from berthil.protocol.codec import (
+    DLC_EMCY,
+    DLC_FEEDBACK_FAST,
+    DLC_FEEDBACK_SLOW,
+    DLC_HEARTBEAT,
+    AliveCounterCheck,
+    NmtState,
+    Verdict,
+    decode_emcy,
+    decode_feedback_fast,
+    decode_feedback_slow,
+    decode_heartbeat,
+    emcy_name,
+)
+from berthil.protocol.crc import CRC8_RESIDUE, crc8_update, e2e_seed_for_cob_id
+from berthil.protocol.ids import (
+    COB_ID_EMCY_BASE,
+    COB_ID_HEARTBEAT_BASE,
+    COB_ID_SDO_RESPONSE_BASE,
+    COB_ID_TPDO1_BASE,
+    COB_ID_TPDO2_BASE,
+)
+
+IdleHook = Callable[[], int]
+"""Runs the in-process device side once; returns how many frames it handled or sent
+(0: it did nothing, so nothing more will arrive until the master sends)."""
+FrameTap = Callable[[float, int, bytes, bool], None]
+"""Sees every frame the master sends or receives: (clock time [s], COB-ID, data, is_rx)."""
+SdoNotify = Callable[[int, bytearray, float], None]
+"""Hands an SDO response to canopen (``canopen.Network.notify``)."""
+
+IDLE_CALL_LIMIT = 100_000
+"""Most productive idle-hook calls in one wait: a device side that never goes quiet."""
+
+_KIND_FAST = 0
+_KIND_SLOW = 1
+_KIND_EMCY = 2
+_KIND_HEARTBEAT = 3
+_KIND_SDO = 4
+
+
+class DeviceNeverQuiet(DriverError):
+    """The idle hook kept producing frames without the master's condition being met."""
+
+
+class Receiver:
+    """Every frame the drives send, read in the caller's thread (see the module docstring).
+
+    Args:
+        node_ids: drive node ids, joint order.
+        tpdo2_every_n_syncs: TPDO2 period in SYNCs (``bus.tpdo2_every_n_syncs``).
+        health: the client's counters (mutated here).
+        clock: the client's clock (frame times, ages).
+        sdo_notify: where SDO responses go (canopen's network).
+        rx_timestamps: place frames on the clock by their python-can receive stamps.
+    """
+
+    def __init__(
+        self,
+        node_ids: Sequence[int],
+        *,
+        tpdo2_every_n_syncs: int,
+        health: HealthMonitor,
+        clock: Clock,
+        sdo_notify: SdoNotify,
+        rx_timestamps: bool,
+    ) -> None:
+        n = len(node_ids)
+        self.node_ids = tuple(node_ids)
+        self.health = health
+        self.clock = clock
+        self.rx_timestamps = rx_timestamps
+        self.sdo_notify = sdo_notify
+        self.bus: can.BusABC | None = None
+        """The bus read from (set by the client's connect)."""
+        self.interface: str | None = None
+        self.channel: str | None = None
+        self.idle: IdleHook | None = None
+        """Lock-step: the in-process device side, run whenever the bus is empty."""
+        self.taps: list[FrameTap] = []
+        self._tpdo2_n = tpdo2_every_n_syncs
+        self._lookup: dict[int, tuple[int, int]] = {}
+        for i, node_id in enumerate(self.node_ids):
+            self._lookup[COB_ID_TPDO1_BASE + node_id] = (_KIND_FAST, i)
+            self._lookup[COB_ID_TPDO2_BASE + node_id] = (_KIND_SLOW, i)
+            self._lookup[COB_ID_EMCY_BASE + node_id] = (_KIND_EMCY, i)
+            self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (_KIND_HEARTBEAT, i)
+            self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (_KIND_SDO, i)
+        # The master's view of each drive: the last accepted values.
+        self.pos = [0] * n
+        self.vel = [0] * n
+        self.bridge = [0] * n
+        self.status = [0] * n
+        self.fast_rx_s = [math.nan] * n
+        self.slow_current = [0] * n
+        self.statusword = [0] * n
+        # Cycle bookkeeping.
+        self.cycle = 0
+        self.collecting = False
+        """Between a SYNC and its collect: frames read now belong to ``cycle``."""
+        self.fast_cycle = [-1] * n
+        self.slow_cycle = [-1] * n
+        self.slow_due: list[int | None] = [None] * n
+        self.lost_budget = [0] * n
+        """Cycles without a valid TPDO1 since the last one: a counter skip up to this is ok."""
+        self.pending_fast = 0
+        self.pending_slow = 0
+        self._fast_check = [AliveCounterCheck() for _ in range(n)]
+        self._slow_check = [AliveCounterCheck() for _ in range(n)]
+        # NMT.
+        self.bootup = [False] * n
+        self.nmt_started = False
+        self._hb_operational = [False] * n
+        self.events: list[DriveFault] = []
+        """Faults seen in frames (EMCY, NMT state) since the last collect."""
+
+    # ------------------------------------------------------------------ cycle bookkeeping
+
+    def reset_for_start(self) -> None:
+        """NMT start: counters, cycle numbers and TPDO2 phase start afresh."""
+        n = len(self.node_ids)
+        for check in (*self._fast_check, *self._slow_check):
+            check.reset()
+        self.fast_cycle = [-1] * n
+        self.slow_cycle = [-1] * n
+        self.slow_due = [None] * n
+        self.lost_budget = [0] * n
+        self._hb_operational = [False] * n
+        self.cycle = 0
+        self.collecting = False
+        self.events = []
+        self.nmt_started = True
+
+    def begin_cycle(self) -> int:
+        """A SYNC is about to go out: frames read from now on belong to the new cycle."""
+        self.cycle += 1
+        cycle = self.cycle
+        self.collecting = True
+        self.pending_fast = len(self.node_ids)
+        self.pending_slow = sum(1 for due in self.slow_due if due == cycle)
+        return cycle
+
+    def cycle_complete(self) -> bool:
+        """Every drive's TPDO1 and every TPDO2 due are in."""
+        return self.pending_fast <= 0 and self.pending_slow <= 0
+
+    def all_booted(self) -> bool:
+        return all(self.bootup)
+
+    # ------------------------------------------------------------------ reading
+
+    def drain(self) -> int:
+        """Read and dispatch every frame already queued (no waiting, no idle hook)."""
+        recv = self._recv
+        count = 0
+        while (msg := recv(0.0)) is not None:
+            self._dispatch(msg)
+            count += 1
+        return count
+
+    def wait(self, done: Callable[[], bool], deadline_s: float) -> bool:
+        """Read and dispatch frames until ``done()`` holds; returns ``done()``.
+
+        Args:
+            done: the condition, checked after every frame.
+            deadline_s: real-time bound (``time.perf_counter`` base) when there is no
+                idle hook; with one the wait ends when the hook reports nothing to do.
+
+        Raises:
+            BusError: receiving failed (operation ``"receive"``).
+            DeviceNeverQuiet: the idle hook never went quiet.
+        """
+        if done():
+            return True
+        recv = self._recv
+        idle = self.idle
+        idle_calls = 0
+        while True:
+            msg = recv(0.0)
+            if msg is not None:
+                self._dispatch(msg)
+                if done():
+                    return True
+                continue
+            if idle is not None:
+                if idle() == 0:
+                    return False
+                idle_calls += 1
+                if idle_calls > IDLE_CALL_LIMIT:
+                    raise DeviceNeverQuiet(
+                        f"the in-process device side handled frames {IDLE_CALL_LIMIT} times"
+                        " in one wait without answering"
+                    )
+                continue
+            left = deadline_s - time.perf_counter()
+            if left <= 0.0:
+                return False
+            msg = recv(left)
+            if msg is None:
+                return done()
+            self._dispatch(msg)
+            if done():
+                return True
+
+    def _recv(self, timeout_s: float) -> can.Message | None:
+        bus = self.bus
+        if bus is None:
+            raise BusError(self.interface, self.channel, "receive", "not connected")
+        try:
+            return bus.recv(timeout_s)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.health.bus.bus_errors += 1
+            raise BusError(
+                self.interface, self.channel, "receive", f"{type(exc).__name__}: {exc}"
+            ) from exc
+
+    # ------------------------------------------------------------------ dispatch
+
+    def rx_time_s(self, msg: can.Message) -> float:
+        """The frame's arrival on the client's clock [s]."""
+        if self.rx_timestamps:
+            return self.clock.now_s() - frame_age_s(msg.timestamp)
+        return self.clock.now_s()
+
+    def _dispatch(self, msg: can.Message) -> None:
+        """Classify and take in one frame; never raises on bad input."""
+        t = self.rx_time_s(msg)
+        if self.taps:
+            data_bytes = bytes(msg.data)
+            for tap in self.taps:
+                tap(t, msg.arbitration_id, data_bytes, True)
+        if msg.is_error_frame:
+            self.health.bus.error_frames += 1
+            return
+        entry = None
+        if not (msg.is_extended_id or msg.is_remote_frame):
+            entry = self._lookup.get(msg.arbitration_id)
+        if entry is None:
+            self.health.bus.unknown_id += 1
+            return
+        kind, i = entry
+        if kind == _KIND_FAST:
+            self._rx_fast(i, msg.arbitration_id, msg.data, t)
+        elif kind == _KIND_SLOW:
+            self._rx_slow(i, msg.arbitration_id, msg.data, t)
+        elif kind == _KIND_HEARTBEAT:
+            self._rx_heartbeat(i, msg.data, t)
+        elif kind == _KIND_EMCY:
+            self._rx_emcy(i, msg.data, t)
+        else:
+            self.sdo_notify(msg.arbitration_id, msg.data, t)
+
+    def _rx_fast(self, i: int, cob_id: int, data: bytearray, t: float) -> None:
+        h = self.health.drives[i]
+        if len(data) != DLC_FEEDBACK_FAST:
+            h.reject(RejectReason.WRONG_LENGTH)
+            return
+        try:
+            fb = decode_feedback_fast(self.node_ids[i], data)
+        except ProtocolError:
+            h.reject(_crc_or_malformed(cob_id, data))
+            return
+        verdict = self._fast_check[i].check(fb.alive)
+        if not verdict.accepted:
+            if verdict.reason == "skipped" and 0 < verdict.missing <= self.lost_budget[i]:
+                h.accepted_after_loss += 1
+            else:
+                h.reject(_counter_reason(verdict))
+                return
+        self.lost_budget[i] = 0
+        self.pos[i] = fb.position_counts
+        self.vel[i] = fb.velocity_mrad_s
+        self.bridge[i] = fb.bridge_counts
+        self.status[i] = fb.status
+        self.fast_rx_s[i] = t
+        h.accepted_fast += 1
+        h.last_valid_rx_s = t
+        if not self.collecting:
+            self.health.bus.late_frames += 1
+        elif self.fast_cycle[i] != self.cycle:
+            self.fast_cycle[i] = self.cycle
+            self.pending_fast -= 1
+
+    def _rx_slow(self, i: int, cob_id: int, data: bytearray, t: float) -> None:
+        h = self.health.drives[i]
+        if len(data) != DLC_FEEDBACK_SLOW:
+            h.reject(RejectReason.WRONG_LENGTH)
+            return
+        try:
+            fb = decode_feedback_slow(self.node_ids[i], data)
+        except ProtocolError:
+            h.reject(_crc_or_malformed(cob_id, data))
+            return
+        verdict = self._slow_check[i].check(fb.alive)
+        if not verdict.accepted:
+            h.reject(_counter_reason(verdict))
+            return
+        self.slow_current[i] = fb.current_ma
+        self.statusword[i] = fb.statusword
+        h.accepted_slow += 1
+        h.last_valid_rx_s = t
+        if not self.collecting:
+            return
+        cycle = self.cycle
+        if self.slow_cycle[i] != cycle:
+            self.slow_cycle[i] = cycle
+            if self.slow_due[i] == cycle:
+                self.pending_slow -= 1
+        self.slow_due[i] = cycle + self._tpdo2_n
+
+    def _rx_heartbeat(self, i: int, data: bytearray, t: float) -> None:
+        node_id = self.node_ids[i]
+        h = self.health.drives[i]
+        if len(data) != DLC_HEARTBEAT:
+            h.reject(RejectReason.WRONG_LENGTH)
+            return
+        try:
+            state = decode_heartbeat(node_id, data).state
+        except ProtocolError:
+            h.reject(RejectReason.MALFORMED)
+            return
+        h.heartbeats += 1
+        h.last_heartbeat_s = t
+        h.last_valid_rx_s = t
+        h.heartbeat_state = state
+        if state == NmtState.BOOT_UP:
+            self.bootup[i] = True
+        if not self.nmt_started:
+            return
+        if state == NmtState.OPERATIONAL:
+            self._hb_operational[i] = True
+        elif state == NmtState.BOOT_UP or self._hb_operational[i]:
+            self.events.append(
+                DriveFault(
+                    node_id,
+                    FaultReason.NMT_STATE,
+                    f"heartbeat reports NMT state {NmtState(state).name}",
+                    t_s=t,
+                )
+            )
+
+    def _rx_emcy(self, i: int, data: bytearray, t: float) -> None:
+        node_id = self.node_ids[i]
+        h = self.health.drives[i]
+        if len(data) != DLC_EMCY:
+            h.reject(RejectReason.WRONG_LENGTH)
+            return
+        emcy = decode_emcy(node_id, data)
+        h.emergencies += 1
+        h.last_emcy_code = emcy.error_code
+        h.last_valid_rx_s = t
+        if emcy.error_code != 0:
+            self.events.append(
+                DriveFault(
+                    node_id,
+                    FaultReason.EMERGENCY,
+                    f"EMCY {emcy_name(emcy.error_code)}, error register"
+                    f" 0x{emcy.error_register:02X}",
+                    error_code=emcy.error_code,
+                    t_s=t,
+                )
+            )
+
+
+def _counter_reason(verdict: Verdict) -> RejectReason:
+    """The reject reason of an alive-counter verdict that was not accepted."""
+    return (
+        RejectReason.REPEATED_COUNTER
+        if verdict.reason == "repeated"
+        else RejectReason.SKIPPED_COUNTER
+    )
+
+
+def _crc_or_malformed(cob_id: int, data: bytes | bytearray) -> RejectReason:
+    """Why a frame of the right length failed to decode: CRC, or reserved bits."""
+    if crc8_update(e2e_seed_for_cob_id(cob_id), data) != CRC8_RESIDUE:
+        return RejectReason.BAD_CRC
+    return RejectReason.MALFORMED
+
+
+__all__ = ["IDLE_CALL_LIMIT", "DeviceNeverQuiet", "FrameTap", "IdleHook", "Receiver", "SdoNotify"]
