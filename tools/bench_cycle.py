@@ -29,9 +29,9 @@ be none.
 
 from __future__ import annotations
 
+import argparse
 import gc
 import statistics
-import sys
 import time
 import uuid
 from collections.abc import Callable
@@ -221,20 +221,24 @@ def run(iterations: int, repeats: int, long_cycles: int = LONG_CYCLES) -> str:
     return "\n".join(lines)
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--long-cycles",
+        type=int,
+        default=LONG_CYCLES,
+        help="cycles of the long run that counts degraded cycles (0: skip it)",
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = list(sys.argv[1:] if argv is None else argv)
-    long_cycles = LONG_CYCLES
-    if "--long-cycles" in args:
-        k = args.index("--long-cycles")
-        long_cycles = int(args[k + 1])
-        del args[k : k + 2]
     return bench_main(
         name="bench_cycle",
         title="Lock-step control cycle (tools/bench_cycle.py)",
         doc=__doc__,
-        run=lambda iterations, repeats: run(iterations, repeats, long_cycles),
+        run=lambda iterations, repeats, args: run(iterations, repeats, args.long_cycles),
         default_iterations=2000,
-        argv=args,
+        argv=argv,
+        add_arguments=add_arguments,
     )
 
 

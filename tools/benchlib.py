@@ -62,11 +62,17 @@ def bench_main(
     name: str,
     title: str,
     doc: str | None,
-    run: Callable[[int, int], str],
+    run: Callable[..., str],
     default_iterations: int,
     argv: list[str] | None = None,
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
 ) -> int:
-    """Parse ``--iterations --repeats --write --output``, run, print, and write if asked."""
+    """Parse ``--iterations --repeats --write --output``, run, print, and write if asked.
+
+    With ``add_arguments`` the tool adds its own options and ``run`` is called as
+    ``run(iterations, repeats, args)`` (the parsed namespace); else ``run(iterations,
+    repeats)``.
+    """
     parser = argparse.ArgumentParser(description=(doc or "").split("\n\n")[0])
     parser.add_argument(
         "--iterations", type=int, default=default_iterations, help="cycles per repeat"
@@ -74,10 +80,15 @@ def bench_main(
     parser.add_argument("--repeats", type=int, default=7, help="repeats per variant")
     parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
+    if add_arguments is not None:
+        add_arguments(parser)
     args = parser.parse_args(argv)
     if args.iterations < 1 or args.repeats < 1:
         parser.error("--iterations and --repeats must be >= 1")
-    body = run(args.iterations, args.repeats)
+    if add_arguments is not None:
+        body = run(args.iterations, args.repeats, args)
+    else:
+        body = run(args.iterations, args.repeats)
     print(body)
     if args.write:
         write_section(args.output, name, title, body)

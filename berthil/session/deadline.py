@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 WINDOW = 1 << 17
 """Cycles whose lateness the percentiles cover (about 131 s at 1 kHz)."""
@@ -75,6 +76,11 @@ class DeadlineMonitor:
             self.overruns += 1
             return True
         return False
+
+    def samples(self) -> npt.NDArray[np.float64]:
+        """The lateness of the last ``min(cycles, WINDOW)`` cycles [s] (a copy, any order)."""
+        out: npt.NDArray[np.float64] = self._ring[: min(self.cycles, WINDOW)].copy()
+        return out
 
     def reset(self) -> None:
         self.cycles = self.late_cycles = self.overruns = 0

@@ -1,0 +1,216 @@
+"""Benchmark: deadlines of the real-time session (late cycles, lateness percentiles).
+
+Runs :class:`~berthil.session.RealtimeSession` (a control thread paced by a
+monotonic deadline, ``MonotonicClock``) with a cheap stand-in controller (gravity
+hold at the start pose plus slow sinusoids, precomputed) and reports, per variant,
+what its deadline monitor saw: *lateness* = clock time a SYNC went out minus its
+deadline; a cycle is *late* above ``session.late_threshold_fraction`` of the period.
+Targets (issue 7): <= 0.1 % late, p99 lateness <= 200 us.
+
+Variants (interleaved, ``repeats`` segments of ``iterations`` cycles each, a fresh
+session per segment; the figures pool all segments of a variant):
+
+* emulator in a thread of this process (``--emulator thread``, default) with
+  Python's default GIL switch interval (5 ms), and with the session's
+  ``session.gil_switch_interval_s``: the emulator thread can keep the control
+  thread from waking up until it gives up the interpreter lock;
+* ``--emulator external``: the drives are another process on the bus profile given
+  with ``-c`` (e.g. a cross-process bus, or SocketCAN with real drives);
+  ``--spawn-emulator`` starts ``berthil emulate --mode realtime`` with the same
+  config in a subprocess for the run.
+
+Default: 3 x 10,000 cycles = 60 s per variant at 500 Hz.
+
+    python tools/bench_realtime.py                         # print the Markdown section
+    python tools/bench_realtime.py --write                 # also update BENCHMARKS.md
+    python tools/bench_realtime.py --emulator external --spawn-emulator \\
+        -c config/hardware/PROFILE.yaml --set bus.control_rate_hz=1000 --iterations 20000
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from benchlib import bench_main, machine_line
+
+from berthil.bus import open_bus
+from berthil.config import BerthilConfig, load_config
+from berthil.emulator.emulator import ArmEmulator
+from berthil.paths import REPO_ROOT
+from berthil.session import RealtimeSession
+
+FloatArray = npt.NDArray[np.float64]
+SPAWN_WAIT_S = 60.0
+"""Longest wait for a spawned emulator process to put its first heartbeat on the bus [s]."""
+
+
+@dataclass
+class Variant:
+    name: str
+    overrides: tuple[str, ...]
+    lateness_s: list[FloatArray]
+    cycles: int = 0
+    late: int = 0
+    overruns: int = 0
+    degraded: int = 0
+    faults: int = 0
+    max_s: float = 0.0
+
+
+def make_config(args: argparse.Namespace, overrides: tuple[str, ...] = ()) -> BerthilConfig:
+    extra = [] if args.emulator == "external" else [f"bus.channel=rt{uuid.uuid4().hex[:10]}"]
+    return load_config(args.config, [*extra, *args.set, *overrides])
+
+
+def make_commands(cfg: BerthilConfig, iterations: int) -> list[FloatArray]:
+    """Gravity compensation at the start pose plus slow sinusoids [mA], one row per cycle."""
+    em = ArmEmulator.from_config(cfg)
+    hold_ma = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
+    t = np.arange(iterations)[:, None] / cfg.bus.control_rate_hz
+    wiggle = 100.0 * np.sin(2.0 * np.pi * np.array([0.5, 0.7, 0.3, 0.9]) * t)
+    return list(np.clip(hold_ma + wiggle, -3000.0, 3000.0))
+
+
+@contextlib.contextmanager
+def spawned_emulator(args: argparse.Namespace, duration_s: float) -> Iterator[None]:
+    """``berthil emulate --mode realtime`` with the same config, for ``duration_s``."""
+    if not args.spawn_emulator:
+        yield
+        return
+    cmd = [sys.executable, "-m", "berthil", "emulate", "--mode", "realtime"]
+    for path in args.config:
+        cmd += ["-c", path]
+    for assignment in args.set:
+        cmd += ["--set", assignment]
+    cmd += ["--duration-s", f"{duration_s:g}"]
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.DEVNULL)
+    try:
+        yield
+    finally:
+        proc.terminate()
+        proc.wait(10.0)
+
+
+def wait_for_drives(cfg: BerthilConfig, timeout_s: float) -> None:
+    """Until a heartbeat of a drive is on the bus (a spawned emulator takes a while)."""
+    heartbeats = {0x700 + n for n in cfg.bus.node_ids}
+    with open_bus(cfg.bus, filters=False) as bus:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = bus.recv(0.1)
+            if msg is not None and msg.arbitration_id in heartbeats:
+                return
+    raise TimeoutError(f"no drive heartbeat on {cfg.bus.interface}:{cfg.bus.channel}")
+
+
+def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
+    cfg = make_config(args, v.overrides)
+    commands = make_commands(cfg, iterations)
+    with RealtimeSession.from_config(cfg, emulator=args.emulator) as session:
+        session.start()
+        step = session.step
+        degraded = 0
+        for cmd in commands:
+            degraded += step(cmd).degraded
+        stats = session.deadline_stats()
+        v.lateness_s.append(session.deadline.samples())
+        v.cycles += stats.cycles
+        v.late += stats.late_cycles
+        v.overruns += stats.overruns
+        v.max_s = max(v.max_s, stats.lateness_max_s)
+        v.degraded += degraded
+        v.faults += len(session.client.faults)
+
+
+def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
+    base = make_config(args)
+    rate = base.bus.control_rate_hz
+    gil = base.session.gil_switch_interval_s
+    if args.emulator == "thread":
+        variants = [
+            Variant(
+                "emulator thread, GIL switch 5 ms (Python default)",
+                ("session.gil_switch_interval_s=0.005",),
+                [],
+            ),
+            Variant(
+                f"emulator thread, GIL switch {gil * 1e3:g} ms (session default)"
+                if gil
+                else "emulator thread, GIL switch unchanged",
+                (),
+                [],
+            ),
+        ]
+    else:
+        variants = [Variant(f"external emulator ({base.bus.interface}:{base.bus.channel})", (), [])]
+    total_s = len(variants) * repeats * iterations / rate + 60.0
+    with spawned_emulator(args, total_s):
+        if args.spawn_emulator:
+            wait_for_drives(base, SPAWN_WAIT_S)
+        for _ in range(repeats):
+            for v in variants:
+                segment(v, args, iterations)
+    threshold_us = base.session.late_threshold_fraction / rate * 1e6
+    lines = [
+        f"Real-time session at {rate:g} Hz (period {1e3 / rate:g} ms), control thread paced by "
+        "`MonotonicClock`, stand-in controller (precomputed gravity hold), "
+        f"{repeats} x {iterations:,} cycles per variant ({repeats * iterations / rate:g} s), "
+        "interleaved, a fresh session per segment. Lateness = SYNC sent minus its deadline; "
+        f"late = lateness > {threshold_us:.0f} us (`session.late_threshold_fraction` "
+        f"{base.session.late_threshold_fraction:g} of the period). Targets: <= 0.1 % late, "
+        "p99 <= 200 us.",
+        "",
+        "| variant | cycles | late | late [%] | p50 [us] | p99 [us] | max [us] | overruns "
+        "| degraded cycles | faults |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for v in variants:
+        lateness = np.concatenate(v.lateness_s) if v.lateness_s else np.zeros(1)
+        p50, p99 = np.percentile(lateness, [50.0, 99.0]) * 1e6
+        lines.append(
+            f"| {v.name} | {v.cycles:,} | {v.late} | {100.0 * v.late / max(v.cycles, 1):.3f} "
+            f"| {p50:.0f} | {p99:.0f} | {v.max_s * 1e6:.0f} | {v.overruns} | {v.degraded} "
+            f"| {v.faults} |"
+        )
+    lines += ["", machine_line("python-can", "canopen", "numpy", "mujoco")]
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "-c", "--config", action="append", default=[], metavar="FILE", help="config layer"
+    )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="config override"
+    )
+    parser.add_argument("--emulator", choices=("thread", "external"), default="thread")
+    parser.add_argument(
+        "--spawn-emulator",
+        action="store_true",
+        help="external: start `berthil emulate --mode realtime` in a subprocess",
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    return bench_main(
+        name="bench_realtime",
+        title="Real-time session deadlines (tools/bench_realtime.py)",
+        doc=__doc__,
+        run=run,
+        default_iterations=10_000,
+        argv=argv,
+        add_arguments=add_arguments,
+    )
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
