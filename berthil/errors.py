@@ -9,6 +9,11 @@ it in the message too.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from berthil.protocol.codec import RejectReason
+
 
 class BerthilError(Exception):
     """Root of every error berthil raises on purpose."""
@@ -42,13 +47,21 @@ class ProtocolError(BerthilError):
     Attributes:
         frame_id: the CAN identifier concerned, or ``None``.
         node_id: the drive node id concerned, or ``None``.
+        reason: why a *received* frame was refused
+            (:class:`~berthil.protocol.codec.RejectReason`); ``None`` for encoding errors.
     """
 
     def __init__(
-        self, message: str, *, frame_id: int | None = None, node_id: int | None = None
+        self,
+        message: str,
+        *,
+        frame_id: int | None = None,
+        node_id: int | None = None,
+        reason: RejectReason | None = None,
     ) -> None:
         self.frame_id = frame_id
         self.node_id = node_id
+        self.reason = reason
         context = []
         if node_id is not None:
             context.append(f"node {node_id}")

@@ -22,7 +22,7 @@ bus:
 driver:                       # the master-side drive client (berthil/driver)
   eds_path: drivers/bert2_drive.eds  # CANopen object dictionary of the drives (SDO phase)
   feedback_timeout_s: null    # real-time wait after SYNC for the cycle's TPDOs [s], below 1/bus.control_rate_hz; null = 0.75 of the period (1.5 ms at 500 Hz); lock-step ignores it
-  max_missed_cycles: 3        # consecutive cycles without valid TPDO1 before a fault (facts.md: ~3)
+  max_missed_cycles: 3        # consecutive cycles without valid TPDO1 before a fault (Franka tolerates ~3 lost packets at 1 kHz)
   boot_timeout_s: 2.0         # wait for every boot-up heartbeat after NMT reset communication
   sdo_timeout_s: 0.1          # one SDO response during bring-up
   enable_timeout_s: 0.5       # all drives must report operation enabled within this
@@ -34,7 +34,7 @@ controller:
     mass_kg: [2.0, 2.0, 2.0]
     damping_n_s_per_m: [20.0, 40.0, 20.0]
     stiffness_n_per_m: [10.0, 20.0, 10.0]
-  gains:                      # eqs. (3)-(7), (12)-(16); starting points from facts.md
+  gains:                      # eqs. (3)-(7), (12)-(16); starting points from a study on the development machines
     lambda_per_s: [20.0, 20.0, 20.0]
     k_n_s_per_m: 5.0
     k_beta_f: [200.0, 200.0, 200.0]

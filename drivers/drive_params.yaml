@@ -1,8 +1,8 @@
 # The BERT II drives' parameters: the numbers both the emulator and the controller
 # need to turn current into torque and counts into SI units.
 #
-# Sources (see ../shared/reference/facts.md): the ±3000 mA amplitude limit is the
-# paper's. Torque constant, gear ratio, encoder and bridge electronics of the real
+# Sources: the ±3000 mA amplitude limit is the paper's ("Adaptive Multi-dimensional
+# Compliance Control of a Humanoid Robotic Arm with Anti-Windup Compensation"). Torque constant, gear ratio, encoder and bridge electronics of the real
 # robot are NOT published: every other number here is ASSUMED, chosen to be
 # plausible (brushed DC motor ~30 mN·m/A behind a ~160:1 gear gives ~4.8 N·m/A at
 # the joint, so ±3 A ≈ ±14 N·m, comparable to the shoulder's gravity torque) and

@@ -1,4 +1,4 @@
-"""The bus-load model against the facts table and a hand computation."""
+"""The bus-load model against a table of reference values and a hand computation."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def test_frame_bits_formula() -> None:
     assert busload.frame_bits_worst(8) == 135
     for n in range(9):
         extra = busload.frame_bits_worst(n) / busload.frame_bits(n) - 1
-        assert 0.15 < extra < 0.23  # "up to about 20% more" (facts.md)
+        assert 0.15 < extra < 0.23  # "up to about 20% more" worst-case stuffing
     for bad in (-1, 9, 2.0):
         with pytest.raises(ValueError):
             busload.frame_bits(bad)  # type: ignore[arg-type]

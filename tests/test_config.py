@@ -142,7 +142,7 @@ def test_yaml_syntax_error_duplicate_key_and_missing_file(tmp_path: Path) -> Non
 def test_drive_params_load_and_refuse_bad_values(tmp_path: Path) -> None:
     drives = DriveSet.load()
     assert drives.node_ids == (1, 2, 3, 4)
-    # ±3000 mA at 4.8 N·m/A on the shoulder joints (facts.md drive assumption)
+    # ±3000 mA at 4.8 N·m/A on the shoulder joints (drivers/drive_params.yaml assumption)
     assert drives.joints[0].max_torque_n_m == pytest.approx(14.4)
     doc = yaml.safe_load(Path("drivers/drive_params.yaml").read_text())
     doc["joints"]["elbow_flexion"]["bridge"]["adc_bits"] = 24

@@ -29,10 +29,10 @@ def test_every_shipped_layer_loads_on_the_defaults(layer: str) -> None:
 
 
 def test_calibration_experiment_hangs_the_weights_when_it_says() -> None:
-    from berthil.emulator import ArmEmulator
+    from berthil.emulator import ArmSimulation
 
     cfg = load_config([CONFIG_DIR / "experiments" / "calibration_weights.yaml"])
-    emu = ArmEmulator.from_config(cfg)
+    emu = ArmSimulation.from_config(cfg)
     hung = {}
     for t_s in (0.5, 2.0, 3.5, 5.0, 8.0, 9.5):
         while emu.time_s < t_s - 1e-9:

@@ -19,7 +19,14 @@ from berthil.driver import (
     StateError,
 )
 from berthil.errors import ConfigError
-from berthil.protocol.codec import ControlBit, NmtCommand, NmtState, StatusBit, Statusword
+from berthil.protocol.codec import (
+    ControlBit,
+    CounterStatus,
+    NmtCommand,
+    NmtState,
+    StatusBit,
+    Statusword,
+)
 
 
 def test_bring_up_configures_every_drive_by_sdo_then_starts_and_enables() -> None:
@@ -42,7 +49,7 @@ def test_bring_up_configures_every_drive_by_sdo_then_starts_and_enables() -> Non
             assert commands[-1].control == ControlBit.ENABLE_OPERATION
             # the master's alive counter runs 0, 1, 2, ... from NMT start
             assert [c.alive for c in commands] == [k % 16 for k in range(len(commands))]
-            assert set(node.command_verdicts) <= {"first", "ok"}
+            assert set(node.command_verdicts) <= {CounterStatus.FIRST, CounterStatus.OK}
 
 
 def test_identity_mismatch_names_the_drive_and_the_object() -> None:

@@ -25,7 +25,7 @@ from berthil.driver import (
     open_bus,
 )
 from berthil.paths import DRIVERS_DIR
-from berthil.protocol.codec import ControlBit, EmcyCode, NmtCommand
+from berthil.protocol.codec import ControlBit, CounterStatus, EmcyCode, NmtCommand
 from berthil.protocol.crc import e2e_crc8
 
 ENABLE = int(ControlBit.ENABLE_OPERATION)
@@ -390,7 +390,7 @@ def test_send_failure_is_a_bus_error_naming_the_channel_and_stops_the_arm() -> N
         assert wire[1] == [(100, ENABLE), ZERO_OFF]  # node 1 got its command, then the stop
         assert all(wire[n] == [ZERO_OFF] for n in (2, 3, 4))
         # the failed frame did not use up node 2's alive counter: the stop is in sequence
-        assert rig.fake.node(2).command_verdicts[-1] == "ok"
+        assert rig.fake.node(2).command_verdicts[-1] == CounterStatus.OK
         mark = rig.mark()
         _, report = rig.cycle(np.full(4, 100.0))
         assert not report.applied

@@ -94,7 +94,7 @@ def test_lockstep_each_sync_advances_one_period_and_answers_with_the_readings() 
         for k in range(1, 6):
             frames = cycle(arm, master)
             assert [f.cob_id for f in frames] == [0x181, 0x182, 0x183, 0x184]
-            assert arm.emulator.time_s == pytest.approx(k * 0.001, abs=1e-12)
+            assert arm.simulation.time_s == pytest.approx(k * 0.001, abs=1e-12)
             readings = arm.readings()
             for i, f in enumerate(frames):
                 fb = decode_feedback_fast(NODES[i], f.data)
@@ -104,7 +104,7 @@ def test_lockstep_each_sync_advances_one_period_and_answers_with_the_readings() 
                 assert fb.status == 0
                 assert fb.alive == k - 1
         assert arm.pump() == 0  # nothing sent: time stands still
-        assert arm.emulator.time_s == pytest.approx(0.005, abs=1e-12)
+        assert arm.simulation.time_s == pytest.approx(0.005, abs=1e-12)
 
 
 def run_script(ch: str) -> list[tuple[int, bytes]]:
@@ -278,10 +278,10 @@ def test_realtime_physics_follows_the_clock_not_the_sync() -> None:
         start_all(arm, master)
         frames = cycle(arm, master)
         assert len(of_kind(frames, FrameKind.FEEDBACK_FAST)) == 4
-        assert arm.emulator.time_s == 0.0  # a SYNC does not step the physics
+        assert arm.simulation.time_s == 0.0  # a SYNC does not step the physics
         clock.advance(5 * period + 1e-7)
         arm.pump()
-        assert arm.emulator.time_s == pytest.approx(5 * period)
+        assert arm.simulation.time_s == pytest.approx(5 * period)
         before = arm.readings().position_counts.copy()
         frames = cycle(arm, master)
         assert [decode_feedback_fast(f.node_id, f.data).position_counts for f in frames] == list(
@@ -289,7 +289,7 @@ def test_realtime_physics_follows_the_clock_not_the_sync() -> None:
         )
         clock.advance(100 * period)
         arm.pump()  # late: at most realtime_max_catch_up_periods steps, the rest dropped
-        assert arm.emulator.time_s == pytest.approx(10 * period)
+        assert arm.simulation.time_s == pytest.approx(10 * period)
         assert arm.stats().overruns == 95
         assert arm.time_s() == pytest.approx(105 * period + 1e-7)
 

@@ -13,13 +13,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from berthil.emulator.drive import CommandReject, DriveParams, EmulatedDrive
+from berthil.emulator.drive import DriveSdoParams, EmulatedDrive
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
     ControlBit,
     EmcyCode,
     NmtCommand,
     NmtState,
+    RejectReason,
     StatusBit,
     Statusword,
     decode_emcy,
@@ -37,7 +38,7 @@ PERIOD_S = 0.001
 READING = (1234, -56, 789, 0, False)  # position, velocity, bridge, applied current, saturated
 
 
-def defaults(**changes: int) -> DriveParams:
+def defaults(**changes: int) -> DriveSdoParams:
     values = {
         "heartbeat_producer_time_ms": 100,
         "tpdo2_transmission_type": 50,
@@ -45,7 +46,7 @@ def defaults(**changes: int) -> DriveParams:
         "current_limit_ma": 3000,
     }
     values.update(changes)
-    return DriveParams(**values)
+    return DriveSdoParams(**values)
 
 
 class Master:
@@ -168,7 +169,7 @@ def test_leaving_operational_switches_the_power_stage_off() -> None:
         assert drive.power() == (0, False)
         assert drive.on_sync(*READING) == []  # no PDOs outside OPERATIONAL
         assert drive.on_command(master.cmd(800, ENABLE), 0.002) == []
-        assert drive.stats.commands_rejected[CommandReject.NOT_OPERATIONAL] == 1
+        assert drive.stats.commands_rejected[RejectReason.NOT_OPERATIONAL] == 1
 
 
 def test_reset_communication_restores_comm_params_reset_node_also_application() -> None:
@@ -178,7 +179,7 @@ def test_reset_communication_restores_comm_params_reset_node_also_application() 
     drive.set_command_watchdog_time_ms(50, 0.0)
     drive.set_current_limit_ma(1000)
     drive.on_nmt(NmtCommand.RESET_COMMUNICATION, 0.0)
-    assert drive.params == DriveParams(100, 50, 50, 1000)
+    assert drive.params == DriveSdoParams(100, 50, 50, 1000)
     drive.on_nmt(NmtCommand.RESET_NODE, 0.0)
     assert drive.params == defaults()
 
@@ -316,7 +317,7 @@ def test_a_small_counter_skip_is_accepted_a_large_one_is_not() -> None:
     master.alive += 2  # two lost
     drive.on_command(master.cmd(300, ENABLE), 0.0)
     assert drive.power() == (200, True)
-    assert drive.stats.commands_rejected[CommandReject.SKIPPED_COUNTER] == 1
+    assert drive.stats.commands_rejected[RejectReason.SKIPPED_COUNTER] == 1
 
 
 def test_watchdog_time_written_by_sdo_applies() -> None:

@@ -14,7 +14,6 @@ import pytest
 
 from berthil.config import load_config
 from berthil.driver.rawmaster import RawMaster, WireFrame
-from berthil.emulator.drive import CommandReject
 from berthil.emulator.errors import EmulatorError
 from berthil.emulator.runner import EmulatedArm
 from berthil.errors import ConfigError, ProtocolError
@@ -23,6 +22,7 @@ from berthil.protocol.codec import (
     EmcyCode,
     NmtCommand,
     NmtState,
+    RejectReason,
     StatusBit,
     Statusword,
     decode_emcy,
@@ -149,7 +149,7 @@ def test_duplicated_commands_are_refused_as_repeated_by_the_drive() -> None:
         cycle(arm, master, [100] * 4)
         cycle(arm, master, [100] * 4)
         rejected = arm.status(1).stats.commands_rejected
-        assert rejected[CommandReject.REPEATED_COUNTER] == 2
+        assert rejected[RejectReason.REPEATED_COUNTER] == 2
         assert arm.status(1).operation_enabled
 
 
@@ -204,7 +204,7 @@ def test_corrupted_commands_are_refused_and_starve_the_watchdog() -> None:
         emcy: list[WireFrame] = []
         for _ in range(30):
             emcy += [f for f in cycle(arm, master, [200] * 4) if f.kind is FrameKind.EMCY]
-        assert arm.status(3).stats.commands_rejected[CommandReject.BAD_CRC] == 30
+        assert arm.status(3).stats.commands_rejected[RejectReason.BAD_CRC] == 30
         assert [(f.cob_id, decode_emcy(3, f.data).error_code) for f in emcy] == [(0x83, 0x8250)]
         assert arm.status(2).operation_enabled and not arm.status(3).operation_enabled
 

@@ -15,7 +15,7 @@ import pinocchio as pin
 import pytest
 
 from berthil.config import load_config
-from berthil.emulator import ArmEmulator, ControlPeriodError, EmulatorError, PlantDivergedError
+from berthil.emulator import ArmSimulation, ControlPeriodError, EmulatorError, PlantDivergedError
 from berthil.emulator.plant import substeps_per_period
 from berthil.errors import ConfigError
 from berthil.model import ArmModel
@@ -30,9 +30,9 @@ LIMIT_MA = 3000.0
 BODIES = ("shoulder_flexion_link", "shoulder_abduction_link", "upper_arm", "forearm", "hand")
 
 
-def make(*overrides: str, period_s: float = 0.001) -> ArmEmulator:
+def make(*overrides: str, period_s: float = 0.001) -> ArmSimulation:
     cfg = load_config(overrides=list(overrides))
-    return ArmEmulator.from_config(cfg, period_s)
+    return ArmSimulation.from_config(cfg, period_s)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def nominal_gravity_mujoco(q: FloatArray, zero_bodies: Sequence[str] = ()) -> Fl
     return np.array(d.qfrc_bias)
 
 
-def plant_gravity(em: ArmEmulator, q: FloatArray) -> FloatArray:
+def plant_gravity(em: ArmSimulation, q: FloatArray) -> FloatArray:
     """qfrc_bias of the emulated plant at rest at q (reset evaluates the dynamics there)."""
     em.reset(q)
     return np.array(em.plant.mj_data.qfrc_bias)

@@ -84,7 +84,7 @@ def test_kwargs_select_the_mode_overrides_and_nmt_behaviour() -> None:
         answer = collect(bus, 4, range(0x000, 0x800))
         assert sorted(m.arbitration_id for m in answer) == [0x181, 0x182, 0x183, 0x184]
         assert isinstance(bus, BerthilBus) and bus.arm is not None
-        assert bus.arm.emulator.time_s == pytest.approx(0.002)  # 2 SYNCs at 1 kHz
+        assert bus.arm.simulation.time_s == pytest.approx(0.002)  # 2 SYNCs at 1 kHz
 
 
 def test_a_bad_config_is_a_can_initialization_error_caused_by_the_config() -> None:

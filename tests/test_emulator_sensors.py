@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from berthil.config import load_config
 from berthil.config.emulator_schema import BridgeEmulationConfig
-from berthil.emulator import ArmEmulator, BridgeFault, EmulatorError, SensorReadings
+from berthil.emulator import ArmSimulation, BridgeFault, EmulatorError, SensorReadings
 from berthil.emulator.sensors import (
     BridgeCalibration,
     DriveSensors,
@@ -65,8 +65,8 @@ def read(s: DriveSensors, q: npt.ArrayLike, tau: npt.ArrayLike = (0.0,) * N) -> 
     return s.sample(np.asarray(q, float), np.asarray(tau, float), np.zeros(N), np.zeros(N, bool))
 
 
-def make(*overrides: str) -> ArmEmulator:
-    return ArmEmulator.from_config(load_config(overrides=list(overrides)), PERIOD_S)
+def make(*overrides: str) -> ArmSimulation:
+    return ArmSimulation.from_config(load_config(overrides=list(overrides)), PERIOD_S)
 
 
 # ---------------------------------------------------------------------- encoder

@@ -11,7 +11,7 @@ import numpy.typing as npt
 import pytest
 
 from berthil.config import load_config
-from berthil.emulator import ArmEmulator, EmulatorError, World
+from berthil.emulator import ArmSimulation, EmulatorError, World
 from berthil.errors import ConfigError
 from berthil.model import ArmModel
 from berthil.paths import ARM_MODEL_PATH
@@ -24,12 +24,12 @@ ZERO3 = (0.0, 0.0, 0.0)
 SIGMA = 2.0
 
 
-def make(*overrides: str) -> ArmEmulator:
+def make(*overrides: str) -> ArmSimulation:
     base = [
         "emulator.drive.coulomb_friction_n_m=[0, 0, 0, 0]",  # friction would hide errors
         f"emulator.sensors.bridge.noise_sigma_counts={SIGMA}",
     ]
-    return ArmEmulator.from_config(load_config(overrides=base + list(overrides)), DT)
+    return ArmSimulation.from_config(load_config(overrides=base + list(overrides)), DT)
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def poses(arm: ArmModel, n: int, seed: int = SEED) -> FloatArray:
     return q
 
 
-def hold(em: ArmEmulator, q: FloatArray, torque_n_m: FloatArray, periods: int = 20) -> FloatArray:
+def hold(em: ArmSimulation, q: FloatArray, torque_n_m: FloatArray, periods: int = 20) -> FloatArray:
     """Reset at q, command the current for ``torque_n_m`` and return the mean bridge
     torque (TRUE calibration) over the last half of the periods [N·m]."""
     em.reset(q)
@@ -57,7 +57,7 @@ def hold(em: ArmEmulator, q: FloatArray, torque_n_m: FloatArray, periods: int = 
     return mean
 
 
-def noise_tol(em: ArmEmulator, periods: int = 10) -> FloatArray:
+def noise_tol(em: ArmSimulation, periods: int = 10) -> FloatArray:
     """Bound on the error of a difference of two means of ``periods`` readings [N·m]."""
     per_reading = math.sqrt(SIGMA**2 + 1.0 / 12.0)
     tol: FloatArray = (

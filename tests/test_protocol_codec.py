@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import math
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -21,8 +22,10 @@ from berthil.protocol.codec import (
     LAYOUT_FEEDBACK_SLOW,
     AliveCounter,
     AliveCounterCheck,
+    CounterStatus,
     CycleCodec,
     FrameLayout,
+    RejectReason,
 )
 from berthil.protocol.ids import FrameKind
 
@@ -422,18 +425,22 @@ def test_alive_counter_verdicts() -> None:
     check = AliveCounterCheck()
     assert check.expected is None
     first = check.check(9)
-    assert first.accepted and first.reason == "first" and first.expected is None
-    assert check.check(10).reason == "ok"
+    assert first.accepted and first.reason == CounterStatus.FIRST and first.expected is None
+    assert check.check(10).reason == CounterStatus.OK
     repeated = check.check(10)
-    assert (repeated.accepted, repeated.reason, repeated.expected) == (False, "repeated", 11)
+    assert (repeated.accepted, repeated.reason, repeated.expected) == (
+        False,
+        CounterStatus.REPEATED,
+        11,
+    )
     assert check.check(11).accepted  # re-synced to the repeated value
     skipped = check.check(14)
-    assert (skipped.accepted, skipped.reason, skipped.missing) == (False, "skipped", 2)
+    assert (skipped.accepted, skipped.reason, skipped.missing) == (False, CounterStatus.SKIPPED, 2)
     assert check.check(15).accepted
     assert check.check(0).accepted  # wraps modulo 16
-    assert check.check(0).reason == "repeated"
+    assert check.check(0).reason == CounterStatus.REPEATED
     check.reset()
-    assert check.check(5).reason == "first"
+    assert check.check(5).reason == CounterStatus.FIRST
     with pytest.raises(ProtocolError):
         check.check(16)
 
@@ -445,13 +452,13 @@ def test_alive_counter_accepts_exactly_successors(counters: list[int]) -> None:
     for counter in counters:
         verdict = check.check(counter)
         if previous is None:
-            assert verdict.accepted and verdict.reason == "first"
+            assert verdict.accepted and verdict.reason == CounterStatus.FIRST
         elif counter == (previous + 1) % 16:
-            assert verdict.accepted and verdict.reason == "ok"
+            assert verdict.accepted and verdict.reason == CounterStatus.OK
         elif counter == previous:
-            assert not verdict.accepted and verdict.reason == "repeated"
+            assert not verdict.accepted and verdict.reason == CounterStatus.REPEATED
         else:
-            assert not verdict.accepted and verdict.reason == "skipped"
+            assert not verdict.accepted and verdict.reason == CounterStatus.SKIPPED
             assert verdict.missing == (counter - previous - 1) % 16
         assert verdict.received == counter
         previous = counter
@@ -510,11 +517,11 @@ def test_cycle_codec_matches_frame_functions(cycles: list[tuple[int, ...]]) -> N
 def test_cycle_codec_detects_lost_frame_and_leaves_buffer_on_error() -> None:
     master, drives = CycleCodec(), CycleCodec()
     frames = [drives.encode_feedback_fast(1, 100 * k, 0, 0, 1) for k in range(4)]
-    assert master.decode_feedback_fast_into(1, frames[0]).reason == "first"
+    assert master.decode_feedback_fast_into(1, frames[0]).reason == CounterStatus.FIRST
     verdict = master.decode_feedback_fast_into(1, frames[2])
-    assert (verdict.reason, verdict.missing) == ("skipped", 1)
+    assert (verdict.reason, verdict.missing) == (CounterStatus.SKIPPED, 1)
     assert master.decode_feedback_fast_into(1, frames[3]).accepted
-    assert master.decode_feedback_fast_into(1, frames[3]).reason == "repeated"
+    assert master.decode_feedback_fast_into(1, frames[3]).reason == CounterStatus.REPEATED
     broken = bytearray(frames[0])
     broken[0] ^= 1
     with pytest.raises(ProtocolError) as info:
@@ -638,5 +645,49 @@ def test_cycle_codec_never_writes_a_rejected_frame_into_its_buffers() -> None:
     assert master.feedback_fast.position_counts[0] == 103
     # repeated (3 again, other content): rejected, buffer keeps 103
     again = codec.encode_feedback_fast(1, 999, 0, 0, 1, alive=3)
-    assert master.decode_feedback_fast_into(0, again).reason == "repeated"
+    assert master.decode_feedback_fast_into(0, again).reason == CounterStatus.REPEATED
     assert master.feedback_fast.position_counts[0] == 103
+
+
+# --------------------------------------------------------------------------- reject reasons
+
+
+def test_every_refused_frame_says_why_in_its_error() -> None:
+    good = codec.encode_feedback_fast(2, 100, -5, 7, 1, 3)
+    cases = {
+        RejectReason.WRONG_LENGTH: good[:7],
+        RejectReason.BAD_CRC: good[:-1] + bytes([good[-1] ^ 0x01]),
+    }
+    for reason, data in cases.items():
+        with pytest.raises(ProtocolError) as info:
+            codec.decode_feedback_fast(2, data)
+        assert info.value.reason is reason
+        with pytest.raises(ProtocolError) as info:
+            CycleCodec((2,)).decode_feedback_fast_into(0, data)
+        assert info.value.reason is reason
+    reserved = struct.pack("<hHB", 0, 0, 0x13)
+    with pytest.raises(ProtocolError) as info:
+        codec.decode_feedback_slow(1, reserved + bytes([crc.e2e_crc8(0x281, reserved)]))
+    assert info.value.reason is RejectReason.MALFORMED
+    with pytest.raises(ProtocolError) as info:
+        codec.decode_heartbeat(1, b"\x33")
+    assert info.value.reason is RejectReason.MALFORMED
+    with pytest.raises(ProtocolError) as info:  # an encoding error is no received frame
+        codec.encode_command(1, 40000, 0, 0)
+    assert info.value.reason is None
+
+
+def test_a_skip_of_at_most_max_lost_frames_is_accepted_as_some_lost() -> None:
+    check = AliveCounterCheck()
+    check.check(3)
+    verdict = check.check(6, max_lost=2)  # 4 and 5 lost, and the receiver knows it
+    assert (verdict.accepted, verdict.reason, verdict.missing) == (
+        True,
+        CounterStatus.OK_SOME_LOST,
+        2,
+    )
+    assert verdict.reject is None
+    too_far = check.check(10, max_lost=2)  # 7, 8, 9 lost: more than known
+    assert (too_far.accepted, too_far.reject) == (False, RejectReason.SKIPPED_COUNTER)
+    repeated = check.check(10, max_lost=15)  # a repeat is never "some lost"
+    assert (repeated.accepted, repeated.reject) == (False, RejectReason.REPEATED_COUNTER)

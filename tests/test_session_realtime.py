@@ -14,8 +14,14 @@ from berthil.errors import ConfigError
 from berthil.session import DeadlineMonitor, EmulatorDeadError, RealtimeSession
 
 # 100 Hz: a 10 ms period leaves the shared test machine room; the feedback wait (8 ms
-# of real time from the SYNC) stays below the period as the config demands.
-RT = ("bus.control_rate_hz=100", "driver.feedback_timeout_s=0.008", "bus.tpdo2_every_n_syncs=5")
+# of real time from the SYNC) stays below the period as the config demands, and the
+# drives' command watchdog covers 10 periods as the default does at 500 Hz.
+RT = (
+    "bus.control_rate_hz=100",
+    "driver.feedback_timeout_s=0.008",
+    "driver.command_watchdog_time_ms=100",
+    "bus.tpdo2_every_n_syncs=5",
+)
 
 
 def config(*overrides: str) -> BerthilConfig:

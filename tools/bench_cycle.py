@@ -2,7 +2,7 @@
 
 For each control rate (1 kHz and the default 500 Hz), side by side in one run:
 
-* ``plant alone``: ``ArmEmulator.step_period`` (drive current path, MuJoCo steps,
+* ``plant alone``: ``ArmSimulation.step_period`` (drive current path, MuJoCo steps,
   world, sensors): no bus, no drives, no master.
 * ``lock-step cycle``: :meth:`LockstepSession.step <berthil.session.LockstepSession.step>`,
   the whole cycle in one thread: 4 RPDO1 commands and a SYNC on a python-can
@@ -41,7 +41,7 @@ import numpy.typing as npt
 from benchlib import bench_main, machine_line
 
 from berthil.config import BerthilConfig, load_config
-from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.simulation import ArmSimulation
 from berthil.session import LockstepSession
 
 RATES_HZ = (1000.0, 500.0)
@@ -63,7 +63,7 @@ def make_config(rate_hz: float) -> BerthilConfig:
 
 def make_commands(cfg: BerthilConfig, iterations: int) -> list[FloatArray]:
     """Gravity compensation at the start pose plus slow sinusoids [mA], one row per cycle."""
-    em = ArmEmulator.from_config(cfg)
+    em = ArmSimulation.from_config(cfg)
     hold_ma = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
     rate = cfg.bus.control_rate_hz
     t = np.arange(iterations)[:, None] / rate
@@ -112,11 +112,11 @@ class PlantAlone(Variant):
 
     def __init__(self, rate_hz: float, commands: list[FloatArray]) -> None:
         super().__init__(rate_hz, commands)
-        self.emulator = ArmEmulator.from_config(make_config(rate_hz))
+        self.simulation = ArmSimulation.from_config(make_config(rate_hz))
 
     def run(self) -> float:
-        self.emulator.reset()
-        return timed(self.emulator.step_period, self.commands)
+        self.simulation.reset()
+        return timed(self.simulation.step_period, self.commands)
 
 
 class Cycle(Variant):
@@ -186,7 +186,7 @@ def run(iterations: int, repeats: int, long_cycles: int = LONG_CYCLES) -> str:
         for v in variants:
             v.close()
     lines = [
-        "Lock-step cycles per second: *plant alone* = `ArmEmulator.step_period` (physics, "
+        "Lock-step cycles per second: *plant alone* = `ArmSimulation.step_period` (physics, "
         "drives' current path, sensors; no bus); *lock-step cycle* = `LockstepSession.step` "
         "(4 RPDO1 + SYNC on a python-can `virtual` channel, the emulated drives and the "
         "physics step, 4 TPDO1 (+ TPDO2 every 50th) back, checked and collected by the "

@@ -36,9 +36,9 @@ from benchlib import bench_main, machine_line
 
 from berthil.config import BerthilConfig, load_config
 from berthil.driver.rawmaster import RawMaster
-from berthil.emulator.emulator import ArmEmulator
 from berthil.emulator.node import BusNode
 from berthil.emulator.runner import EmulatedArm
+from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
 from berthil.protocol.codec import ControlBit, CycleCodec, NmtCommand, encode_nmt
 
@@ -58,7 +58,7 @@ def make_config() -> BerthilConfig:
 
 def make_commands(cfg: BerthilConfig, iterations: int) -> list[list[int]]:
     """Gravity compensation at the start pose plus slow sinusoids [mA], one row per cycle."""
-    em = ArmEmulator.from_config(cfg)
+    em = ArmSimulation.from_config(cfg)
     hold_ma = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
     t = np.arange(iterations)[:, None] / RATE_HZ
     wiggle = 300.0 * np.sin(2.0 * np.pi * np.array([0.5, 0.7, 0.3, 0.9]) * t)
@@ -104,11 +104,11 @@ class NoBus(Variant):
         self.sent: list[tuple[int, bytes]] = []
         arm = EmulatedArm(make_config())
         self.node = BusNode(
-            arm.emulator,
+            arm.simulation,
             arm.node_ids,
             eds_path=REPO_ROOT / "drivers" / "bert2_drive.eds",
             lockstep=True,
-            time_s=lambda: arm.emulator.time_s,
+            time_s=lambda: arm.simulation.time_s,
             send=lambda c, d: self.sent.append((c, d)),
         )
         self.node.power_on()

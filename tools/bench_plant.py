@@ -1,6 +1,6 @@
 """Benchmark: lock-step emulated cycles per second (physics + sensors) at a 1 kHz period.
 
-One cycle is one ``ArmEmulator.step_period(current_ma)``: the drives' current path,
+One cycle is one ``ArmSimulation.step_period(current_ma)``: the drives' current path,
 the MuJoCo steps of one control period, the world's forces and the sensor readings
 in protocol units; no bus, no controller (the commands are precomputed: gravity
 compensation at the start pose plus slow sinusoids of a few hundred mA).
@@ -31,7 +31,7 @@ import numpy.typing as npt
 from benchlib import bench_main, machine_line
 
 from berthil.config import load_config
-from berthil.emulator import ArmEmulator
+from berthil.emulator import ArmSimulation
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -41,11 +41,11 @@ class Scenario:
     name: str
     rate_hz: float
     overrides: tuple[str, ...] = ()
-    world: Callable[[ArmEmulator], object] | None = None
+    world: Callable[[ArmSimulation], object] | None = None
     with_truth: bool = False
 
 
-def _push_and_clamp(em: ArmEmulator) -> object:
+def _push_and_clamp(em: ArmSimulation) -> object:
     em.world.push([0.0, 5.0, -3.0])
     return em.world.clamp(3000.0, 100.0)
 
@@ -68,8 +68,8 @@ class Bench:
         self.scenario = scenario
         self.iterations = iterations
         cfg = load_config(overrides=list(scenario.overrides))
-        self.emulator = ArmEmulator.from_config(cfg, 1.0 / scenario.rate_hz)
-        em = self.emulator
+        self.simulation = ArmSimulation.from_config(cfg, 1.0 / scenario.rate_hz)
+        em = self.simulation
         em.reset()
         gravity_n_m = np.array(em.plant.mj_data.qfrc_bias)  # at rest: G(q0)
         hold_ma = gravity_n_m / em.drives.torque_per_current_n_m_per_ma
@@ -79,7 +79,7 @@ class Bench:
 
     def run(self) -> float:
         """Time ``iterations`` cycles from a fresh reset [s per cycle]."""
-        em = self.emulator
+        em = self.simulation
         em.reset()
         if self.scenario.world is not None:
             self.scenario.world(em)
@@ -114,7 +114,7 @@ def run(iterations: int, repeats: int) -> str:
         for b in benches:
             samples[b.scenario.name].append(1.0 / b.run())
     lines = [
-        "Lock-step emulated cycles per second: one cycle = `ArmEmulator.step_period` (drive "
+        "Lock-step emulated cycles per second: one cycle = `ArmSimulation.step_period` (drive "
         "current path, MuJoCo steps of one control period at a 1 ms time step, world forces, "
         "sensor readings in protocol units); no bus, no controller. "
         f"{repeats} repeats x {iterations} cycles per scenario, interleaved, each from a "

@@ -44,7 +44,7 @@ from benchlib import bench_main, machine_line
 
 from berthil.bus import open_bus
 from berthil.config import BerthilConfig, load_config
-from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
 from berthil.session import RealtimeSession
 
@@ -73,7 +73,7 @@ def make_config(args: argparse.Namespace, overrides: tuple[str, ...] = ()) -> Be
 
 def make_commands(cfg: BerthilConfig, iterations: int) -> list[FloatArray]:
     """Gravity compensation at the start pose plus slow sinusoids [mA], one row per cycle."""
-    em = ArmEmulator.from_config(cfg)
+    em = ArmSimulation.from_config(cfg)
     hold_ma = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
     t = np.arange(iterations)[:, None] / cfg.bus.control_rate_hz
     wiggle = 100.0 * np.sin(2.0 * np.pi * np.array([0.5, 0.7, 0.3, 0.9]) * t)

@@ -4,9 +4,10 @@ The receive path never raises: a frame that fails a check is counted here under
 its :class:`RejectReason` and dropped before it reaches the client's state.
 Ages are differences of the injected clock [s].
 
-Pure module: stdlib only. The client mutates :class:`DriveHealth` and
-:class:`BusHealth` under its lock; :meth:`HealthMonitor.snapshot` gives an
-immutable copy for telemetry and tests.
+Pure module: stdlib and :mod:`berthil.protocol` only. :class:`RejectReason` is the
+protocol's own (one enum for both ends of the bus), re-exported here. The client's
+receive path mutates :class:`DriveHealth` and :class:`BusHealth` in its thread;
+:meth:`HealthMonitor.snapshot` gives an immutable copy for telemetry and tests.
 """
 
 from __future__ import annotations
@@ -14,30 +15,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from enum import Enum
 from types import MappingProxyType
 
-
-class RejectReason(Enum):
-    """Why a received frame was dropped."""
-
-    WRONG_LENGTH = "wrong_length"
-    """DLC differs from the frame's layout."""
-    BAD_CRC = "bad_crc"
-    """E2E CRC-8 over COB-ID and data does not match."""
-    MALFORMED = "malformed"
-    """Reserved bits set or a value outside its code set (e.g. unknown NMT state)."""
-    REPEATED_COUNTER = "repeated_counter"
-    """Alive counter equal to the previous frame's: a stale or duplicated frame."""
-    SKIPPED_COUNTER = "skipped_counter"
-    """Alive counter jumped further than the frames known to be lost."""
-    UNKNOWN_ID = "unknown_id"
-    """An identifier that is no frame the drives send (or extended / remote frames)."""
+from berthil.protocol.codec import RejectReason
 
 
 @dataclass(slots=True)
 class DriveHealth:
-    """Mutable counters of one drive (owned by the client, guarded by its lock)."""
+    """Mutable counters of one drive (owned by the client's receive path)."""
 
     node_id: int
     rejected: dict[RejectReason, int] = field(

@@ -51,20 +51,12 @@ from berthil.driver.errors import DriveFault, DriverError, FaultReason
 from berthil.driver.health import HealthMonitor, RejectReason
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
-    DLC_EMCY,
-    DLC_FEEDBACK_FAST,
-    DLC_FEEDBACK_SLOW,
-    DLC_HEARTBEAT,
-    AliveCounterCheck,
+    CycleCodec,
     NmtState,
-    Verdict,
     decode_emcy,
-    decode_feedback_fast,
-    decode_feedback_slow,
     decode_heartbeat,
     emcy_name,
 )
-from berthil.protocol.crc import CRC8_RESIDUE, crc8_update, e2e_seed_for_cob_id
 from berthil.protocol.ids import (
     COB_ID_EMCY_BASE,
     COB_ID_HEARTBEAT_BASE,
@@ -138,14 +130,17 @@ class Receiver:
             self._lookup[COB_ID_EMCY_BASE + node_id] = (_KIND_EMCY, i)
             self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (_KIND_HEARTBEAT, i)
             self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (_KIND_SDO, i)
-        # The master's view of each drive: the last accepted values.
-        self.pos = [0] * n
-        self.vel = [0] * n
-        self.bridge = [0] * n
-        self.status = [0] * n
+        # The master's view of each drive: the last accepted values, decoded by the
+        # protocol's cycle codec straight into its buffers (lists in joint order).
+        self.codec = CycleCodec(self.node_ids)
+        fast, slow = self.codec.feedback_fast, self.codec.feedback_slow
+        self.pos = fast.position_counts
+        self.vel = fast.velocity_mrad_s
+        self.bridge = fast.bridge_counts
+        self.status = fast.status
+        self.slow_current = slow.current_ma
+        self.statusword = slow.statusword
         self.fast_rx_s = [math.nan] * n
-        self.slow_current = [0] * n
-        self.statusword = [0] * n
         # Cycle bookkeeping.
         self.cycle = 0
         self.collecting = False
@@ -157,8 +152,6 @@ class Receiver:
         """Cycles without a valid TPDO1 since the last one: a counter skip up to this is ok."""
         self.pending_fast = 0
         self.pending_slow = 0
-        self._fast_check = [AliveCounterCheck() for _ in range(n)]
-        self._slow_check = [AliveCounterCheck() for _ in range(n)]
         # NMT.
         self.bootup = [False] * n
         self.nmt_started = False
@@ -171,8 +164,7 @@ class Receiver:
     def reset_for_start(self) -> None:
         """NMT start: counters, cycle numbers and TPDO2 phase start afresh."""
         n = len(self.node_ids)
-        for check in (*self._fast_check, *self._slow_check):
-            check.reset()
+        self.codec.reset_alive()
         self.fast_cycle = [-1] * n
         self.slow_cycle = [-1] * n
         self.slow_due = [None] * n
@@ -292,9 +284,9 @@ class Receiver:
             return
         kind, i = entry
         if kind == _KIND_FAST:
-            self._rx_fast(i, msg.arbitration_id, msg.data, t)
+            self._rx_fast(i, msg.data, t)
         elif kind == _KIND_SLOW:
-            self._rx_slow(i, msg.arbitration_id, msg.data, t)
+            self._rx_slow(i, msg.data, t)
         elif kind == _KIND_HEARTBEAT:
             self._rx_heartbeat(i, msg.data, t)
         elif kind == _KIND_EMCY:
@@ -302,28 +294,20 @@ class Receiver:
         else:
             self.sdo_notify(msg.arbitration_id, msg.data, t)
 
-    def _rx_fast(self, i: int, cob_id: int, data: bytearray, t: float) -> None:
+    def _rx_fast(self, i: int, data: bytearray, t: float) -> None:
         h = self.health.drives[i]
-        if len(data) != DLC_FEEDBACK_FAST:
-            h.reject(RejectReason.WRONG_LENGTH)
-            return
+        lost = self.lost_budget[i]
         try:
-            fb = decode_feedback_fast(self.node_ids[i], data)
-        except ProtocolError:
-            h.reject(_crc_or_malformed(cob_id, data))
+            verdict = self.codec.decode_feedback_fast_into(i, data, lost)
+        except ProtocolError as exc:
+            h.reject(exc.reason or RejectReason.MALFORMED)
             return
-        verdict = self._fast_check[i].check(fb.alive)
         if not verdict.accepted:
-            if verdict.reason == "skipped" and 0 < verdict.missing <= self.lost_budget[i]:
-                h.accepted_after_loss += 1
-            else:
-                h.reject(_counter_reason(verdict))
-                return
+            h.reject(verdict.reject or RejectReason.MALFORMED)
+            return
+        if verdict.missing:
+            h.accepted_after_loss += 1
         self.lost_budget[i] = 0
-        self.pos[i] = fb.position_counts
-        self.vel[i] = fb.velocity_mrad_s
-        self.bridge[i] = fb.bridge_counts
-        self.status[i] = fb.status
         self.fast_rx_s[i] = t
         h.accepted_fast += 1
         h.last_valid_rx_s = t
@@ -333,22 +317,16 @@ class Receiver:
             self.fast_cycle[i] = self.cycle
             self.pending_fast -= 1
 
-    def _rx_slow(self, i: int, cob_id: int, data: bytearray, t: float) -> None:
+    def _rx_slow(self, i: int, data: bytearray, t: float) -> None:
         h = self.health.drives[i]
-        if len(data) != DLC_FEEDBACK_SLOW:
-            h.reject(RejectReason.WRONG_LENGTH)
-            return
         try:
-            fb = decode_feedback_slow(self.node_ids[i], data)
-        except ProtocolError:
-            h.reject(_crc_or_malformed(cob_id, data))
+            verdict = self.codec.decode_feedback_slow_into(i, data)
+        except ProtocolError as exc:
+            h.reject(exc.reason or RejectReason.MALFORMED)
             return
-        verdict = self._slow_check[i].check(fb.alive)
         if not verdict.accepted:
-            h.reject(_counter_reason(verdict))
+            h.reject(verdict.reject or RejectReason.MALFORMED)
             return
-        self.slow_current[i] = fb.current_ma
-        self.statusword[i] = fb.statusword
         h.accepted_slow += 1
         h.last_valid_rx_s = t
         if not self.collecting:
@@ -363,13 +341,10 @@ class Receiver:
     def _rx_heartbeat(self, i: int, data: bytearray, t: float) -> None:
         node_id = self.node_ids[i]
         h = self.health.drives[i]
-        if len(data) != DLC_HEARTBEAT:
-            h.reject(RejectReason.WRONG_LENGTH)
-            return
         try:
             state = decode_heartbeat(node_id, data).state
-        except ProtocolError:
-            h.reject(RejectReason.MALFORMED)
+        except ProtocolError as exc:
+            h.reject(exc.reason or RejectReason.MALFORMED)
             return
         h.heartbeats += 1
         h.last_heartbeat_s = t
@@ -394,10 +369,11 @@ class Receiver:
     def _rx_emcy(self, i: int, data: bytearray, t: float) -> None:
         node_id = self.node_ids[i]
         h = self.health.drives[i]
-        if len(data) != DLC_EMCY:
-            h.reject(RejectReason.WRONG_LENGTH)
+        try:
+            emcy = decode_emcy(node_id, data)
+        except ProtocolError as exc:
+            h.reject(exc.reason or RejectReason.MALFORMED)
             return
-        emcy = decode_emcy(node_id, data)
         h.emergencies += 1
         h.last_emcy_code = emcy.error_code
         h.last_valid_rx_s = t
@@ -412,22 +388,6 @@ class Receiver:
                     t_s=t,
                 )
             )
-
-
-def _counter_reason(verdict: Verdict) -> RejectReason:
-    """The reject reason of an alive-counter verdict that was not accepted."""
-    return (
-        RejectReason.REPEATED_COUNTER
-        if verdict.reason == "repeated"
-        else RejectReason.SKIPPED_COUNTER
-    )
-
-
-def _crc_or_malformed(cob_id: int, data: bytes | bytearray) -> RejectReason:
-    """Why a frame of the right length failed to decode: CRC, or reserved bits."""
-    if crc8_update(e2e_seed_for_cob_id(cob_id), data) != CRC8_RESIDUE:
-        return RejectReason.BAD_CRC
-    return RejectReason.MALFORMED
 
 
 __all__ = ["IDLE_CALL_LIMIT", "DeviceNeverQuiet", "FrameTap", "IdleHook", "Receiver", "SdoNotify"]

@@ -3,21 +3,27 @@
 Importing this package is light (no MuJoCo, no numpy): the public names are loaded
 from their modules on first use.
 
-* :class:`ArmEmulator` (``emulator.py``): ``step_period(current_ma) -> SensorReadings``,
-  ``truth()``, ``reset()``, ``time_s``, ``world``, bridge faults.
+The physics (no bus):
+
+* :class:`ArmSimulation` (``simulation.py``): ``step_period(current_ma) ->
+  SensorReadings``, ``truth()``, ``reset()``, ``time_s``, ``world``, bridge faults.
 * :class:`ArmPlant` (``plant.py``): MuJoCo physics and the drives' current path.
 * :class:`DriveSensors`, :class:`SensorReadings`, :class:`BridgeFault`,
   :class:`BridgeCalibration` (``sensors.py``, pure numpy).
 * :class:`World` (``world.py``, pure): pushes, payloads, clamp, obstacles.
 * :class:`GroundTruth` (``truth.py``).
 
-The bus side (CANopen drives on python-can):
+The drives on the bus (CANopen on python-can), around an :class:`ArmSimulation`:
 
-* :class:`EmulatedArm` (``runner.py``): the arm on a bus, in a thread or pumped;
-  lock-step or real time.
+* :class:`EmulatedArm` (``runner.py``): the emulated arm on a bus, in a thread or
+  pumped; lock-step or real time; ``arm.simulation`` is its physics.
 * :class:`BusNode` (``node.py``): drives, SDO servers, physics per SYNC; no bus, no thread.
-* :class:`EmulatedDrive`, :class:`DriveParams` (``drive.py``, pure): NMT, heartbeat,
-  enable, watchdog, status, EMCY of one drive.
+* :class:`EmulatedDrive`, :class:`DriveSdoParams` (``drive.py``, pure): NMT, heartbeat,
+  enable, watchdog, status, EMCY of one drive; its SDO-writable parameters (not the
+  drive model of :class:`berthil.drives.JointDriveParams`).
+
+Nothing here imports the master side (:mod:`berthil.driver`); both ends share
+:mod:`berthil.protocol` and :mod:`berthil.bus`.
 * :class:`FaultInjector` (``faults.py``, pure): frame faults, timed faults, babbler.
 * :class:`TruthPublisher`, :class:`TruthQueue` (``publish.py``): ground-truth channel.
 * :class:`~berthil.emulator.plugin.BerthilBus` (``plugin.py``): the python-can interface
@@ -32,8 +38,7 @@ from typing import TYPE_CHECKING, Any
 from berthil.emulator.errors import ControlPeriodError, EmulatorError, PlantDivergedError
 
 if TYPE_CHECKING:  # type checkers see the real classes; at run time they load lazily
-    from berthil.emulator.drive import DriveParams, EmulatedDrive
-    from berthil.emulator.emulator import ArmEmulator
+    from berthil.emulator.drive import DriveSdoParams, EmulatedDrive
     from berthil.emulator.faults import FaultInjector
     from berthil.emulator.node import BusNode
     from berthil.emulator.plant import ArmPlant
@@ -45,13 +50,14 @@ if TYPE_CHECKING:  # type checkers see the real classes; at run time they load l
         DriveSensors,
         SensorReadings,
     )
+    from berthil.emulator.simulation import ArmSimulation
     from berthil.emulator.truth import GroundTruth
     from berthil.emulator.world import World
 
 _LAZY: dict[str, str] = {
-    "ArmEmulator": "berthil.emulator.emulator",
+    "ArmSimulation": "berthil.emulator.simulation",
     "BusNode": "berthil.emulator.node",
-    "DriveParams": "berthil.emulator.drive",
+    "DriveSdoParams": "berthil.emulator.drive",
     "EmulatedArm": "berthil.emulator.runner",
     "EmulatedDrive": "berthil.emulator.drive",
     "EmulatorBusError": "berthil.emulator.runner",
@@ -68,13 +74,13 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
-    "ArmEmulator",
     "ArmPlant",
+    "ArmSimulation",
     "BridgeCalibration",
     "BridgeFault",
     "BusNode",
     "ControlPeriodError",
-    "DriveParams",
+    "DriveSdoParams",
     "DriveSensors",
     "EmulatedArm",
     "EmulatedDrive",

@@ -40,11 +40,9 @@ at most one period after its deadline.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from enum import Enum
 
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
-    DLC_COMMAND,
     EMCY_ERROR_REGISTER,
     AliveCounter,
     AliveCounterCheck,
@@ -53,6 +51,7 @@ from berthil.protocol.codec import (
     ErrorRegister,
     NmtCommand,
     NmtState,
+    RejectReason,
     StatusBit,
     Statusword,
     decode_command,
@@ -61,7 +60,6 @@ from berthil.protocol.codec import (
     encode_feedback_slow,
     encode_heartbeat,
 )
-from berthil.protocol.crc import CRC8_RESIDUE, crc8_update, e2e_seed_for_cob_id
 from berthil.protocol.ids import (
     COB_ID_EMCY_BASE,
     COB_ID_HEARTBEAT_BASE,
@@ -102,21 +100,12 @@ TPDO2_TRANSMISSION_TYPE_MAX = 240
 _START_STATES = (NmtState.PRE_OPERATIONAL, NmtState.STOPPED, NmtState.OPERATIONAL)
 
 
-class CommandReject(Enum):
-    """Why the drive refused an RPDO1 (it then neither applies it nor feeds the watchdog)."""
-
-    WRONG_LENGTH = "wrong_length"
-    BAD_CRC = "bad_crc"
-    RESERVED_BIT = "reserved_bit"
-    REPEATED_COUNTER = "repeated_counter"
-    SKIPPED_COUNTER = "skipped_counter"
-    NOT_OPERATIONAL = "not_operational"
-    """RPDOs are ignored outside OPERATIONAL (CiA 301)."""
-
-
 @dataclass(slots=True)
-class DriveParams:
+class DriveSdoParams:
     """The parameters a master can write over SDO; defaults come from the EDS.
+
+    (The drive's physical model, torque constant, gear, encoder and bridge, is
+    :class:`berthil.drives.JointDriveParams`.)
 
     Attributes:
         heartbeat_producer_time_ms: object 0x1017 [ms], 0 = no heartbeat.
@@ -143,7 +132,7 @@ class DriveParams:
         """Heartbeat consumer time [ms] (0: not monitored)."""
         return self.consumer_heartbeat & 0xFFFF
 
-    def copy(self) -> DriveParams:
+    def copy(self) -> DriveSdoParams:
         return replace(self)
 
 
@@ -152,9 +141,10 @@ class DriveStats:
     """Counters of one drive (what it received and sent)."""
 
     commands_valid: int = 0
-    commands_rejected: dict[CommandReject, int] = field(
-        default_factory=lambda: dict.fromkeys(CommandReject, 0)
+    commands_rejected: dict[RejectReason, int] = field(
+        default_factory=lambda: dict.fromkeys(RejectReason, 0)
     )
+    """Refused RPDO1 frames per reason (the protocol's :class:`RejectReason`)."""
     syncs: int = 0
     """SYNCs answered in OPERATIONAL."""
     heartbeats_sent: int = 0
@@ -179,7 +169,7 @@ class EmulatedDrive:
     def __init__(
         self,
         node_id: int,
-        defaults: DriveParams,
+        defaults: DriveSdoParams,
         *,
         command_max_lost_frames: int = 1,
         auto_operational: bool = False,
@@ -195,7 +185,6 @@ class EmulatedDrive:
         self.cob_id_rpdo1 = COB_ID_RPDO1_BASE + node_id
         self.cob_id_emcy = COB_ID_EMCY_BASE + node_id
         self.cob_id_heartbeat = COB_ID_HEARTBEAT_BASE + node_id
-        self._rpdo_seed = e2e_seed_for_cob_id(self.cob_id_rpdo1)
         self.heartbeat_muted = False
         """Fault injection: produce no heartbeat while True."""
         self.nmt_state = NmtState.BOOT_UP
@@ -369,28 +358,19 @@ class EmulatedDrive:
         """Handle an RPDO1 (raw data bytes as received)."""
         stats = self.stats
         if self.nmt_state is not NmtState.OPERATIONAL:
-            stats.commands_rejected[CommandReject.NOT_OPERATIONAL] += 1
+            stats.commands_rejected[RejectReason.NOT_OPERATIONAL] += 1
             return []
-        if len(data) != DLC_COMMAND:
-            stats.commands_rejected[CommandReject.WRONG_LENGTH] += 1
-            return self._raise_error(EmcyCode.PDO_LENGTH_ERROR, latch=False)
         try:
             cmd = decode_command(self.node_id, data)
-        except ProtocolError:
-            bad_crc = crc8_update(self._rpdo_seed, data) != CRC8_RESIDUE
-            stats.commands_rejected[
-                CommandReject.BAD_CRC if bad_crc else CommandReject.RESERVED_BIT
-            ] += 1
+        except ProtocolError as exc:
+            reason = exc.reason or RejectReason.MALFORMED
+            stats.commands_rejected[reason] += 1
+            if reason is RejectReason.WRONG_LENGTH:
+                return self._raise_error(EmcyCode.PDO_LENGTH_ERROR, latch=False)
             return []
-        verdict = self._command_check.check(cmd.alive)
-        if not verdict.accepted and not (
-            verdict.reason == "skipped" and verdict.missing <= self.command_max_lost_frames
-        ):
-            stats.commands_rejected[
-                CommandReject.REPEATED_COUNTER
-                if verdict.reason == "repeated"
-                else CommandReject.SKIPPED_COUNTER
-            ] += 1
+        verdict = self._command_check.check(cmd.alive, self.command_max_lost_frames)
+        if not verdict.accepted:
+            stats.commands_rejected[verdict.reject or RejectReason.MALFORMED] += 1
             return []
         stats.commands_valid += 1
         self._last_valid_s = now_s
@@ -606,8 +586,7 @@ def _register_of(code: int) -> int:
 
 __all__ = [
     "TIME_EPS_S",
-    "CommandReject",
-    "DriveParams",
+    "DriveSdoParams",
     "DriveStats",
     "EmulatedDrive",
     "Frame",

@@ -9,7 +9,7 @@ Time base (``time_s``, given by the runner):
 
 * **lock-step**: simulated time. Each SYNC first runs the drives' timers and the due
   fault events at the current time, then advances the physics by exactly one control
-  period with the currents latched at that moment (:meth:`ArmEmulator.step_period`),
+  period with the currents latched at that moment (:meth:`ArmSimulation.step_period`),
   then every OPERATIONAL drive answers with TPDO1 (and TPDO2 every N-th SYNC) carrying
   the readings at the end of the period. Without SYNC, time stands still: heartbeats
   and the watchdog run on SYNCs only. Deterministic; as fast as the machine allows.
@@ -36,14 +36,29 @@ from typing import Any
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
+from berthil.bus.od import (
+    OD_APPLIED_CURRENT_MA,
+    OD_BRIDGE_COUNTS,
+    OD_COMMAND_WATCHDOG_TIME_MS,
+    OD_CONSUMER_HEARTBEAT,
+    OD_CURRENT_LIMIT_MA,
+    OD_CURRENT_SETPOINT_MA,
+    OD_ERROR_REGISTER,
+    OD_HEARTBEAT_PRODUCER_TIME_MS,
+    OD_POSITION_COUNTS,
+    OD_STATUS_BITS,
+    OD_STATUSWORD,
+    OD_TPDO2_TRANSMISSION_TYPE,
+    OD_VELOCITY_MRAD_S,
+    RPDO1_OBJECTS,
+)
 from berthil.emulator.drive import (
     TPDO2_TRANSMISSION_TYPE_MAX,
     TPDO2_TRANSMISSION_TYPE_MIN,
-    DriveParams,
+    DriveSdoParams,
     EmulatedDrive,
     Frame,
 )
-from berthil.emulator.emulator import ArmEmulator
 from berthil.emulator.errors import EmulatorError
 from berthil.emulator.faults import (
     BridgeFaultAction,
@@ -54,6 +69,7 @@ from berthil.emulator.faults import (
 )
 from berthil.emulator.publish import TruthPublisher
 from berthil.emulator.sensors import SensorReadings
+from berthil.emulator.simulation import ArmSimulation
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import DLC_NMT, NmtState, decode_nmt
 from berthil.protocol.ids import (
@@ -73,12 +89,6 @@ ABORT_VALUE_TOO_LOW = 0x06090032
 ABORT_DEVICE_STATE = 0x08000022
 ABORT_GENERAL = 0x08000000
 
-OD_HEARTBEAT_PRODUCER = (0x1017, 0)
-OD_CONSUMER_HEARTBEAT = (0x1016, 1)
-OD_TPDO2_TRANSMISSION_TYPE = (0x1801, 2)
-OD_COMMAND_WATCHDOG = (0x2201, 0)
-OD_CURRENT_LIMIT = (0x2202, 0)
-_RPDO_ONLY = frozenset({(0x2030, 0), (0x2110, 0), (0x2111, 0), (0x2112, 0)})
 _SDO_STATES = (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
 
 _K_NMT = 0
@@ -114,7 +124,7 @@ class _SdoLink(canopen.Network):
         return _NoTask()
 
 
-def load_drive_defaults(eds_path: Path, node_id: int) -> tuple[Any, DriveParams]:
+def load_drive_defaults(eds_path: Path, node_id: int) -> tuple[Any, DriveSdoParams]:
     """The EDS object dictionary of ``node_id`` and the drive parameters' defaults in it.
 
     Raises:
@@ -125,10 +135,10 @@ def load_drive_defaults(eds_path: Path, node_id: int) -> tuple[Any, DriveParams]
     od = canopen.import_od(str(eds_path), node_id=node_id)
     values = []
     for index, sub in (
-        OD_HEARTBEAT_PRODUCER,
+        OD_HEARTBEAT_PRODUCER_TIME_MS,
         OD_TPDO2_TRANSMISSION_TYPE,
-        OD_COMMAND_WATCHDOG,
-        OD_CURRENT_LIMIT,
+        OD_COMMAND_WATCHDOG_TIME_MS,
+        OD_CURRENT_LIMIT_MA,
         OD_CONSUMER_HEARTBEAT,
     ):
         var = od.get_variable(index, sub)
@@ -137,14 +147,14 @@ def load_drive_defaults(eds_path: Path, node_id: int) -> tuple[Any, DriveParams]
                 f"[node {node_id}] {eds_path.name} has no default for 0x{index:04X}:{sub:02X}"
             )
         values.append(int(var.default))
-    return od, DriveParams(*values)
+    return od, DriveSdoParams(*values)
 
 
 class BusNode:
     """The drives of one arm behind one ``send`` function (see the module docstring).
 
     Args:
-        emulator: the physics (its joint order is the order of ``node_ids``).
+        simulation: the physics (its joint order is the order of ``node_ids``).
         node_ids: CANopen node ids, joint order (``bus.node_ids``).
         eds_path: the drives' EDS.
         lockstep: True: SYNC advances the physics; False: :meth:`step_physics` does.
@@ -159,7 +169,7 @@ class BusNode:
 
     def __init__(
         self,
-        emulator: ArmEmulator,
+        simulation: ArmSimulation,
         node_ids: Sequence[int],
         *,
         eds_path: Path,
@@ -171,11 +181,11 @@ class BusNode:
         auto_operational: bool = False,
         command_max_lost_frames: int = 1,
     ) -> None:
-        if len(node_ids) != emulator.n:
+        if len(node_ids) != simulation.n:
             raise EmulatorError(
-                f"{len(node_ids)} node ids {list(node_ids)} for {emulator.n} emulated joints"
+                f"{len(node_ids)} node ids {list(node_ids)} for {simulation.n} emulated joints"
             )
-        self.emulator = emulator
+        self.simulation = simulation
         self.node_ids = tuple(node_ids)
         self.lockstep = lockstep
         self.time_s = time_s
@@ -216,13 +226,13 @@ class BusNode:
             cob_id = COB_ID_HEARTBEAT_BASE + producer
             self._dispatch.setdefault(cob_id, (_K_HEARTBEAT, producer))
         self.drives = tuple(drives)
-        n = emulator.n
+        n = simulation.n
         self._current_ma = [0] * n
         self._enabled = [False] * n
-        self._readings = self._lists(emulator.last_readings)
+        self._readings = self._lists(simulation.last_readings)
         self._sync_fast: list[Frame] = []
         self._sync_slow: list[Frame] = []
-        emulator.set_current_limit_ma([float(d.params.current_limit_ma) for d in self.drives])
+        simulation.set_current_limit_ma([float(d.params.current_limit_ma) for d in self.drives])
 
     # ------------------------------------------------------------------ lookups
 
@@ -242,7 +252,7 @@ class BusNode:
     @property
     def readings(self) -> SensorReadings:
         """The readings the drives report now (last physics period)."""
-        return self.emulator.last_readings
+        return self.simulation.last_readings
 
     # ------------------------------------------------------------------ sending
 
@@ -376,7 +386,7 @@ class BusNode:
         enabled = self._enabled
         for i, drive in enumerate(self.drives):
             current[i], enabled[i] = drive.power()
-        em = self.emulator
+        em = self.simulation
         readings = em.step_period(current, enabled)
         self._readings = self._lists(readings)
         self.truth.after_period(em.time_s, em.truth)
@@ -395,7 +405,7 @@ class BusNode:
 
     def _apply(self, action: FaultAction, now_s: float) -> None:
         if isinstance(action, BridgeFaultAction):
-            self.emulator.set_bridge_fault(self.joint_index(action.node_id), action.mode)
+            self.simulation.set_bridge_fault(self.joint_index(action.node_id), action.mode)
         elif isinstance(action, DriveFaultAction):
             self._send_all(self.drive(action.node_id).inject_fault(action.error_code))
         elif isinstance(action, HeartbeatAction):
@@ -404,8 +414,8 @@ class BusNode:
     def _sync_limits(self) -> None:
         """The plant's current limits follow the drives' 0x2202 (they reset on NMT reset)."""
         limits = [float(d.params.current_limit_ma) for d in self.drives]
-        if limits != self.emulator.plant.current_limit_ma.tolist():
-            self.emulator.set_current_limit_ma(limits)
+        if limits != self.simulation.plant.current_limit_ma.tolist():
+            self.simulation.set_current_limit_ma(limits)
 
     # ------------------------------------------------------------------ SDO object access
 
@@ -419,32 +429,32 @@ class BusNode:
         drive = self.drives[i]
         p = drive.params
         key = (index, subindex)
-        if key == OD_HEARTBEAT_PRODUCER:
+        if key == OD_HEARTBEAT_PRODUCER_TIME_MS:
             return p.heartbeat_producer_time_ms
         if key == OD_TPDO2_TRANSMISSION_TYPE:
             return p.tpdo2_transmission_type
-        if key == OD_COMMAND_WATCHDOG:
+        if key == OD_COMMAND_WATCHDOG_TIME_MS:
             return p.command_watchdog_time_ms
-        if key == OD_CURRENT_LIMIT:
+        if key == OD_CURRENT_LIMIT_MA:
             return p.current_limit_ma
         if key == OD_CONSUMER_HEARTBEAT:
             return p.consumer_heartbeat
-        if index == 0x1001:
+        if key == OD_ERROR_REGISTER:
             return drive.error_register
-        if index == 0x6041:
+        if key == OD_STATUSWORD:
             return drive.statusword
-        if index == 0x2030:
+        if key == OD_CURRENT_SETPOINT_MA:
             return drive.setpoint_ma
-        if index == 0x2103:
+        if key == OD_STATUS_BITS:
             return drive.status
         pos, vel, bridge, current, _ = self._readings
-        if index == 0x2100:
+        if key == OD_POSITION_COUNTS:
             return pos[i]
-        if index == 0x2101:
+        if key == OD_VELOCITY_MRAD_S:
             return vel[i]
-        if index == 0x2102:
+        if key == OD_BRIDGE_COUNTS:
             return bridge[i]
-        if index == 0x2106:
+        if key == OD_APPLIED_CURRENT_MA:
             return current[i] if drive.operation_enabled else 0
         return None
 
@@ -458,7 +468,7 @@ class BusNode:
         """Check and apply one SDO download; raising SdoAbortedError aborts it."""
         drive = self.drives[i]
         key = (index, subindex)
-        if key in _RPDO_ONLY:
+        if key in RPDO1_OBJECTS:
             raise SdoAbortedError(ABORT_DEVICE_STATE)
         try:
             value = od.decode_raw(data)
@@ -470,15 +480,15 @@ class BusNode:
             if od.max is not None and value > od.max:
                 raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
         now = self.time_s()
-        if key == OD_HEARTBEAT_PRODUCER:
+        if key == OD_HEARTBEAT_PRODUCER_TIME_MS:
             drive.set_heartbeat_producer_time_ms(int(value), now)
         elif key == OD_TPDO2_TRANSMISSION_TYPE:
             if not TPDO2_TRANSMISSION_TYPE_MIN <= int(value) <= TPDO2_TRANSMISSION_TYPE_MAX:
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
             drive.set_tpdo2_transmission_type(int(value))
-        elif key == OD_COMMAND_WATCHDOG:
+        elif key == OD_COMMAND_WATCHDOG_TIME_MS:
             drive.set_command_watchdog_time_ms(int(value), now)
-        elif key == OD_CURRENT_LIMIT:
+        elif key == OD_CURRENT_LIMIT_MA:
             drive.set_current_limit_ma(int(value))
             self._sync_limits()
         elif key == OD_CONSUMER_HEARTBEAT:

@@ -2,7 +2,7 @@
 
 The bus runner calls :meth:`TruthPublisher.after_period` once per physics period; when
 a sink is subscribed and the rate limit allows, it takes one
-:meth:`~berthil.emulator.emulator.ArmEmulator.truth` snapshot (~24 µs) and hands it to
+:meth:`~berthil.emulator.simulation.ArmSimulation.truth` snapshot (~24 µs) and hands it to
 every sink. Without sinks nothing is computed.
 
 A sink is anything with ``publish(truth)`` (:class:`TruthSink`); it runs in the

@@ -37,13 +37,13 @@ import can
 
 from berthil.bus.filters import master_to_drive_filters
 from berthil.clock import Clock, MonotonicClock
-from berthil.emulator.drive import DriveParams, DriveStats
-from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.drive import DriveSdoParams, DriveStats
 from berthil.emulator.errors import EmulatorError
 from berthil.emulator.faults import FaultInjector, FaultStats
 from berthil.emulator.node import BusNode
 from berthil.emulator.publish import TruthPublisher, TruthSink
 from berthil.emulator.sensors import SensorReadings
+from berthil.emulator.simulation import ArmSimulation
 from berthil.emulator.truth import GroundTruth
 from berthil.errors import ConfigError
 from berthil.paths import resolve
@@ -93,7 +93,7 @@ class DriveStatus:
     error_register: int
     setpoint_ma: int
     heartbeat_muted: bool
-    params: DriveParams
+    params: DriveSdoParams
     stats: DriveStats
 
 
@@ -126,7 +126,7 @@ class EmulatedArm:
         clock: real-time pacing (default: :class:`~berthil.clock.MonotonicClock`).
         bus: an open python-can bus to use (not shut down by :meth:`close`); default:
             opened from ``cfg.bus`` by :meth:`open`.
-        emulator: the physics (default: built from ``cfg``).
+        simulation: the physics (default: built from ``cfg``).
         auto_operational: overrides ``emulator.auto_operational``.
 
     Raises:
@@ -141,7 +141,7 @@ class EmulatedArm:
         mode: Mode | None = None,
         clock: Clock | None = None,
         bus: can.BusABC | None = None,
-        emulator: ArmEmulator | None = None,
+        simulation: ArmSimulation | None = None,
         auto_operational: bool | None = None,
     ) -> None:
         ecfg = cfg.emulator
@@ -150,14 +150,14 @@ class EmulatedArm:
         if self.mode not in ("lockstep", "realtime"):
             raise EmulatorError(f"mode must be 'lockstep' or 'realtime', got {self.mode!r}")
         self.clock: Clock = clock if clock is not None else MonotonicClock()
-        self.emulator = emulator if emulator is not None else ArmEmulator.from_config(cfg)
+        self.simulation = simulation if simulation is not None else ArmSimulation.from_config(cfg)
         node_ids = tuple(cfg.bus.node_ids)
-        if len(node_ids) != self.emulator.n:
+        if len(node_ids) != self.simulation.n:
             raise ConfigError(
                 "config",
                 "bus.node_ids",
-                f"{len(node_ids)} node ids {list(node_ids)} for {self.emulator.n} emulated"
-                f" joints {list(self.emulator.joint_names)}",
+                f"{len(node_ids)} node ids {list(node_ids)} for {self.simulation.n} emulated"
+                f" joints {list(self.simulation.joint_names)}",
             )
         _check_fault_nodes(cfg, node_ids)
         self._t0_s: float | None = None
@@ -167,7 +167,7 @@ class EmulatedArm:
         self.truth = TruthPublisher(ecfg.truth.rate_hz)
         """Ground-truth publication: ``arm.truth.subscribe(sink)``."""
         self.node = BusNode(
-            self.emulator,
+            self.simulation,
             node_ids,
             eds_path=resolve(ecfg.eds_path),
             lockstep=self._lockstep,
@@ -199,7 +199,7 @@ class EmulatedArm:
     def time_s(self) -> float:
         """Emulator time [s]: lock-step simulated time; real time: clock since power-on."""
         if self._lockstep:
-            return self.emulator.time_s
+            return self.simulation.time_s
         if self._t0_s is None:
             return 0.0
         return self.clock.now_s() - self._t0_s
@@ -207,7 +207,7 @@ class EmulatedArm:
     @property
     def period_s(self) -> float:
         """The control period [s]."""
-        return self.emulator.control_period_s
+        return self.simulation.control_period_s
 
     # ------------------------------------------------------------------ bus and thread
 
@@ -393,10 +393,10 @@ class EmulatedArm:
     # ------------------------------------------------------------------ inspection
 
     @contextlib.contextmanager
-    def locked(self) -> Iterator[ArmEmulator]:
+    def locked(self) -> Iterator[ArmSimulation]:
         """Hold the emulator still and use it (world events, reset): ``with arm.locked() as em``."""
         with self._lock:
-            yield self.emulator
+            yield self.simulation
 
     def readings(self) -> SensorReadings:
         """What the drives report now (the last physics period's readings)."""
@@ -406,7 +406,7 @@ class EmulatedArm:
     def truth_now(self) -> GroundTruth:
         """A ground-truth snapshot now (bypasses the rate limit; for tests and tools)."""
         with self._lock:
-            return self.emulator.truth()
+            return self.simulation.truth()
 
     def subscribe_truth(self, sink: TruthSink | Callable[[GroundTruth], None]) -> TruthSink:
         """Receive rate-limited ground truth (``emulator.truth.rate_hz``) in the emulator's
@@ -454,7 +454,7 @@ class EmulatedArm:
                 malformed_frames=node.malformed_frames,
                 overruns=self.overruns,
                 time_s=self.time_s(),
-                sim_time_s=self.emulator.time_s,
+                sim_time_s=self.simulation.time_s,
                 faults=FaultStats(**vars(f)),
                 truth_published=self.truth.published,
             )

@@ -40,7 +40,7 @@ JOINT_NAMES: tuple[str, ...] = (
 )
 END_EFFECTOR_FRAME = "end_effector"
 
-# Neutral pose of the BERT II arm as published (facts.md), joint order as JOINT_NAMES.
+# Neutral pose of the BERT II arm as the paper gives it, joint order as JOINT_NAMES.
 # The abduction value equals its upper joint limit (45°), see models/README.md.
 NEUTRAL_POSE_DEG: tuple[float, ...] = (2.97, 45.0, 1.76, -43.65)
 

@@ -21,8 +21,14 @@ Each field is checked against its bit width, and a violation raises
 saturates its measurements instead: ``saturate=True`` on the feedback
 encoders, or the ``saturate_*`` helpers.
 
-:class:`CycleCodec` is the cycle-level fast path: per-node COB-IDs, CRC seeds,
-alive counters and receive buffers preallocated once, addressed by node index.
+:class:`CycleCodec` is the cycle-level form: per-node COB-IDs, alive counters
+and receive buffers preallocated once, addressed by node index, over the same
+frame checks.
+
+A received frame that fails a check raises :class:`~berthil.errors.ProtocolError`
+whose ``reason`` is a :class:`RejectReason` (WRONG_LENGTH, BAD_CRC, MALFORMED), so a
+receiver counts rejections by reason without re-deriving them; alive-counter
+verdicts carry a :class:`CounterStatus` and their own ``reject`` reason.
 
 Pure module: stdlib ``struct`` only.
 """
@@ -31,7 +37,7 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Mapping, Sequence
-from enum import IntEnum, IntFlag
+from enum import Enum, IntEnum, IntFlag
 from struct import Struct
 from struct import error as StructError
 from typing import NamedTuple
@@ -214,6 +220,30 @@ def emcy_name(error_code: int) -> str:
         return EmcyCode(error_code).name
     except ValueError:
         return f"0x{error_code:04X}"
+
+
+class RejectReason(Enum):
+    """Why a received frame was refused; one set for both ends of the bus.
+
+    Decoders raise :class:`~berthil.errors.ProtocolError` with ``reason`` set to one of
+    the first three; an alive-counter :class:`Verdict` names the next two; the last two
+    are the receivers' own (an id nobody sends, a drive not in OPERATIONAL).
+    """
+
+    WRONG_LENGTH = "wrong_length"
+    """DLC differs from the frame's layout."""
+    BAD_CRC = "bad_crc"
+    """E2E CRC-8 over COB-ID and data does not match."""
+    MALFORMED = "malformed"
+    """Reserved bits set or a value outside its code set (e.g. unknown NMT state)."""
+    REPEATED_COUNTER = "repeated_counter"
+    """Alive counter equal to the previous frame's: a stale or duplicated frame."""
+    SKIPPED_COUNTER = "skipped_counter"
+    """Alive counter jumped further than the frames the receiver knows are lost."""
+    UNKNOWN_ID = "unknown_id"
+    """An identifier that is no frame of this bus for this receiver (or extended / remote)."""
+    NOT_OPERATIONAL = "not_operational"
+    """A drive outside OPERATIONAL ignores RPDOs (CiA 301)."""
 
 
 # --------------------------------------------------------------------------- layouts
@@ -470,7 +500,10 @@ def _length_error(
     except TypeError:
         got = f"a {type(data).__name__}"
     return ProtocolError(
-        f"{frame}: expected {expected} data bytes, got {got}", frame_id=cob_id, node_id=node_id
+        f"{frame}: expected {expected} data bytes, got {got}",
+        frame_id=cob_id,
+        node_id=node_id,
+        reason=RejectReason.WRONG_LENGTH,
     )
 
 
@@ -484,6 +517,7 @@ def _crc_error(
         f"{frame}: CRC mismatch, received 0x{data[-1]:02X}, computed 0x{register ^ _XOR:02X}",
         frame_id=cob_id,
         node_id=node_id,
+        reason=RejectReason.BAD_CRC,
     )
 
 
@@ -523,7 +557,10 @@ def _unpack_command(
         raise _crc_error("RPDO1 command", data, cob_id, node_id)
     if b2 & CONTROL_RESERVED_MASK:
         raise ProtocolError(
-            "RPDO1 command: reserved control bit 3 is set", frame_id=cob_id, node_id=node_id
+            "RPDO1 command: reserved control bit 3 is set",
+            frame_id=cob_id,
+            node_id=node_id,
+            reason=RejectReason.MALFORMED,
         )
     return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0x7, b2 >> 4
 
@@ -636,7 +673,10 @@ def _unpack_feedback_slow(
         raise _crc_error("TPDO2 feedback", data, cob_id, node_id)
     if b4 & 0xF0:
         raise ProtocolError(
-            "TPDO2 feedback: reserved bits 36..39 are set", frame_id=cob_id, node_id=node_id
+            "TPDO2 feedback: reserved bits 36..39 are set",
+            frame_id=cob_id,
+            node_id=node_id,
+            reason=RejectReason.MALFORMED,
         )
     return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 | (b3 << 8), b4
 
@@ -709,9 +749,17 @@ def decode_nmt(data: bytes | bytearray | memoryview) -> NmtFrame:
         raise _length_error("NMT", data, DLC_NMT, COB_ID_NMT, None)
     command, node_id = _S_NMT.unpack(data)
     if command not in _NMT_COMMANDS:
-        raise ProtocolError(f"NMT: unknown command specifier 0x{command:02X}", frame_id=COB_ID_NMT)
+        raise ProtocolError(
+            f"NMT: unknown command specifier 0x{command:02X}",
+            frame_id=COB_ID_NMT,
+            reason=RejectReason.MALFORMED,
+        )
     if node_id > NODE_ID_MAX:
-        raise ProtocolError(f"NMT: node id {node_id} is above 127", frame_id=COB_ID_NMT)
+        raise ProtocolError(
+            f"NMT: node id {node_id} is above 127",
+            frame_id=COB_ID_NMT,
+            reason=RejectReason.MALFORMED,
+        )
     return NmtFrame(command, node_id)
 
 
@@ -854,7 +902,10 @@ def decode_heartbeat(node_id: int, data: bytes | bytearray | memoryview) -> Hear
     state = data[0]
     if state not in _NMT_STATES:
         raise ProtocolError(
-            f"heartbeat: unknown NMT state 0x{state:02X}", frame_id=cob_id, node_id=node_id
+            f"heartbeat: unknown NMT state 0x{state:02X}",
+            frame_id=cob_id,
+            node_id=node_id,
+            reason=RejectReason.MALFORMED,
         )
     return Heartbeat(state)
 
@@ -862,26 +913,50 @@ def decode_heartbeat(node_id: int, data: bytes | bytearray | memoryview) -> Hear
 # --------------------------------------------------------------------------- alive counters
 
 
+class CounterStatus(Enum):
+    """What an alive-counter check found (AUTOSAR E2E profile 11 statuses, simplified)."""
+
+    FIRST = "first"
+    """The first frame after construction or reset: accepted."""
+    OK = "ok"
+    """The previous counter + 1: accepted."""
+    OK_SOME_LOST = "ok_some_lost"
+    """Skipped no more frames than the receiver allowed (``max_lost``): accepted."""
+    REPEATED = "repeated"
+    """Equal to the previous counter: a stale or duplicated frame, rejected."""
+    SKIPPED = "skipped"
+    """Any other jump: rejected."""
+
+
 class Verdict(NamedTuple):
     """Outcome of one alive-counter check."""
 
     accepted: bool
-    reason: str
-    """``"first"``, ``"ok"``, ``"repeated"`` or ``"skipped"``."""
+    reason: CounterStatus
     received: int
     """The counter that arrived [0..15]."""
     expected: int | None
     """The counter that was expected [0..15], ``None`` for the first frame."""
     missing: int
-    """Frames missing before this one, modulo 16 (0 unless ``"skipped"``)."""
+    """Frames missing before this one, modulo 16 (0 unless skipped)."""
+
+    @property
+    def reject(self) -> RejectReason | None:
+        """Why the frame is refused (``None`` when accepted)."""
+        if self.accepted:
+            return None
+        if self.reason is CounterStatus.REPEATED:
+            return RejectReason.REPEATED_COUNTER
+        return RejectReason.SKIPPED_COUNTER
 
 
 def _verdict(expected: int, received: int) -> Verdict:
     if received == expected:
-        return Verdict(True, "ok", received, expected, 0)
+        return Verdict(True, CounterStatus.OK, received, expected, 0)
     if received == (expected - 1) % ALIVE_MODULO:
-        return Verdict(False, "repeated", received, expected, 0)
-    return Verdict(False, "skipped", received, expected, (received - expected) % ALIVE_MODULO)
+        return Verdict(False, CounterStatus.REPEATED, received, expected, 0)
+    missing = (received - expected) % ALIVE_MODULO
+    return Verdict(False, CounterStatus.SKIPPED, received, expected, missing)
 
 
 _VERDICTS: tuple[tuple[Verdict, ...], ...] = tuple(
@@ -889,18 +964,36 @@ _VERDICTS: tuple[tuple[Verdict, ...], ...] = tuple(
     for expected in range(ALIVE_MODULO)
 )
 _FIRST: tuple[Verdict, ...] = tuple(
-    Verdict(True, "first", received, None, 0) for received in range(ALIVE_MODULO)
+    Verdict(True, CounterStatus.FIRST, received, None, 0) for received in range(ALIVE_MODULO)
 )
+
+
+def _judge(expected: int, received: int, max_lost: int) -> Verdict:
+    """The verdict on ``received`` when ``expected`` was due (-1: nothing seen yet)."""
+    if expected < 0:
+        return _FIRST[received]
+    verdict = _VERDICTS[expected][received]
+    if verdict.reason is CounterStatus.SKIPPED and verdict.missing <= max_lost:
+        return verdict._replace(accepted=True, reason=CounterStatus.OK_SOME_LOST)
+    return verdict
+
+
+def _count(expected_next: list[int], index: int, received: int, max_lost: int) -> Verdict:
+    """Judge ``received`` against ``expected_next[index]`` and re-sync that entry to it."""
+    expected = expected_next[index]
+    expected_next[index] = (received + 1) & 0xF
+    return _judge(expected, received, max_lost)
 
 
 class AliveCounterCheck:
     """Receiver-side alive-counter check for one COB-ID.
 
-    Accepts only the previous counter + 1 (mod 16). A repeated counter
-    (``"repeated"``) or any other value (``"skipped"``) is rejected, and the
-    expectation re-syncs to the received value, so the frame after a rejected
-    one is accepted again. The first frame after construction or
-    :meth:`reset` is always accepted (``"first"``).
+    Accepts the previous counter + 1 (mod 16), and a counter that skips at most
+    ``max_lost`` frames (the receiver knows that many are lost, as AUTOSAR E2E
+    profile 11's "OK, some lost"). A repeated counter or any other value is
+    rejected, and the expectation re-syncs to the received value, so the frame
+    after a rejected one is accepted again. The first frame after construction or
+    :meth:`reset` is always accepted.
     """
 
     __slots__ = ("_expected",)
@@ -909,7 +1002,7 @@ class AliveCounterCheck:
         self._expected = -1
 
     def reset(self) -> None:
-        """Forget the history: the next frame is accepted as ``"first"``."""
+        """Forget the history: the next frame is accepted as the first."""
         self._expected = -1
 
     @property
@@ -917,15 +1010,13 @@ class AliveCounterCheck:
         """The counter the next frame should carry, ``None`` before the first frame."""
         return None if self._expected < 0 else self._expected
 
-    def check(self, counter: int) -> Verdict:
+    def check(self, counter: int, max_lost: int = 0) -> Verdict:
         """Judge a received alive counter [0..15] and re-sync to it."""
         if type(counter) is not int or not 0 <= counter <= 15:
             raise ProtocolError(f"alive counter must be an int in 0..15, got {counter!r}")
         expected = self._expected
         self._expected = (counter + 1) & 0xF
-        if expected < 0:
-            return _FIRST[counter]
-        return _VERDICTS[expected][counter]
+        return _judge(expected, counter, max_lost)
 
 
 class AliveCounter:
@@ -996,14 +1087,13 @@ class CycleCodec:
     operation. The master uses the command encoder and the feedback decoders,
     the (emulated) drives the others.
 
-    The hot paths are inlined copies of the frame functions (a test checks that
-    they give the same bytes and values); anything unusual (a value out of
-    range, not an ``int``, ``saturate=True``) falls back to the frame functions'
-    code, which raises the same :class:`ProtocolError`. A frame that fails its
-    length, CRC or reserved-bit check raises and leaves the buffers and the
-    alive-counter history untouched. A frame whose alive counter is rejected
-    (repeated or skipped) re-syncs the expected counter but is never written
-    into the buffers: they hold the last accepted frame only.
+    Every frame goes through the same checks as the frame functions (one code
+    path: ``_pack_*`` / ``_unpack_*``). A frame that fails its length, CRC or
+    reserved-bit check raises :class:`ProtocolError` (with its
+    :class:`RejectReason`) and leaves the buffers and the alive-counter history
+    untouched. A frame whose alive counter is rejected (repeated or skipped)
+    re-syncs the expected counter but is never written into the buffers: they
+    hold the last accepted frame only.
     """
 
     __slots__ = (
@@ -1011,9 +1101,6 @@ class CycleCodec:
         "_rx_command",
         "_rx_fast",
         "_rx_slow",
-        "_seed_command",
-        "_seed_fast",
-        "_seed_slow",
         "_tx_command",
         "_tx_fast",
         "_tx_slow",
@@ -1037,9 +1124,6 @@ class CycleCodec:
         self.cob_ids_command: tuple[int, ...] = tuple(COB_ID_RPDO1_BASE + i for i in ids)
         self.cob_ids_feedback_fast: tuple[int, ...] = tuple(COB_ID_TPDO1_BASE + i for i in ids)
         self.cob_ids_feedback_slow: tuple[int, ...] = tuple(COB_ID_TPDO2_BASE + i for i in ids)
-        self._seed_command = tuple(_SEED[cob_id] for cob_id in self.cob_ids_command)
-        self._seed_fast = tuple(_SEED[cob_id] for cob_id in self.cob_ids_feedback_fast)
-        self._seed_slow = tuple(_SEED[cob_id] for cob_id in self.cob_ids_feedback_slow)
         self.command = CommandBuffer(n)
         self.feedback_fast = FeedbackFastBuffer(n)
         self.feedback_slow = FeedbackSlowBuffer(n)
@@ -1076,49 +1160,27 @@ class CycleCodec:
     def encode_command(self, index: int, current_ma: int, control: int) -> bytes:
         """RPDO1 for node ``index`` with the next alive counter (see :func:`encode_command`)."""
         alive = self._tx_command[index]
-        data: bytes | None = None
-        try:
-            if INT16_MIN <= current_ma <= INT16_MAX and 0 <= control <= 7:
-                byte2 = control | (alive << 4)
-                t = _T
-                seed = self._seed_command[index]
-                crc = t[t[t[seed ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
-                data = _S_COMMAND.pack(current_ma, byte2, crc ^ 0xFF)
-        except _ENCODE_ERRORS:
-            data = None
-        if data is None:
-            data = _pack_command(
-                self.cob_ids_command[index], self.node_ids[index], current_ma, control, alive
-            )
+        data = _pack_command(
+            self.cob_ids_command[index], self.node_ids[index], current_ma, control, alive
+        )
         self._tx_command[index] = (alive + 1) & 0xF
         return data
 
-    def decode_command_into(self, index: int, data: bytes | bytearray | memoryview) -> Verdict:
-        """Decode node ``index``'s RPDO1 into :attr:`command` and judge its alive counter."""
-        if len(data) != DLC_COMMAND:
-            raise _length_error(
-                "RPDO1 command",
-                data,
-                DLC_COMMAND,
-                self.cob_ids_command[index],
-                self.node_ids[index],
-            )
-        t = _T
-        b0, b1, b2, b3 = data
-        if t[t[t[t[self._seed_command[index] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
-            raise _crc_error(
-                "RPDO1 command", data, self.cob_ids_command[index], self.node_ids[index]
-            )
-        if b2 & CONTROL_RESERVED_MASK:
-            _unpack_command(self.cob_ids_command[index], self.node_ids[index], data)  # raises
-        alive = b2 >> 4
-        expected = self._rx_command[index]
-        self._rx_command[index] = (alive + 1) & 0xF
-        verdict = _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+    def decode_command_into(
+        self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
+    ) -> Verdict:
+        """Decode node ``index``'s RPDO1 into :attr:`command` and judge its alive counter.
+
+        ``max_lost``: a counter skipping at most this many frames is accepted.
+        """
+        current_ma, control, alive = _unpack_command(
+            self.cob_ids_command[index], self.node_ids[index], data
+        )
+        verdict = _count(self._rx_command, index, alive, max_lost)
         if verdict.accepted:
             buffer = self.command
-            buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
-            buffer.control[index] = b2 & 0x7
+            buffer.current_ma[index] = current_ma
+            buffer.control[index] = control
             buffer.alive[index] = alive
         return verdict
 
@@ -1136,37 +1198,16 @@ class CycleCodec:
     ) -> bytes:
         """TPDO1 for node ``index`` and the next alive counter (:func:`encode_feedback_fast`)."""
         alive = self._tx_fast[index]
-        data: bytes | None = None
-        try:
-            if (
-                POSITION_COUNTS_MIN <= position_counts <= POSITION_COUNTS_MAX
-                and VELOCITY_MRAD_S_MIN <= velocity_mrad_s <= VELOCITY_MRAD_S_MAX
-                and INT16_MIN <= bridge_counts <= INT16_MAX
-                and 0 <= status <= 15
-            ):
-                head = _S_FAST_HEAD.pack(
-                    (position_counts & 0x3FFFF) | ((velocity_mrad_s & 0x3FFF) << 18),
-                    bridge_counts,
-                    status | (alive << 4),
-                )
-                t = _T
-                b0, b1, b2, b3, b4, b5, b6 = head
-                seed = self._seed_fast[index]
-                crc = t[t[t[t[t[t[t[seed ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6]
-                data = head + _BYTE[crc ^ 0xFF]
-        except _ENCODE_ERRORS:
-            data = None
-        if data is None:
-            data = _pack_feedback_fast(
-                self.cob_ids_feedback_fast[index],
-                self.node_ids[index],
-                position_counts,
-                velocity_mrad_s,
-                bridge_counts,
-                status,
-                alive,
-                saturate,
-            )
+        data = _pack_feedback_fast(
+            self.cob_ids_feedback_fast[index],
+            self.node_ids[index],
+            position_counts,
+            velocity_mrad_s,
+            bridge_counts,
+            status,
+            alive,
+            saturate,
+        )
         self._tx_fast[index] = (alive + 1) & 0xF
         return data
 
@@ -1175,87 +1216,51 @@ class CycleCodec:
     ) -> bytes:
         """TPDO2 for node ``index`` and the next alive counter (:func:`encode_feedback_slow`)."""
         alive = self._tx_slow[index]
-        data: bytes | None = None
-        try:
-            if INT16_MIN <= current_ma <= INT16_MAX and 0 <= statusword <= 0xFFFF:
-                head = _S_SLOW_HEAD.pack(current_ma, statusword, alive)
-                t = _T
-                b0, b1, b2, b3, b4 = head
-                crc = t[t[t[t[t[self._seed_slow[index] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4]
-                data = head + _BYTE[crc ^ 0xFF]
-        except _ENCODE_ERRORS:
-            data = None
-        if data is None:
-            data = _pack_feedback_slow(
-                self.cob_ids_feedback_slow[index],
-                self.node_ids[index],
-                current_ma,
-                statusword,
-                alive,
-                saturate,
-            )
+        data = _pack_feedback_slow(
+            self.cob_ids_feedback_slow[index],
+            self.node_ids[index],
+            current_ma,
+            statusword,
+            alive,
+            saturate,
+        )
         self._tx_slow[index] = (alive + 1) & 0xF
         return data
 
     def decode_feedback_fast_into(
-        self, index: int, data: bytes | bytearray | memoryview
+        self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
     ) -> Verdict:
-        """Decode node ``index``'s TPDO1 into :attr:`feedback_fast`; judge its alive counter."""
-        if len(data) != DLC_FEEDBACK_FAST:
-            raise _length_error(
-                "TPDO1 feedback",
-                data,
-                DLC_FEEDBACK_FAST,
-                self.cob_ids_feedback_fast[index],
-                self.node_ids[index],
-            )
-        t = _T
-        b0, b1, b2, b3, b4, b5, b6, b7 = data
-        seed = self._seed_fast[index]
-        if t[t[t[t[t[t[t[t[seed ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7] != _RESIDUE:
-            raise _crc_error(
-                "TPDO1 feedback", data, self.cob_ids_feedback_fast[index], self.node_ids[index]
-            )
-        alive = b6 >> 4
-        expected = self._rx_fast[index]
-        self._rx_fast[index] = (alive + 1) & 0xF
-        verdict = _FIRST[alive] if expected < 0 else _VERDICTS[expected][alive]
+        """Decode node ``index``'s TPDO1 into :attr:`feedback_fast`; judge its alive counter.
+
+        ``max_lost``: a counter skipping at most this many frames is accepted.
+        """
+        position, velocity, bridge, status, alive = _unpack_feedback_fast(
+            self.cob_ids_feedback_fast[index], self.node_ids[index], data
+        )
+        verdict = _count(self._rx_fast, index, alive, max_lost)
         if verdict.accepted:
-            low, bridge_counts, _, _ = _S_FAST.unpack(data)
             buffer = self.feedback_fast
-            buffer.position_counts[index] = ((low & 0x3FFFF) ^ 0x20000) - 0x20000
-            buffer.velocity_mrad_s[index] = ((low >> 18) ^ 0x2000) - 0x2000
-            buffer.bridge_counts[index] = bridge_counts
-            buffer.status[index] = b6 & 0xF
+            buffer.position_counts[index] = position
+            buffer.velocity_mrad_s[index] = velocity
+            buffer.bridge_counts[index] = bridge
+            buffer.status[index] = status
             buffer.alive[index] = alive
         return verdict
 
     def decode_feedback_slow_into(
-        self, index: int, data: bytes | bytearray | memoryview
+        self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
     ) -> Verdict:
-        """Decode node ``index``'s TPDO2 into :attr:`feedback_slow`; judge its alive counter."""
-        if len(data) != DLC_FEEDBACK_SLOW:
-            raise _length_error(
-                "TPDO2 feedback",
-                data,
-                DLC_FEEDBACK_SLOW,
-                self.cob_ids_feedback_slow[index],
-                self.node_ids[index],
-            )
-        t = _T
-        b0, b1, b2, b3, b4, b5 = data
-        if t[t[t[t[t[t[self._seed_slow[index] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] != _RESIDUE:
-            raise _crc_error(
-                "TPDO2 feedback", data, self.cob_ids_feedback_slow[index], self.node_ids[index]
-            )
-        if b4 & 0xF0:
-            _unpack_feedback_slow(self.cob_ids_feedback_slow[index], self.node_ids[index], data)
-        expected = self._rx_slow[index]
-        self._rx_slow[index] = (b4 + 1) & 0xF
-        verdict = _FIRST[b4] if expected < 0 else _VERDICTS[expected][b4]
+        """Decode node ``index``'s TPDO2 into :attr:`feedback_slow`; judge its alive counter.
+
+        ``max_lost``: a counter skipping at most this many frames is accepted.
+        """
+        current_ma, statusword, alive = _unpack_feedback_slow(
+            self.cob_ids_feedback_slow[index], self.node_ids[index], data
+        )
+        verdict = _count(self._rx_slow, index, alive, max_lost)
         if verdict.accepted:
             buffer = self.feedback_slow
-            buffer.current_ma[index] = ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000
-            buffer.statusword[index] = b2 | (b3 << 8)
-            buffer.alive[index] = b4
+            buffer.current_ma[index] = current_ma
+            buffer.statusword[index] = statusword
+            buffer.alive[index] = alive
         return verdict

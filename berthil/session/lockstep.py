@@ -126,12 +126,12 @@ class LockstepSession:
     @property
     def world(self) -> World:
         """The emulator's outside world: ``push``, ``hang_payload``, ``clamp``, ``release``."""
-        return self.arm.emulator.world
+        return self.arm.simulation.world
 
     @property
     def time_s(self) -> float:
         """Simulated time [s]: the emulator's physics time."""
-        return self.arm.emulator.time_s
+        return self.arm.simulation.time_s
 
     @property
     def cycle(self) -> int:

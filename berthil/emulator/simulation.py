@@ -1,13 +1,14 @@
-"""The device side of the arm without the bus: physics, sensors and world in lock-step.
+"""The arm's physics without the bus: MuJoCo plant, sensors and world, period by period.
 
-:class:`ArmEmulator` is what the CANopen drive layer and the lock-step/real-time runner
-wrap. Once per control period (one SYNC) the runner calls::
+:class:`ArmSimulation` is what the emulated drives (:class:`~berthil.emulator.runner.
+EmulatedArm`, the CANopen side on a bus) wrap. Once per control period (one SYNC) they
+call::
 
-    readings = emulator.step_period(current_ma)   # int16 setpoints [mA], joint order
-    truth = emulator.truth()                      # optional, separate channel
+    readings = simulation.step_period(current_ma)   # int16 setpoints [mA], joint order
+    truth = simulation.truth()                      # optional, separate channel
 
 ``readings`` are the integers the drives put on the bus (see
-:class:`~berthil.emulator.sensors.SensorReadings`); the emulator has no clock of its
+:class:`~berthil.emulator.sensors.SensorReadings`); the simulation has no clock of its
 own: its time is simulated time (``time_s``), advanced only by ``step_period``.
 
 Random streams: ``emulator.seed`` seeds a :class:`numpy.random.SeedSequence` whose
@@ -45,8 +46,8 @@ FloatArray = npt.NDArray[np.float64]
 _LIMIT_TOL_RAD = 1e-9
 
 
-class ArmEmulator:
-    """Four emulated BERT II drives on the MuJoCo arm, with the outside world.
+class ArmSimulation:
+    """The MuJoCo arm with its drives' current path, sensors and the outside world (no bus).
 
     Args:
         config: the ``emulator`` config section.
@@ -96,7 +97,7 @@ class ArmEmulator:
     @classmethod
     def from_config(
         cls, config: BerthilConfig, control_period_s: float | None = None
-    ) -> ArmEmulator:
+    ) -> ArmSimulation:
         """Build from the whole config: model file, drive parameters, control rate.
 
         ``control_period_s`` defaults to ``1 / bus.control_rate_hz``.
