@@ -235,3 +235,13 @@ def test_open_bus_virtual_talks_to_plain_python_can_virtual_buses() -> None:
         plain.send(can.Message(arbitration_id=0x201, data=b"\x01\x02", is_extended_id=False))
         back = ours.recv(1.0)
         assert back is not None and back.arbitration_id == 0x201 and bytes(back.data) == b"\x01\x02"
+        ours.send_frame(0x182, b"\x05\x06\x07")  # the client's and emulator's send path
+        framed = plain.recv(1.0)
+        assert framed is not None
+        assert framed.equals(
+            can.Message(arbitration_id=0x182, data=b"\x05\x06\x07", is_extended_id=False),
+            timestamp_delta=None,
+            check_channel=False,
+        )
+        assert (framed.channel, framed.is_rx, framed.dlc) == (channel, True, 3)
+        assert not (framed.is_remote_frame or framed.is_error_frame or framed.is_fd)

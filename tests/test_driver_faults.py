@@ -346,14 +346,14 @@ class FlakyBus:
         self.recv_failed = threading.Event()
 
     def open(self, cfg: BerthilConfig) -> can.BusABC:
-        bus = open_bus(cfg.bus)
-        send, recv = bus.send, bus.recv
+        bus: Any = open_bus(cfg.bus)
+        send_frame, recv = bus.send_frame, bus.recv
 
-        def flaky_send(msg: can.Message, timeout: float | None = None) -> None:
-            if self.fail_all_sends or msg.arbitration_id == self.fail_send_id:
+        def flaky_send_frame(cob_id: int, data: bytes) -> None:
+            if self.fail_all_sends or cob_id == self.fail_send_id:
                 self.fail_send_id = None
                 raise can.CanOperationError("Failed to transmit: bus-off (simulated)")
-            send(msg, timeout)
+            send_frame(cob_id, data)
 
         def flaky_recv(timeout: float | None = None) -> Any:
             if self.fail_recv:
@@ -362,8 +362,8 @@ class FlakyBus:
                 raise can.CanOperationError("Error receiving: bus-off (simulated)")
             return recv(timeout)
 
-        bus.send = flaky_send  # type: ignore[method-assign]
-        bus.recv = flaky_recv  # type: ignore[method-assign]
+        bus.send_frame = flaky_send_frame  # what the client sends with (bus.frame_sender)
+        bus.recv = flaky_recv
         self.bus = bus
         return bus
 

@@ -32,6 +32,7 @@ heartbeat (:func:`master_to_drive_filters`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import can
@@ -133,6 +134,27 @@ def open_bus(
         return can.Bus(ignore_config=True, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(interface, channel, "open", f"{type(exc).__name__}: {exc}") from exc
+
+
+FrameSender = Callable[[int, bytes], None]
+"""Sends one classic data frame (11-bit COB-ID, data); raises ``can.CanError`` on failure."""
+
+
+def frame_sender(bus: can.BusABC) -> FrameSender:
+    """The cheapest way to send classic data frames on ``bus``.
+
+    :class:`~berthil.bus.virtual.FastVirtualBus` sends them without building a message
+    first (``send_frame``); any other bus gets ``bus.send(can.Message(...))``.
+    """
+    send_frame = getattr(bus, "send_frame", None)
+    if callable(send_frame):
+        return send_frame  # type: ignore[no-any-return]
+    send = bus.send
+
+    def send_message(cob_id: int, data: bytes) -> None:
+        send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+
+    return send_message
 
 
 def describe_bus(bus: can.BusABC) -> tuple[str | None, str | None]:

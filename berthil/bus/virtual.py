@@ -9,6 +9,13 @@ builds each copy directly and is otherwise the same bus: the same channels
 queues and shutdown. :func:`berthil.bus.open_bus` uses it whenever the interface
 is ``virtual``.
 
+Queues: python-can's virtual bus gives each receiver a :class:`queue.Queue`, whose
+``put`` and ``get`` each take a lock and notify a condition (~3 µs a frame here).
+This bus's receive queue is a :class:`FrameQueue`: a deque that takes a lock only
+when its reader actually blocks, with the ``put`` / ``get`` API python-can's own
+virtual buses call on it (they send into it like into any other queue). The queue
+is unbounded (python-can's default, ``rx_queue_size=0``).
+
 Receiving: python-can's ``BusABC.recv`` filters in software and, with
 ``timeout=0``, returns ``None`` at the first frame a filter drops even when
 matching frames are queued behind it. Single-threaded lock-step needs "``None``
@@ -20,18 +27,95 @@ only kind berthil installs) instead of a loop over the filter list.
 from __future__ import annotations
 
 import queue
+import threading
 import time
+from collections import deque
 from typing import Any
 
 import can
+import can.interfaces.virtual
 from can.interfaces.virtual import VirtualBus
 
 _STD_MASK = 0x7FF
 _EXT_MASK = 0x1FFFFFFF
 
 
+class FrameQueue:
+    """An unbounded FIFO with the :class:`queue.Queue` calls a virtual bus makes.
+
+    ``put`` appends (thread-safe under the GIL) and takes the lock only to wake a
+    reader blocked in ``get``; ``get`` pops without a lock when something is queued.
+    A reader registers as waiting under the lock and looks again before it sleeps, so
+    a frame put meanwhile is never missed.
+    """
+
+    __slots__ = ("_cond", "_items", "_waiting")
+
+    def __init__(self) -> None:
+        self._items: deque[can.Message] = deque()
+        self._cond = threading.Condition(threading.Lock())
+        self._waiting = 0
+
+    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        self._items.append(item)
+        if self._waiting:
+            with self._cond:
+                self._cond.notify()
+
+    def put_nowait(self, item: can.Message) -> None:
+        self.put(item)
+
+    def get_nowait(self) -> can.Message:
+        try:
+            return self._items.popleft()
+        except IndexError:
+            raise queue.Empty from None
+
+    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
+        items = self._items
+        try:
+            return items.popleft()
+        except IndexError:
+            if not block:
+                raise queue.Empty from None
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        with self._cond:
+            self._waiting += 1
+            try:
+                while True:
+                    try:
+                        return items.popleft()
+                    except IndexError:
+                        pass
+                    if deadline is None:
+                        self._cond.wait()
+                    else:
+                        left = deadline - time.perf_counter()
+                        if left <= 0.0:
+                            raise queue.Empty
+                        self._cond.wait(left)
+            finally:
+                self._waiting -= 1
+
+    def empty(self) -> bool:
+        return not self._items
+
+    def qsize(self) -> int:
+        return len(self._items)
+
+
 class FastVirtualBus(VirtualBus):
-    """A :class:`~can.interfaces.virtual.VirtualBus` with a cheap ``send`` and exact ``recv``."""
+    """A :class:`~can.interfaces.virtual.VirtualBus` with a cheap ``send``, a lock-light
+    receive queue and an exact ``recv``."""
+
+    def __init__(self, channel: Any = "channel-0", **kwargs: Any) -> None:
+        if kwargs.get("rx_queue_size"):
+            raise ValueError("FastVirtualBus has an unbounded receive queue (rx_queue_size=0)")
+        super().__init__(channel=channel, **kwargs)
+        fast = FrameQueue()
+        with can.interfaces.virtual.channels_lock:
+            self.channel[self.channel.index(self.queue)] = fast  # type: ignore[call-overload]
+            self.queue = fast  # type: ignore[assignment]
 
     _match_all: bool = True
     _exact_std: frozenset[int] = frozenset()
@@ -109,6 +193,39 @@ class FastVirtualBus(VirtualBus):
                 return None
             if accepts(msg):
                 return msg
+
+    def send_frame(self, cob_id: int, data: bytes) -> None:
+        """Send a classic data frame with an 11-bit ``cob_id`` without a message to copy.
+
+        The same as ``send(can.Message(arbitration_id=cob_id, data=data,
+        is_extended_id=False))``: each receiver gets its own stamped copy.
+        """
+        self._check_if_open()
+        timestamp = time.time()  # noqa: TID251  (python-can's virtual bus stamps wall time)
+        own = self.queue
+        channel = self.channel_id
+        dlc = len(data)
+        message = can.Message
+        for bus_queue in self.channel:
+            if bus_queue is own and not self.receive_own_messages:
+                continue
+            # positional (cheaper than keywords): timestamp, arbitration_id,
+            # is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data,
+            # is_fd, is_rx
+            bus_queue.put(
+                message(
+                    timestamp,
+                    cob_id,
+                    False,
+                    False,
+                    False,
+                    channel,
+                    dlc,
+                    bytearray(data),
+                    False,
+                    bus_queue is not own,
+                )
+            )
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()

@@ -89,7 +89,13 @@ import numpy as np
 import numpy.typing as npt
 from canopen.sdo.exceptions import SdoError as CanopenSdoError
 
-from berthil.bus.factory import configured_bus_load, describe_bus, open_bus
+from berthil.bus.factory import (
+    FrameSender,
+    configured_bus_load,
+    describe_bus,
+    frame_sender,
+    open_bus,
+)
 from berthil.bus.od import (
     OD_COMMAND_WATCHDOG_TIME_MS,
     OD_CURRENT_LIMIT_MA,
@@ -149,6 +155,7 @@ _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
 _ENABLE = int(ControlBit.ENABLE_OPERATION)
+_STATUS_BITS = np.array([[_ST_ENABLED], [_ST_FAULT], [_ST_LIMIT], [_ST_WATCHDOG]], dtype=np.int64)
 
 
 class DriveClient:
@@ -223,6 +230,7 @@ class DriveClient:
         ).astype(np.float64)
 
         self._bus: can.BusABC | None = bus
+        self._tx: FrameSender | None = frame_sender(bus) if bus is not None else None
         self._owns_bus = bus is None
         self._iface: str | None = bus_cfg.interface
         self._channel: str | None = bus_cfg.channel
@@ -255,8 +263,14 @@ class DriveClient:
         self._t_sync_s = math.nan
         self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
+        self._zero_list = [0] * n
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
+        self._limit_list: list[float] = self._limit_ma.tolist()
+        self._si_per_raw: FloatArray = np.array(
+            [drives.rad_per_count, np.full(n, 1e-3)], dtype=np.float64
+        )
+        """(2, n): [rad/count] and [rad/s per mrad/s], the TPDO1 position and velocity units."""
         self._no_clamp = np.zeros(n, dtype=bool)
         self._no_clamp.setflags(write=False)
         self._last_report = CommandReport(0, self._zero_ma, 0, self._no_clamp, applied=False)
@@ -350,6 +364,7 @@ class DriveClient:
         if self._bus is None:
             self._bus = open_bus(self._bus_cfg)
             self._iface, self._channel = describe_bus(self._bus)
+        self._tx = frame_sender(self._bus)
         try:
             network = MasterNetwork(self._bus, self._send_raw)
             for node_id in self.node_ids:
@@ -513,7 +528,7 @@ class DriveClient:
                 self._state = DriverState.ENABLED
                 return dataclasses.replace(fb, state=DriverState.ENABLED)
             if clock.now_s() >= deadline:
-                self._send_once(self._zero_ma, 0)
+                self._send_once(self._zero_list, 0)
                 self._state = DriverState.STOPPED
                 stuck = tuple(n for n, ok in zip(self.node_ids, ready, strict=True) if not ok)
                 detail = "; ".join(
@@ -522,7 +537,7 @@ class DriveClient:
                     if n in stuck
                 )
                 raise EnableTimeout(stuck, self._cfg.enable_timeout_s, detail)
-            self._send_once(self._zero_ma, _ENABLE)
+            self._send_once(self._zero_list, _ENABLE)
 
     def bring_up(self) -> FeedbackSet:
         """connect (if needed), configure, start and enable: DISCONNECTED to ENABLED.
@@ -563,7 +578,7 @@ class DriveClient:
         for h in self._health.drives:
             h.missed_streak = 0
         fb = self._paced_collect(self._clock.now_s() + self.cycle_period_s)
-        self._send_once(self._zero_ma, int(ControlBit.FAULT_RESET))
+        self._send_once(self._zero_list, int(ControlBit.FAULT_RESET))
         if fb.faults:
             raise fb.faults[0]
         return self.enable()
@@ -680,30 +695,36 @@ class DriveClient:
         degraded: bool,
     ) -> FeedbackSet:
         rx = self._rx
-        status = np.array(rx.status, dtype=np.int64)
-        fault_bit = (status & _ST_FAULT) != 0
+        # One array per dtype, rows handed out as views: a few array builds per cycle.
+        ints = np.array(
+            (rx.pos, rx.vel, rx.bridge, rx.status, rx.slow_current, rx.statusword),
+            dtype=np.int64,
+        )
+        status = ints[3]
+        bits = (status & _STATUS_BITS) != 0  # (4, n): enabled, fault, limit, watchdog
+        flags = np.array((fresh, slow_fresh), dtype=bool)
+        si = ints[:2] * self._si_per_raw  # (2, n): q [rad], v [rad/s]
+        drive_fault = bits[1]
         if self._faults:
             latched = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
-            drive_fault = fault_bit | np.array([n in latched for n in self.node_ids], dtype=bool)
-        else:
-            drive_fault = fault_bit
+            drive_fault = drive_fault | np.array([n in latched for n in self.node_ids])
         return FeedbackSet(
             cycle=cycle,
             t_sync_s=self._t_sync_s,
             t_s=now,
             state=self._state,
-            q_rad=self._drives.counts_to_rad(np.array(rx.pos, dtype=np.float64)),
-            v_rad_s=np.array(rx.vel, dtype=np.float64) * 1e-3,
-            bridge_counts=np.array(rx.bridge, dtype=np.int64),
-            applied_current_ma=np.array(rx.slow_current, dtype=np.int64),
-            statusword=np.array(rx.statusword, dtype=np.int64),
+            q_rad=si[0],
+            v_rad_s=si[1],
+            bridge_counts=ints[2],
+            applied_current_ma=ints[4],
+            statusword=ints[5],
             status=status,
-            operation_enabled=(status & _ST_ENABLED) != 0,
+            operation_enabled=bits[0],
             drive_fault=drive_fault,
-            current_limit_active=(status & _ST_LIMIT) != 0,
-            watchdog_expired=(status & _ST_WATCHDOG) != 0,
-            fresh=np.array(fresh, dtype=bool),
-            slow_fresh=np.array(slow_fresh, dtype=bool),
+            current_limit_active=bits[2],
+            watchdog_expired=bits[3],
+            fresh=flags[0],
+            slow_fresh=flags[1],
             age_s=now - np.array(rx.fast_rx_s, dtype=np.float64),
             degraded=degraded,
             faults=tuple(self._faults),
@@ -732,25 +753,31 @@ class DriveClient:
         control = _ENABLE if enabled else 0
         values = np.asarray(current_ma, dtype=np.float64)
         if values.shape != (self._n,):
-            self._send_all(self._zero_ma, control, applied=False)
+            self._send_all(self._zero_list, control, applied=False)
             raise CommandError((), (), f"expected shape ({self._n},), got {values.shape}")
-        bad = ~np.isfinite(values)
-        if bool(bad.any()):
+        currents: list[float] = values.tolist()
+        if not all(map(math.isfinite, currents)):
             self._health.bus.refused_commands += 1
-            self._send_all(self._zero_ma, control, applied=False)
+            self._send_all(self._zero_list, control, applied=False)
+            bad = [not math.isfinite(v) for v in currents]
             raise CommandError(
                 tuple(n for n, b in zip(self.node_ids, bad, strict=True) if b),
-                tuple(float(v) for v in values[bad]),
+                tuple(v for v, b in zip(currents, bad, strict=True) if b),
                 "not a finite number",
             )
         if not enabled:
-            return self._send_all(self._zero_ma, 0, applied=False)
-        limit = self._limit_ma
-        clamped = np.abs(values) > limit
-        sent = np.rint(np.clip(values, -limit, limit)).astype(np.int64)
-        if bool(clamped.any()):
-            self._health.bus.clamped_commands += int(clamped.sum())
-        return self._send_all(sent, control, clamped=clamped)
+            return self._send_all(self._zero_list, 0, applied=False)
+        sent: list[int] = []
+        clamped: list[bool] = []
+        for value, limit in zip(currents, self._limit_list, strict=True):
+            over = value > limit or value < -limit
+            clamped.append(over)
+            # round half to even, as np.rint; then within the limit
+            sent.append(round(limit if value > limit else -limit if value < -limit else value))
+        if True in clamped:
+            self._health.bus.clamped_commands += clamped.count(True)
+            return self._send_all(sent, control, clamped=np.array(clamped, dtype=bool))
+        return self._send_all(sent, control)
 
     def stop(self) -> None:
         """Send 0 mA with the enable bit off for ``driver.stop_cycles`` paced cycles.
@@ -762,12 +789,12 @@ class DriveClient:
             self._state = DriverState.STOPPED
         if self._rx.collecting:  # the caller stopped mid-cycle: finish it with 0 mA
             self.collect()
-        self._send_once(self._zero_ma, 0)
+        self._send_once(self._zero_list, 0)
         t_next = self._clock.now_s()
         for _ in range(self._cfg.stop_cycles):
             t_next += self.cycle_period_s
             self._paced_collect(t_next)
-            self._send_once(self._zero_ma, 0)
+            self._send_once(self._zero_list, 0)
 
     def shutdown(self) -> None:
         """Stop the arm (if cycling), put the drives in pre-operational, release the bus.
@@ -803,39 +830,52 @@ class DriveClient:
         self.sync()
         return self.collect()
 
-    def _send_once(self, current_ma: IntArray, control: int) -> None:
+    def _send_once(self, current_ma: list[int], control: int) -> None:
         """Command this cycle unless a fault detected in collect already sent 0 mA."""
         if self._commands_cycle != self._rx.cycle:
             self._send_all(current_ma, control, applied=False)
 
     def _send_all(
         self,
-        current_ma: IntArray,
+        current_ma: list[int],
         control: int,
         *,
         clamped: BoolArray | None = None,
         applied: bool = True,
     ) -> CommandReport:
+        """One RPDO1 per drive (``current_ma`` [mA] in joint order); the cycle's report."""
         cycle = self._rx.cycle
         self._commands_cycle = cycle
         report = CommandReport(
             cycle=cycle,
-            current_ma=current_ma,
+            current_ma=self._zero_ma if current_ma is self._zero_list else _ints(current_ma),
             control=control,
             clamped=self._no_clamp if clamped is None else clamped,
             applied=applied,
         )
         self._last_report = report
-        for i in range(self._n):
-            self._send_command(i, int(current_ma[i]), control)
+        node_ids = self.node_ids
+        cob_ids = self._cob_ids_command
+        alive = self._tx_alive
+        tx = self._tx
+        taps = self._rx.taps
+        if tx is None:
+            raise StateError("send", self._state.name, "connect() first")
+        for i, current in enumerate(current_ma):
+            cob_id = cob_ids[i]
+            data = encode_command(node_ids[i], current, control, alive[i])
+            if taps:
+                self._tap_tx(cob_id, data)
+            try:
+                tx(cob_id, data)
+            except can.CanError as exc:
+                err = self._send_error(cob_id, exc)
+                self._on_bus_error(err)
+                raise err from exc
+            # The alive counter advances only once the frame is out: a failed send must
+            # not make the drive see a skipped counter on the stop command that follows.
+            alive[i] = (alive[i] + 1) & 0xF
         return report
-
-    def _send_command(self, i: int, current_ma: int, control: int) -> None:
-        # The alive counter advances only once the frame is out: a failed send must
-        # not make the drive see a skipped counter on the stop command that follows.
-        data = encode_command(self.node_ids[i], current_ma, control, self._tx_alive[i])
-        self._send(self._cob_ids_command[i], data)
-        self._tx_alive[i] = (self._tx_alive[i] + 1) & 0xF
 
     def _send(self, cob_id: int, data: bytes) -> None:
         """Send one frame; a failure is a bus error that stops the arm while cycling."""
@@ -847,25 +887,27 @@ class DriveClient:
 
     def _send_raw(self, cob_id: int, data: bytes) -> None:
         """Send one frame (taps see it first); a failure raises BusError, nothing else."""
-        bus = self._bus
-        if bus is None:
+        tx = self._tx
+        if tx is None:
             raise StateError("send", self._state.name, "connect() first")
-        taps = self._rx.taps
-        if taps:
-            t = self._clock.now_s()
-            for tap in taps:
-                tap(t, cob_id, data, False)
+        if self._rx.taps:
+            self._tap_tx(cob_id, data)
         try:
-            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+            tx(cob_id, data)
         except can.CanError as exc:
-            self._health.bus.bus_errors += 1
-            raise BusError(
-                self._iface,
-                self._channel,
-                "send",
-                f"{type(exc).__name__}: {exc}",
-                frame_id=cob_id,
-            ) from exc
+            raise self._send_error(cob_id, exc) from exc
+
+    def _tap_tx(self, cob_id: int, data: bytes) -> None:
+        t = self._clock.now_s()
+        for tap in self._rx.taps:
+            tap(t, cob_id, data, False)
+
+    def _send_error(self, cob_id: int, exc: BaseException) -> BusError:
+        """A failed send, counted: the BusError that names it."""
+        self._health.bus.bus_errors += 1
+        return BusError(
+            self._iface, self._channel, "send", f"{type(exc).__name__}: {exc}", frame_id=cob_id
+        )
 
     def _sdo_notify(self, cob_id: int, data: bytearray, t_s: float) -> None:
         if self._network is not None:
@@ -912,13 +954,18 @@ class DriveClient:
         if any(isinstance(f, BusError) for f in new):
             self._try_zero_all()
         else:
-            self._send_all(self._zero_ma, 0, applied=False)
+            self._send_all(self._zero_list, 0, applied=False)
 
     def _require(
         self, allowed: set[DriverState] | frozenset[DriverState], op: str, hint: str = ""
     ) -> None:
         if self._state not in allowed:
             raise StateError(op, self._state.name, hint)
+
+
+def _ints(values: list[int]) -> IntArray:
+    out: IntArray = np.array(values, dtype=np.int64)
+    return out
 
 
 def _fault_key(fault: Fault) -> tuple[object, ...]:

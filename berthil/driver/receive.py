@@ -194,12 +194,20 @@ class Receiver:
     # ------------------------------------------------------------------ reading
 
     def drain(self) -> int:
-        """Read and dispatch every frame already queued (no waiting, no idle hook)."""
-        recv = self._recv
+        """Read and dispatch every frame already queued (no waiting, no idle hook).
+
+        Raises:
+            BusError: receiving failed (operation ``"receive"``).
+        """
+        recv = self._bus_recv()
+        dispatch = self._dispatch
         count = 0
-        while (msg := recv(0.0)) is not None:
-            self._dispatch(msg)
-            count += 1
+        try:
+            while (msg := recv(0.0)) is not None:
+                dispatch(msg)
+                count += 1
+        except (can.CanError, OSError, ValueError) as exc:
+            raise self._receive_error(exc) from exc
         return count
 
     def wait(self, done: Callable[[], bool], deadline_s: float) -> bool:
@@ -216,47 +224,50 @@ class Receiver:
         """
         if done():
             return True
-        recv = self._recv
+        recv = self._bus_recv()
+        dispatch = self._dispatch
         idle = self.idle
         idle_calls = 0
-        while True:
-            msg = recv(0.0)
-            if msg is not None:
-                self._dispatch(msg)
+        try:
+            while True:
+                msg = recv(0.0)
+                if msg is not None:
+                    dispatch(msg)
+                    if done():
+                        return True
+                    continue
+                if idle is not None:
+                    if idle() == 0:
+                        return False
+                    idle_calls += 1
+                    if idle_calls > IDLE_CALL_LIMIT:
+                        raise DeviceNeverQuiet(
+                            f"the in-process device side handled frames {IDLE_CALL_LIMIT}"
+                            " times in one wait without answering"
+                        )
+                    continue
+                left = deadline_s - time.perf_counter()
+                if left <= 0.0:
+                    return False
+                msg = recv(left)
+                if msg is None:
+                    return done()
+                dispatch(msg)
                 if done():
                     return True
-                continue
-            if idle is not None:
-                if idle() == 0:
-                    return False
-                idle_calls += 1
-                if idle_calls > IDLE_CALL_LIMIT:
-                    raise DeviceNeverQuiet(
-                        f"the in-process device side handled frames {IDLE_CALL_LIMIT} times"
-                        " in one wait without answering"
-                    )
-                continue
-            left = deadline_s - time.perf_counter()
-            if left <= 0.0:
-                return False
-            msg = recv(left)
-            if msg is None:
-                return done()
-            self._dispatch(msg)
-            if done():
-                return True
+        except (can.CanError, OSError, ValueError) as exc:
+            raise self._receive_error(exc) from exc
 
-    def _recv(self, timeout_s: float) -> can.Message | None:
+    def _bus_recv(self) -> Callable[[float], can.Message | None]:
         bus = self.bus
         if bus is None:
             raise BusError(self.interface, self.channel, "receive", "not connected")
-        try:
-            return bus.recv(timeout_s)
-        except (can.CanError, OSError, ValueError) as exc:
-            self.health.bus.bus_errors += 1
-            raise BusError(
-                self.interface, self.channel, "receive", f"{type(exc).__name__}: {exc}"
-            ) from exc
+        recv: Callable[[float], can.Message | None] = bus.recv
+        return recv
+
+    def _receive_error(self, exc: BaseException) -> BusError:
+        self.health.bus.bus_errors += 1
+        return BusError(self.interface, self.channel, "receive", f"{type(exc).__name__}: {exc}")
 
     # ------------------------------------------------------------------ dispatch
 
@@ -268,7 +279,10 @@ class Receiver:
 
     def _dispatch(self, msg: can.Message) -> None:
         """Classify and take in one frame; never raises on bad input."""
-        t = self.rx_time_s(msg)
+        if self.rx_timestamps:
+            t = self.clock.now_s() - frame_age_s(msg.timestamp)
+        else:
+            t = self.clock.now_s()
         if self.taps:
             data_bytes = bytes(msg.data)
             for tap in self.taps:

@@ -89,6 +89,7 @@ _SW_WARNING = int(Statusword.WARNING)
 _SW_LIMIT = int(Statusword.INTERNAL_LIMIT_ACTIVE)
 _SW_WATCHDOG = int(Statusword.WATCHDOG_EXPIRED)
 _OPERATIONAL = NmtState.OPERATIONAL
+_PDO_LENGTH_ERROR = int(EmcyCode.PDO_LENGTH_ERROR)
 
 TIME_EPS_S = 1e-9
 """Tolerance of the drive's time comparisons [s]: simulated times are sums of periods."""
@@ -357,7 +358,7 @@ class EmulatedDrive:
     def on_command(self, data: bytes | bytearray, now_s: float) -> list[Frame]:
         """Handle an RPDO1 (raw data bytes as received)."""
         stats = self.stats
-        if self.nmt_state is not NmtState.OPERATIONAL:
+        if self.nmt_state is not _OPERATIONAL:
             stats.commands_rejected[RejectReason.NOT_OPERATIONAL] += 1
             return []
         try:
@@ -376,10 +377,10 @@ class EmulatedDrive:
         self._last_valid_s = now_s
         self._watchdog_armed = True
         out: list[Frame] = []
-        if EmcyCode.PDO_LENGTH_ERROR in self._errors:
+        if self._errors and _PDO_LENGTH_ERROR in self._errors:
             out += self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
         control = cmd.control
-        fault_reset = bool(control & _FAULT_RESET)
+        fault_reset = (control & _FAULT_RESET) != 0
         reset_edge = fault_reset and not self._prev_fault_reset
         self._prev_fault_reset = fault_reset
         if reset_edge:
@@ -389,23 +390,22 @@ class EmulatedDrive:
             out += self._clear_errors(tuple(self._errors))
             self._enable_bit = False  # the reset frame itself does not enable
         else:
-            self._enable_bit = bool(control & _ENABLE)
-        self._quick_stop = bool(control & _QUICK_STOP)
-        limit = self.params.current_limit_ma
+            self._enable_bit = (control & _ENABLE) != 0
+        quick_stop = (control & _QUICK_STOP) != 0
+        self._quick_stop = quick_stop
         setpoint = cmd.current_ma
         self._setpoint_ma = setpoint
-        if setpoint > limit:
-            self._applied_setpoint_ma = limit
-            self._limit_active = True
-        elif setpoint < -limit:
-            self._applied_setpoint_ma = -limit
-            self._limit_active = True
+        # operation enabled (OPERATIONAL is given here): the limited setpoint applies
+        if self._enable_bit and not quick_stop and not self._fault:
+            limit = self.params.current_limit_ma
+            if setpoint > limit:
+                self._applied_setpoint_ma, self._limit_active = limit, True
+            elif setpoint < -limit:
+                self._applied_setpoint_ma, self._limit_active = -limit, True
+            else:
+                self._applied_setpoint_ma, self._limit_active = setpoint, False
         else:
-            self._applied_setpoint_ma = setpoint
-            self._limit_active = False
-        if not self.operation_enabled:
-            self._applied_setpoint_ma = 0
-            self._limit_active = False
+            self._applied_setpoint_ma, self._limit_active = 0, False
         return out
 
     # ------------------------------------------------------------------ time

@@ -630,6 +630,16 @@ class FaultInjector:
         """Frames held back and not yet released."""
         return len(self._delayed)
 
+    @property
+    def events_pending(self) -> bool:
+        """Timed events are scheduled (:meth:`poll` has something to look at)."""
+        return bool(self._events)
+
+    @property
+    def babbling(self) -> bool:
+        """A babbler is active (:meth:`babble_frames` has something to look at)."""
+        return bool(self._babblers)
+
 
 def corrupt_frame(
     kind: FrameKind,

@@ -282,7 +282,7 @@ class BusNode:
 
     # ------------------------------------------------------------------ receiving
 
-    def handle(self, cob_id: int, data: bytes, *, extended: bool = False) -> None:
+    def handle(self, cob_id: int, data: bytes | bytearray, *, extended: bool = False) -> None:
         """One received frame (through the fault injector, then to the drives)."""
         self.frames_received += 1
         if extended:
@@ -290,19 +290,21 @@ class BusNode:
             return
         inj = self.injector
         if inj.frame_faults_active:
-            for c, d in inj.filter("rx", cob_id, data, self.time_s(), self.cycle):
+            for c, d in inj.filter("rx", cob_id, bytes(data), self.time_s(), self.cycle):
                 self._handle(c, d)
         else:
             self._handle(cob_id, data)
 
-    def _handle(self, cob_id: int, data: bytes) -> None:
+    def _handle(self, cob_id: int, data: bytes | bytearray) -> None:
         entry = self._dispatch.get(cob_id)
         if entry is None:
             self.unknown_frames += 1
             return
         kind, i = entry
         if kind == _K_COMMAND:
-            self._send_all(self.drives[i].on_command(data, self.time_s()))
+            frames = self.drives[i].on_command(data, self.time_s())
+            if frames:
+                self._send_all(frames)
         elif kind == _K_SYNC:
             self._on_sync()
         elif kind == _K_NMT:
@@ -316,7 +318,7 @@ class BusNode:
                 if drive.params.consumed_node_id == i:
                     drive.on_heartbeat(i, now)
 
-    def _on_nmt(self, data: bytes) -> None:
+    def _on_nmt(self, data: bytes | bytearray) -> None:
         if len(data) != DLC_NMT:
             self.malformed_frames += 1
             return
@@ -339,6 +341,7 @@ class BusNode:
         self._answer_sync()
 
     def _answer_sync(self) -> None:
+        """Every OPERATIONAL drive's TPDO1, then the TPDO2s due (bus order of a real SYNC)."""
         pos, vel, bridge, current, saturated = self._readings
         fast = self._sync_fast
         slow = self._sync_slow
@@ -348,10 +351,17 @@ class BusNode:
                 fast.append(frames[0])
                 if len(frames) > 1:
                     slow.append(frames[1])
-        self._send_all(fast)
-        self._send_all(slow)
+        if slow:
+            fast += slow
+            slow.clear()
+        if self.injector.frame_faults_active:
+            self._send_all(fast)
+        else:
+            raw_send = self._raw_send
+            for cob_id, data in fast:
+                raw_send(cob_id, data)
+            self.frames_sent += len(fast)
         fast.clear()
-        slow.clear()
 
     # ------------------------------------------------------------------ time
 
@@ -364,8 +374,9 @@ class BusNode:
         """Everything due at ``now_s`` except physics: fault events, delayed frames, the
         drives' timers (watchdog, heartbeat), the babbler."""
         inj = self.injector
-        for action in inj.poll(now_s):
-            self._apply(action, now_s)
+        if inj.events_pending:
+            for action in inj.poll(now_s):
+                self._apply(action, now_s)
         if inj.pending_delayed:
             for direction, cob_id, data in inj.release(now_s, self.cycle):
                 if direction == "tx":
@@ -377,9 +388,10 @@ class BusNode:
             frames = drive.tick(now_s)
             if frames:
                 self._send_all(frames)
-        for cob_id, data in inj.babble_frames(now_s):
-            self._raw_send(cob_id, data)
-            self.frames_sent += 1
+        if inj.babbling:
+            for cob_id, data in inj.babble_frames(now_s):
+                self._raw_send(cob_id, data)
+                self.frames_sent += 1
 
     def _step(self) -> None:
         current = self._current_ma

@@ -325,9 +325,13 @@ class ArmPlant:
         np.maximum(cmd, self._neg_limit_ma, out=cmd)
         np.not_equal(cmd, cmd_in, out=self.current_limit_active)  # clamped <=> beyond limit
         if enabled is not None:
-            off = ~np.asarray(enabled, dtype=np.bool_).reshape(self.n)
-            cmd[off] = 0.0
-            current[off] = 0.0
+            on = enabled if type(enabled) is list else np.asarray(enabled, dtype=np.bool_).tolist()
+            if len(on) != self.n:
+                raise EmulatorError(f"enabled must be {self.n} flags in joint order, got {on!r}")
+            if not all(on):  # a drive is off: no current through it
+                off = ~np.asarray(on, dtype=np.bool_)
+                cmd[off] = 0.0
+                current[off] = 0.0
         if alpha == 1.0:
             np.multiply(current, self._torque_per_ma, out=self.motor_torque_n_m)
 

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Literal
 
 import can
 
+from berthil.bus.factory import FrameSender, frame_sender, open_bus
 from berthil.bus.filters import master_to_drive_filters
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveSdoParams, DriveStats
@@ -182,6 +183,7 @@ class EmulatedArm:
         )
         self.node_ids = node_ids
         self._bus = bus
+        self._tx: FrameSender | None = frame_sender(bus) if bus is not None else None
         self._owns_bus = bus is None
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -225,11 +227,12 @@ class EmulatedArm:
         if self._closed:
             raise EmulatorError("the emulated arm is closed")
         if self._bus is None:
-            from berthil.bus.factory import open_bus
-
-            self._bus = open_bus(self.cfg.bus, filters=False)
-        if self._owns_bus:
-            self._bus.set_filters(master_to_drive_filters(self.node_ids))
+            bus = open_bus(self.cfg.bus, filters=False)
+            bus.set_filters(master_to_drive_filters(self.node_ids))
+            self._bus = bus
+            self._tx = frame_sender(bus)
+        if self._powered:
+            return self
         with self._lock:
             if not self._powered:
                 self._powered = True
@@ -303,23 +306,33 @@ class EmulatedArm:
         Raises:
             EmulatorError: the thread is running (stop() it first), or the arm is closed.
         """
-        if self.running:
+        if self._thread is not None and self._thread.is_alive():
             raise EmulatorError("pump() while the emulator thread runs: stop() it first")
-        bus = self.open()._require_bus()
+        if not self._powered or self._closed:
+            self.open()
+        bus = self._require_bus()
+        recv = bus.recv
+        handle = self.node.handle
+        lockstep = self._lockstep
         handled = 0
         with self._lock:
-            if not self._lockstep:
+            if not lockstep:
                 self._tick_due()
             wait = timeout_s
-            while True:
-                msg = self._recv(bus, wait)
-                if msg is None:
-                    break
-                wait = 0.0
-                self._on_message(msg)
-                handled += 1
-                if not self._lockstep:
-                    self._tick_due()
+            try:
+                while (msg := recv(wait)) is not None:
+                    wait = 0.0
+                    handled += 1
+                    if msg.is_error_frame or msg.is_remote_frame:
+                        self.node.unknown_frames += 1
+                    else:
+                        handle(msg.arbitration_id, msg.data, extended=msg.is_extended_id)
+                    if not lockstep:
+                        self._tick_due()
+            except can.CanError as exc:
+                raise EmulatorBusError(
+                    "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
+                ) from exc
         return handled
 
     def _require_bus(self) -> can.BusABC:
@@ -339,7 +352,7 @@ class EmulatedArm:
         if msg.is_error_frame or msg.is_remote_frame:
             self.node.unknown_frames += 1
             return
-        self.node.handle(msg.arbitration_id, bytes(msg.data), extended=msg.is_extended_id)
+        self.node.handle(msg.arbitration_id, msg.data, extended=msg.is_extended_id)
 
     def _tick_due(self) -> float:
         """Real time: step every period due by the clock; returns the next tick time."""
@@ -380,14 +393,14 @@ class EmulatedArm:
             self.error = exc
 
     def _bus_send(self, cob_id: int, data: bytes) -> None:
-        bus = self._bus
-        if bus is None:
+        tx = self._tx
+        if tx is None:
             raise EmulatorBusError("send", "no bus open", frame_id=cob_id)
         try:
-            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+            tx(cob_id, data)
         except can.CanError as exc:
             raise EmulatorBusError(
-                "send", f"{type(exc).__name__}: {exc}", frame_id=cob_id, channel=str(bus)
+                "send", f"{type(exc).__name__}: {exc}", frame_id=cob_id, channel=str(self._bus)
             ) from exc
 
     # ------------------------------------------------------------------ inspection
