@@ -186,6 +186,7 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.set_defaults(repeats=3)  # 3 x 10,000 cycles = 60 s per variant at 500 Hz
     parser.add_argument(
         "-c", "--config", action="append", default=[], metavar="FILE", help="config layer"
     )

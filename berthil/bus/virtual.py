@@ -59,8 +59,12 @@ class FrameQueue:
     def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
         self._items.append(item)
         if self._waiting:
-            with self._cond:
-                self._cond.notify()
+            self.wake()
+
+    def wake(self) -> None:
+        """Wake the reader blocked in :meth:`get` (after an append)."""
+        with self._cond:
+            self._cond.notify()
 
     def put_nowait(self, item: can.Message) -> None:
         self.put(item)
@@ -158,40 +162,37 @@ class FastVirtualBus(VirtualBus):
 
         ``timeout=0``: ``None`` exactly when no passing frame is queued.
         """
-        self._check_if_open()
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
         q = self.queue
-        if self._match_all:
-            try:
-                if timeout is None:
-                    return q.get()
-                if timeout <= 0.0:
-                    return q.get_nowait()
-                return q.get(timeout=timeout)
-            except queue.Empty:
-                return None
-        accepts = self._accepts
-        while True:  # what is queued already
-            try:
-                msg = q.get_nowait()
-            except queue.Empty:
-                break
-            if accepts(msg):
-                return msg
+        match_all = self._match_all
+        exact = self._exact_std
+        if type(q) is FrameQueue:  # what is queued already, without a lock (one reader)
+            items = q._items
+            while items:
+                msg = items.popleft()
+                if (
+                    match_all
+                    or (msg.arbitration_id in exact and not msg.is_extended_id)
+                    or self._accepts(msg)
+                ):
+                    return msg
         if timeout is not None and timeout <= 0.0:
-            return None
-        deadline = None if timeout is None else time.perf_counter() + timeout
+            if type(q) is FrameQueue:
+                return None
+            deadline: float | None = time.perf_counter()
+        else:
+            deadline = None if timeout is None else time.perf_counter() + timeout
         while True:
             try:
                 if deadline is None:
                     msg = q.get()
                 else:
                     left = deadline - time.perf_counter()
-                    if left <= 0.0:
-                        return None
-                    msg = q.get(timeout=left)
+                    msg = q.get(timeout=left) if left > 0.0 else q.get_nowait()
             except queue.Empty:
                 return None
-            if accepts(msg):
+            if match_all or self._accepts(msg):
                 return msg
 
     def send_frame(self, cob_id: int, data: bytes) -> None:

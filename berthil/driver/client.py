@@ -661,21 +661,22 @@ class DriveClient:
         bus_health.cycles += 1
         if degraded:
             bus_health.degraded_cycles += 1
-        events, rx.events = rx.events, []
+        events = rx.events
+        if events:
+            rx.events = []
         status = rx.status
-        new: list[Fault] = list(
-            judge_cycle(
-                node_ids=self.node_ids,
-                now_s=now,
-                last_heartbeat_s=[h.last_heartbeat_s for h in self._health.drives],
-                heartbeat_consumer_time_ms=self._bus_cfg.heartbeat_consumer_time_ms,
-                missed_streak=streaks,
-                max_missed_cycles=self._cfg.max_missed_cycles,
-                enabled=self._state is DriverState.ENABLED,
-                fresh=fresh,
-                status=status,
-                events=events,
-            )
+        new: list[Fault] = []
+        new += judge_cycle(
+            node_ids=self.node_ids,
+            now_s=now,
+            last_heartbeat_s=[h.last_heartbeat_s for h in self._health.drives],
+            heartbeat_consumer_time_ms=self._bus_cfg.heartbeat_consumer_time_ms,
+            missed_streak=streaks,
+            max_missed_cycles=self._cfg.max_missed_cycles,
+            enabled=self._state is DriverState.ENABLED,
+            fresh=fresh,
+            status=status,
+            events=events,
         )
         if rx_failure is not None:
             new.append(rx_failure)

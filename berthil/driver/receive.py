@@ -271,12 +271,6 @@ class Receiver:
 
     # ------------------------------------------------------------------ dispatch
 
-    def rx_time_s(self, msg: can.Message) -> float:
-        """The frame's arrival on the client's clock [s]."""
-        if self.rx_timestamps:
-            return self.clock.now_s() - frame_age_s(msg.timestamp)
-        return self.clock.now_s()
-
     def _dispatch(self, msg: can.Message) -> None:
         """Classify and take in one frame; never raises on bad input."""
         if self.rx_timestamps:

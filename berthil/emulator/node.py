@@ -282,15 +282,13 @@ class BusNode:
 
     # ------------------------------------------------------------------ receiving
 
-    def handle(self, cob_id: int, data: bytes | bytearray, *, extended: bool = False) -> None:
+    def handle(self, cob_id: int, data: bytes | bytearray, extended: bool = False) -> None:
         """One received frame (through the fault injector, then to the drives)."""
         self.frames_received += 1
         if extended:
             self.unknown_frames += 1
-            return
-        inj = self.injector
-        if inj.frame_faults_active:
-            for c, d in inj.filter("rx", cob_id, bytes(data), self.time_s(), self.cycle):
+        elif self.injector.frame_faults_active:
+            for c, d in self.injector.filter("rx", cob_id, bytes(data), self.time_s(), self.cycle):
                 self._handle(c, d)
         else:
             self._handle(cob_id, data)

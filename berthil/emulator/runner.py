@@ -326,7 +326,7 @@ class EmulatedArm:
                     if msg.is_error_frame or msg.is_remote_frame:
                         self.node.unknown_frames += 1
                     else:
-                        handle(msg.arbitration_id, msg.data, extended=msg.is_extended_id)
+                        handle(msg.arbitration_id, msg.data, msg.is_extended_id)
                     if not lockstep:
                         self._tick_due()
             except can.CanError as exc:
