@@ -92,3 +92,13 @@ def test_config_refuses_a_feedback_timeout_at_or_above_the_control_period() -> N
     # null: a fraction of the period, below it at every rate
     cfg = load_config(overrides=["bus.control_rate_hz=1000", "bus.accept_overload=true"])
     assert cfg.driver.feedback_timeout_for(1e-3) == pytest.approx(0.75e-3)
+
+
+def test_the_session_shortens_the_gil_switch_interval_while_it_runs_and_restores_it() -> None:
+    import sys
+
+    before = sys.getswitchinterval()
+    with RealtimeSession.from_config(config("session.gil_switch_interval_s=0.0003")) as session:
+        session.start()
+        assert sys.getswitchinterval() == pytest.approx(0.0003)
+    assert sys.getswitchinterval() == pytest.approx(before)

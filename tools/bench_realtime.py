@@ -12,8 +12,10 @@ session per segment; the figures pool all segments of a variant):
 
 * emulator in a thread of this process (``--emulator thread``, default) with
   Python's default GIL switch interval (5 ms), and with the session's
-  ``session.gil_switch_interval_s``: the emulator thread can keep the control
-  thread from waking up until it gives up the interpreter lock;
+  ``session.gil_switch_interval_s``; then the same with one more Python thread that
+  never blocks (a stand-in for telemetry encoding): a thread holding the interpreter
+  lock keeps the control thread from running after its wake-up for up to one switch
+  interval;
 * ``--emulator external``: the drives are another process on the bus profile given
   with ``-c`` (e.g. a cross-process bus, or SocketCAN with real drives);
   ``--spawn-emulator`` starts ``berthil emulate --mode realtime`` with the same
@@ -33,6 +35,7 @@ import argparse
 import contextlib
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -44,6 +47,7 @@ from benchlib import bench_main, machine_line
 
 from berthil.bus import open_bus
 from berthil.config import BerthilConfig, load_config
+from berthil.driver import DriverError
 from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
 from berthil.session import RealtimeSession
@@ -58,6 +62,8 @@ class Variant:
     name: str
     overrides: tuple[str, ...]
     lateness_s: list[FloatArray]
+    busy_thread: bool = False
+    failed_starts: int = 0
     cycles: int = 0
     late: int = 0
     overruns: int = 0
@@ -112,11 +118,41 @@ def wait_for_drives(cfg: BerthilConfig, timeout_s: float) -> None:
     raise TimeoutError(f"no drive heartbeat on {cfg.bus.interface}:{cfg.bus.channel}")
 
 
+@contextlib.contextmanager
+def busy_python_thread(on: bool) -> Iterator[None]:
+    """A thread running pure Python without pause (a stand-in for telemetry encoding)."""
+    if not on:
+        yield
+        return
+    stop = threading.Event()
+
+    def burn() -> None:
+        x = 0
+        while not stop.is_set():
+            for k in range(1000):
+                x ^= k
+
+    thread = threading.Thread(target=burn, name="bench-busy", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(5.0)
+
+
 def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
     cfg = make_config(args, v.overrides)
     commands = make_commands(cfg, iterations)
-    with RealtimeSession.from_config(cfg, emulator=args.emulator) as session:
-        session.start()
+    with (
+        RealtimeSession.from_config(cfg, emulator=args.emulator) as session,
+        busy_python_thread(v.busy_thread),
+    ):
+        try:
+            session.start()
+        except DriverError:  # the bring-up itself missed its deadlines: count it
+            v.failed_starts += 1
+            return
         step = session.step
         degraded = 0
         for cmd in commands:
@@ -149,6 +185,20 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
                 (),
                 [],
             ),
+            Variant(
+                "+ a busy Python thread, GIL switch 5 ms",
+                ("session.gil_switch_interval_s=0.005",),
+                [],
+                busy_thread=True,
+            ),
+            Variant(
+                f"+ a busy Python thread, GIL switch {gil * 1e3:g} ms"
+                if gil
+                else "+ busy, unchanged",
+                (),
+                [],
+                busy_thread=True,
+            ),
         ]
     else:
         variants = [Variant(f"external emulator ({base.bus.interface}:{base.bus.channel})", (), [])]
@@ -170,8 +220,8 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
         "p99 <= 200 us.",
         "",
         "| variant | cycles | late | late [%] | p50 [us] | p99 [us] | max [us] | overruns "
-        "| degraded cycles | faults |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| degraded cycles | faults | failed bring-ups |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for v in variants:
         lateness = np.concatenate(v.lateness_s) if v.lateness_s else np.zeros(1)
@@ -179,7 +229,7 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
         lines.append(
             f"| {v.name} | {v.cycles:,} | {v.late} | {100.0 * v.late / max(v.cycles, 1):.3f} "
             f"| {p50:.0f} | {p99:.0f} | {v.max_s * 1e6:.0f} | {v.overruns} | {v.degraded} "
-            f"| {v.faults} |"
+            f"| {v.faults} | {v.failed_starts} of {repeats} |"
         )
     lines += ["", machine_line("python-can", "canopen", "numpy", "mujoco")]
     return "\n".join(lines)

@@ -26,5 +26,5 @@ class SessionConfig:
     gil_switch_interval_s: float | None = field(
         metadata=bounds(gt=0.0, le=0.1, doc="sys.setswitchinterval while a real-time session runs")
     )
-    """Python's GIL switch interval while a real-time session with an in-process emulator
-    thread runs [s]; ``None`` leaves the interpreter's (5 ms by default)."""
+    """Python's GIL switch interval while a real-time session runs [s]; ``None`` leaves the
+    interpreter's (5 ms by default)."""

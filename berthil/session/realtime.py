@@ -18,11 +18,15 @@ SYNC). The deadline monitor (:attr:`RealtimeSession.deadline`,
 whole period late re-anchors the schedule (an overrun: the lost periods are not
 made up with a burst of SYNCs).
 
-GIL: with the emulator in a thread of this process, a wake-up of the control
-thread can wait for the emulator thread to give up the interpreter lock, for up to
-``sys.getswitchinterval()`` (5 ms by default). While the session runs it sets the
-switch interval to ``session.gil_switch_interval_s`` (restored by :meth:`close`);
-``tools/bench_realtime.py`` measures the effect.
+GIL: a wake-up of the control thread waits until any other Python thread of the
+process gives up the interpreter lock: when it blocks, or after
+``sys.getswitchinterval()`` (5 ms by default). The emulator thread blocks often
+(it matters little), but a thread that computes without pause (e.g. encoding
+telemetry) delays every cycle by about one switch interval: measured with such a
+thread, 99 % of cycles late at 5 ms, 11 % at 0.2 ms (``tools/bench_realtime.py``).
+The session sets the switch interval to ``session.gil_switch_interval_s`` (0.2 ms)
+while it runs and restores it in :meth:`close`. Keep heavy work out of the control
+process's other threads.
 
 An emulator thread that died raises :class:`EmulatorDeadError` at the next step.
 """
@@ -114,11 +118,11 @@ class RealtimeSession:
         if self._started:
             raise SessionError("start() was already called")
         self._started = True
+        gil = self.cfg.session.gil_switch_interval_s
+        if gil is not None:
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(gil)
         if self.arm is not None:
-            gil = self.cfg.session.gil_switch_interval_s
-            if gil is not None:
-                self._switch_interval_s = sys.getswitchinterval()
-                sys.setswitchinterval(gil)
             self.arm.start()
         fb = self.client.bring_up()
         self._t_next_s = fb.t_sync_s
