@@ -561,8 +561,12 @@ class EmulatedDrive:
             self._last_valid_s = max(self._last_valid_s, now_s)
 
     def set_current_limit_ma(self, value_ma: int) -> None:
-        """Object 0x2202 written; applies from the next command."""
+        """Object 0x2202 written; the setpoint being applied is clipped to it at once."""
         self.params.current_limit_ma = value_ma
+        if self.operation_enabled:
+            setpoint = self._setpoint_ma
+            self._applied_setpoint_ma = max(-value_ma, min(value_ma, setpoint))
+            self._limit_active = setpoint > value_ma or setpoint < -value_ma
 
     def set_consumer_heartbeat(self, raw: int) -> None:
         """Object 0x1016:01 written (bits 16-23 producer node id, bits 0-15 time [ms])."""
