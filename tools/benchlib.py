@@ -32,12 +32,18 @@ def cpu_model() -> str:
 
 
 def machine_line(*packages: str) -> str:
-    """One line naming the machine, Python, the given packages' versions and the time."""
+    """One line naming the machine, Python, the given packages' versions, the time and the
+    machine's load (1-minute load average when the line is written: other work shares
+    the cores)."""
     versions = "".join(f", {name} {version(name)}" for name in packages)
+    try:
+        load = f", load average {os.getloadavg()[0]:.2f}"
+    except OSError:
+        load = ""
     return (
         f"Machine: {cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}; "
         f"{platform.python_implementation()} {platform.python_version()}{versions}; "
-        f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}."
+        f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}{load}."
     )
 
 

@@ -213,20 +213,24 @@ class FastVirtualBus(VirtualBus):
             # positional (cheaper than keywords): timestamp, arbitration_id,
             # is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data,
             # is_fd, is_rx
-            bus_queue.put(
-                message(
-                    timestamp,
-                    cob_id,
-                    False,
-                    False,
-                    False,
-                    channel,
-                    dlc,
-                    bytearray(data),
-                    False,
-                    bus_queue is not own,
-                )
+            copy = message(
+                timestamp,
+                cob_id,
+                False,
+                False,
+                False,
+                channel,
+                dlc,
+                bytearray(data),
+                False,
+                bus_queue is not own,
             )
+            if type(bus_queue) is FrameQueue:
+                bus_queue._items.append(copy)
+                if bus_queue._waiting:
+                    bus_queue.wake()
+            else:
+                bus_queue.put(copy)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
