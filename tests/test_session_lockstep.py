@@ -180,3 +180,14 @@ def test_lockstep_needs_a_virtual_bus() -> None:
 
     with pytest.raises(ConfigError, match=r"bus\.interface"):
         LockstepSession.from_config(load_config(overrides=["bus.interface=socketcan"]))
+
+
+def test_two_sessions_on_one_virtual_channel_are_refused() -> None:
+    cfg = config()
+    with (
+        LockstepSession.from_config(cfg),
+        pytest.raises(SessionError, match="in use by another open session"),
+    ):
+        LockstepSession.from_config(cfg)
+    with LockstepSession.from_config(cfg) as again:  # released by close()
+        assert again.channel == cfg.bus.channel

@@ -14,6 +14,7 @@ The cycle a session runs, per :meth:`Session.step`::
 
 from __future__ import annotations
 
+import threading
 from typing import TYPE_CHECKING, Protocol
 
 from berthil.errors import BerthilError
@@ -43,6 +44,33 @@ class EmulatorDeadError(SessionError):
         self.cycle = cycle
         self.reason = reason
         super().__init__(f"the emulator is dead (cycle {cycle}): {reason}")
+
+
+_channels_lock = threading.Lock()
+_channels_in_use: set[str] = set()
+
+
+def claim_virtual_channel(channel: str) -> None:
+    """Reserve a python-can virtual channel for one session's master and emulator.
+
+    Two sessions on one channel would answer each other's SYNCs; a plain listener
+    (``can.Bus(interface="virtual", channel=...)``) is no session and may share it.
+
+    Raises:
+        SessionError: another open session of this process uses ``channel``.
+    """
+    with _channels_lock:
+        if channel in _channels_in_use:
+            raise SessionError(
+                f"virtual channel {channel!r} is in use by another open session of this"
+                " process; give each session its own bus.channel (or channel=...)"
+            )
+        _channels_in_use.add(channel)
+
+
+def release_virtual_channel(channel: str) -> None:
+    with _channels_lock:
+        _channels_in_use.discard(channel)
 
 
 class Session(Protocol):
@@ -78,4 +106,10 @@ class Session(Protocol):
         ...
 
 
-__all__ = ["EmulatorDeadError", "Session", "SessionError"]
+__all__ = [
+    "EmulatorDeadError",
+    "Session",
+    "SessionError",
+    "claim_virtual_channel",
+    "release_virtual_channel",
+]

@@ -46,7 +46,12 @@ from berthil.drives import DriveSet
 from berthil.emulator.runner import EmulatedArm
 from berthil.errors import ConfigError
 from berthil.paths import resolve
-from berthil.session.base import EmulatorDeadError, SessionError
+from berthil.session.base import (
+    EmulatorDeadError,
+    SessionError,
+    claim_virtual_channel,
+    release_virtual_channel,
+)
 
 if TYPE_CHECKING:
     import can
@@ -95,6 +100,7 @@ class LockstepSession:
         self._started = False
         self._dead: EmulatorDeadError | None = None
         self._buses: list[can.BusABC] = []
+        claim_virtual_channel(ch)
         try:
             master_bus = open_bus(bus_cfg, role="master")
             self._buses.append(master_bus)
@@ -114,6 +120,7 @@ class LockstepSession:
         except BaseException:
             for bus in self._buses:
                 bus.shutdown()
+            release_virtual_channel(ch)
             raise
 
     @classmethod
@@ -226,6 +233,7 @@ class LockstepSession:
             finally:
                 for bus in self._buses:
                     bus.shutdown()
+                release_virtual_channel(self.channel)
 
     def _check_usable(self) -> None:
         if self._closed:

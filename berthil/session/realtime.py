@@ -40,7 +40,12 @@ from berthil.clock import Clock, MonotonicClock
 from berthil.driver.client import DriveClient
 from berthil.drives import DriveSet
 from berthil.paths import resolve
-from berthil.session.base import EmulatorDeadError, SessionError
+from berthil.session.base import (
+    EmulatorDeadError,
+    SessionError,
+    claim_virtual_channel,
+    release_virtual_channel,
+)
 from berthil.session.deadline import DeadlineMonitor, DeadlineStats
 
 if TYPE_CHECKING:
@@ -88,12 +93,20 @@ class RealtimeSession:
         """Late cycles and their lateness."""
         self.arm: EmulatedArm | None = None
         """The emulated drives (``emulator="thread"``), else ``None``."""
-        if emulator == "thread":
-            from berthil.emulator.runner import EmulatedArm
+        self._claimed: str | None = None
+        if emulator == "thread" and cfg.bus.interface == "virtual" and cfg.bus.channel:
+            claim_virtual_channel(cfg.bus.channel)
+            self._claimed = cfg.bus.channel
+        try:
+            if emulator == "thread":
+                from berthil.emulator.runner import EmulatedArm
 
-            self.arm = EmulatedArm(cfg, mode="realtime", clock=MonotonicClock())
-        self.client = DriveClient.from_config(cfg, clock=self.clock, bus=bus)
-        """The master (``sdo_read``, state, faults)."""
+                self.arm = EmulatedArm(cfg, mode="realtime", clock=MonotonicClock())
+            self.client: DriveClient = DriveClient.from_config(cfg, clock=self.clock, bus=bus)
+            """The master (``sdo_read``, state, faults)."""
+        except BaseException:
+            self._release_channel()
+            raise
         self._t_next_s = 0.0
         self._started = False
         self._closed = False
@@ -194,9 +207,15 @@ class RealtimeSession:
                 if self.arm is not None:
                     self.arm.close()
             finally:
+                self._release_channel()
                 if self._switch_interval_s is not None:
                     sys.setswitchinterval(self._switch_interval_s)
                     self._switch_interval_s = None
+
+    def _release_channel(self) -> None:
+        if self._claimed is not None:
+            release_virtual_channel(self._claimed)
+            self._claimed = None
 
     def _check_usable(self) -> None:
         if self._closed:
