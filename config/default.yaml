@@ -127,3 +127,31 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
     heartbeat_loss: []
     # {cob_id, rate_hz, start_s, duration_s, max_frames}: a babbling node floods one identifier
     babble: []
+
+calibration:                  # bridge calibration, φ identification, external force (berthil/calibration)
+  results_dir: results        # where berthil calibrate / identify write (YAML + PNG) and the controller reads; relative to the repository root (gitignored)
+  weights_kg: [0.5, 1.0, 2.0] # weights hung at the hand in every pose (as config/experiments/calibration_weights.yaml)
+  poses:                      # the held poses (berthil/calibration/poses.py)
+    count: 6                  # number of poses
+    margin_deg: 3.0           # every joint at least this far inside its limits (neutral abduction sits on +45°)
+    grid_levels: 5            # candidate values per joint over the shrunk range
+    torque_limit_fraction: 0.8  # |torque| with the heaviest weight <= this x min(drive current limit, bridge range)
+    min_separation_deg: 15.0  # two chosen poses differ by more than this in some joint
+  fit:                        # checks of the bridge fit (berthil/calibration/bridge.py)
+    excitation_warn_n_m: [1.0, 1.0, 0.5, 0.5]  # warn when the weights change a joint's torque by less
+    never_loaded_n_m: 0.05    # error (no fit) when they change it by less
+    stuck_bridge_counts: 3.0  # error when a bridge's readings span at most this while its torque changes
+    min_distinct_poses: 3     # error with fewer distinct poses
+    distinct_pose_deg: 2.0    # poses closer than this in every joint count as one
+  identification:             # φ of eq. (19) (berthil/calibration/rls.py, regressor.py)
+    regressor: axial          # W(q): axial (6 terms + constant, exact for centres of mass on the link axes), monomial (12 + 1), general (36 + 1, any mass distribution)
+    rls_forgetting_factor: 1.0    # λ in (0, 1]; 1 = no forgetting
+    rls_initial_covariance: 1.0e+6 # P0 = this x I
+  external_force:             # T_ext = Dz(T_meas - φ W(q)), F_ext = J_SVD^-T T_ext (berthil/calibration/external.py)
+    dead_zone_n_m: [0.02, 0.02, 0.01, 0.01]  # per-joint dead-zone half width (eq. (10) form)
+    inverse: svd              # svd (the paper's), pinv (plain pseudo-inverse) or damped
+    min_singular_value_m_per_rad: 0.01  # svd: directions of J with a smaller singular value are dropped
+    damping_m_per_rad: 0.02   # damped: rho of J^T (J J^T + rho^2 I)^-1
+  hold:                       # joint-space hold of the procedures: tau = G(q) + J^T (0,0,m g) + K (q* - q) - D q'
+    stiffness_n_m_per_rad: [60.0, 60.0, 30.0, 30.0]
+    damping_n_m_s_per_rad: [3.0, 3.0, 1.5, 1.5]

@@ -9,6 +9,9 @@ import pytest
 
 EDGE_MODULES = ("can", "zenoh", "mcap", "mujoco", "cantools", "canopen")
 PURE = (
+    "berthil.calibration",
+    "berthil.control",
+    "berthil.control.hold",
     "berthil.config",
     "berthil.drives",
     "berthil.clock",

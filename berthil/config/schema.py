@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from berthil.config.calibration_schema import CalibrationConfig
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
 from berthil.config.typed import bounds
@@ -118,3 +119,4 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    calibration: CalibrationConfig

@@ -206,6 +206,30 @@ class ArmModel:
         return float(sum(self._link_masses_kg.values()))
 
     @property
+    def robot_name(self) -> str:
+        """The robot's name: the MJCF ``<mujoco model=...>`` attribute (``bert2_left_arm``)."""
+        return str(self._model.name)
+
+    @property
+    def gravity_in_base_m_per_s2(self) -> FloatArray:
+        """Gravitational acceleration in the base frame [m/s²], shape (3,): (0, 0, −9.81)."""
+        return np.array(self._model.gravity.linear, dtype=np.float64)
+
+    @property
+    def inertial_parameters(self) -> FloatArray:
+        """Inertial parameters of the four moving bodies, shape (40,), in the order of
+        :meth:`gravity_regressor`'s columns: per joint body (joint order) pinocchio's
+        ``[m, m·c_x, m·c_y, m·c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` [kg, kg·m, kg·m²],
+        the first moment ``m·c`` and the inertia about the joint frame, in that frame.
+        Fixed bodies without a joint (the hand) are merged into their parent body."""
+        return np.concatenate(
+            [
+                np.asarray(self._model.inertias[i].toDynamicParameters(), dtype=np.float64)
+                for i in range(1, self.nq + 1)
+            ]
+        )
+
+    @property
     def neutral_pose_rad(self) -> FloatArray:
         """Published neutral pose [rad], shape (4,): flex 2.97°, abduction 45°,
         humeral 1.76°, elbow −43.65°. The abduction equals its upper limit."""
@@ -276,6 +300,20 @@ class ArmModel:
         return np.array(
             pin.computeGeneralizedGravity(self._model, self._data, qa), dtype=np.float64
         )
+
+    def gravity_regressor(self, q: npt.ArrayLike) -> FloatArray:
+        """Y(q): joint torque regressor at zero velocity and acceleration, shape (4, 40),
+        so that ``G(q) = Y(q) @ inertial_parameters`` (pinocchio's
+        ``computeJointTorqueRegressor`` with q̇ = q̈ = 0). Only the masses and first
+        moments (columns 0..3 of each body's block of 10) have non-zero columns.
+
+        Args:
+            q: joint angles [rad], shape (4,).
+        """
+        qa = self._vector(q, "q")
+        zero = np.zeros(self.nq)
+        y = pin.computeJointTorqueRegressor(self._model, self._data, qa, zero, zero)
+        return np.array(y, dtype=np.float64)
 
     def gravity_derivative(self, q: npt.ArrayLike) -> FloatArray:
         """∂G/∂q [N·m/rad], shape (4, 4); entry (i, j) is ∂G_i/∂q_j.
