@@ -22,13 +22,27 @@ class ConfigError(BerthilError):
         key_path: dotted key path with list indices, e.g.
             ``controller.reference.stiffness_n_per_m[1]``.
         reason: what was wrong and what is allowed.
+        line, column: 1-based position in ``source`` (YAML syntax errors), or ``None``;
+            the message then starts ``source:line:column:``, as compilers print it.
     """
 
-    def __init__(self, source: str, key_path: str, reason: str) -> None:
+    def __init__(
+        self,
+        source: str,
+        key_path: str,
+        reason: str,
+        *,
+        line: int | None = None,
+        column: int | None = None,
+    ) -> None:
         self.source = source
         self.key_path = key_path
         self.reason = reason
-        where = f"{source}: {key_path}" if key_path else source
+        self.line = line
+        self.column = column
+        where = source if line is None else f"{source}:{line}:{column or 1}"
+        if key_path:
+            where = f"{where}: {key_path}"
         super().__init__(f"{where}: {reason}")
 
 

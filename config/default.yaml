@@ -26,7 +26,7 @@ driver:                       # the master-side drive client (berthil/driver)
   boot_timeout_s: 2.0         # wait for every boot-up heartbeat after NMT reset communication
   sdo_timeout_s: 0.1          # one SDO response during bring-up
   enable_timeout_s: 0.5       # all drives must report operation enabled within this
-  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables
+  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables; 2-25 control periods
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
 
 controller:

@@ -6,7 +6,9 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
+from berthil.cli.main import main
 from berthil.model import ArmModel
 
 
@@ -48,3 +50,16 @@ def test_config_show_applies_override() -> None:
     res = berthil("config", "show", "--set", "bus.control_rate_hz=250")
     assert res.returncode == 0
     assert "control_rate_hz: 250.0" in res.stdout
+
+
+def test_config_check_gives_the_bus_load_verdict(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "check"]) == 0
+    assert "bus load: 49.5% worst case" in capsys.readouterr().out
+    # 1 kHz is refused by `bus load` and the drive client: `config check` must not say OK.
+    assert main(["config", "check", "--set", "bus.control_rate_hz=1000"]) == 2
+    captured = capsys.readouterr()
+    assert "config OK" not in captured.out
+    assert "exceeds the limit of 80%" in captured.err
+    args = ["config", "check", "--set", "bus.control_rate_hz=1000"]
+    assert main([*args, "--set", "bus.accept_overload=true"]) == 0
+    assert "accepted on request" in capsys.readouterr().out

@@ -171,3 +171,66 @@ def test_drive_conversions_round_trip() -> None:
     np.testing.assert_allclose(drives.counts_to_rad(drives.rad_to_counts(q)), q, atol=2.5e-5)
     # 2 mV/V × 5 V over 40 N·m, × 200, on a ±2.5 V 16-bit ADC: 655.36 counts/(N·m)
     assert drives.joints[0].bridge.nominal_counts_per_n_m == pytest.approx(655.36)
+
+
+# --------------------------------------------------------------------------- unsafe together
+
+
+@pytest.mark.parametrize("word", ["yes", "no", "on", "off", "Yes", "y"])
+def test_booleans_are_true_or_false_only(tmp_path: Path, word: str) -> None:
+    # YAML 1.1 reads yes/no/on/off as booleans: a typo or a habit would flip a safety switch.
+    with pytest.raises(ConfigError, match="expected true or false") as ei:
+        load_config(overrides=[f"bus.accept_overload={word}"])
+    assert (ei.value.source, ei.value.key_path) == ("--set", "bus.accept_overload")
+    f = write(tmp_path, "overload.yaml", f"bus:\n  accept_overload: {word}\n")
+    with pytest.raises(ConfigError, match="expected true or false") as ei:
+        load_config([f])
+    assert ei.value.source == str(f)
+    assert load_config(overrides=["bus.accept_overload=true"]).bus.accept_overload is True
+    assert load_config(overrides=["bus.accept_overload=FALSE"]).bus.accept_overload is False
+
+
+def test_a_string_value_that_reads_like_a_yaml_1_1_boolean_stays_a_string() -> None:
+    cfg = load_config(overrides=["bus.channel=on"])
+    assert cfg.bus.channel == "on"
+
+
+def test_yaml_syntax_error_is_one_line_with_file_line_and_column(tmp_path: Path) -> None:
+    bad = write(tmp_path, "bad.yaml", "bus:\n  channel: a\n   interface: b\n")
+    with pytest.raises(ConfigError) as ei:
+        load_config([bad])
+    err = ei.value
+    assert (err.source, err.line, err.column) == (str(bad), 3, 13)
+    text = str(err)
+    assert "\n" not in text
+    assert text.startswith(f"{bad}:3:13: invalid YAML: mapping values are not allowed here")
+
+
+@pytest.mark.parametrize(
+    ("rate_hz", "watchdog_ms", "ok"),
+    [
+        (500.0, 20, True),
+        (500.0, 4, True),  # 2 periods
+        (500.0, 50, True),  # 25 periods
+        (500.0, 3, False),  # a single late cycle would trip every drive
+        (500.0, 51, False),
+        (500.0, 1000, False),  # a silent master would leave current on the arm for 1 s
+        (100.0, 200, True),
+        (100.0, 10, False),
+    ],
+)
+def test_command_watchdog_must_fit_the_control_period(
+    rate_hz: float, watchdog_ms: int, ok: bool
+) -> None:
+    overrides = [
+        f"bus.control_rate_hz={rate_hz:g}",
+        f"driver.command_watchdog_time_ms={watchdog_ms}",
+    ]
+    if ok:
+        assert load_config(overrides=overrides).driver.command_watchdog_time_ms == watchdog_ms
+        return
+    with pytest.raises(ConfigError, match="control periods") as ei:
+        load_config(overrides=overrides)
+    assert ei.value.key_path == "driver.command_watchdog_time_ms"
+    assert ei.value.source == "--set"
+    assert f"{rate_hz:g} Hz" in str(ei.value)

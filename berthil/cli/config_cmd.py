@@ -40,10 +40,25 @@ def run_show(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    load_config_from_args(args)
+    """Validate the layers, then give the bus-load verdict the drive client would give.
+
+    Exits 2 (through :class:`~berthil.errors.BusLoadError`, with the arithmetic) when the
+    configured cycle would load the bus above 80 % and ``bus.accept_overload`` is false,
+    so that ``config check`` never says OK for a config the client refuses.
+    """
+    from berthil.driver.bus import configured_bus_load
+
+    cfg = load_config_from_args(args)
+    report, warnings = configured_bus_load(cfg.bus)
     layers = ["config/default.yaml", *args.config]
     print(
         f"config OK: {' + '.join(layers)}"
         + (f" + {len(args.overrides)} --set" if args.overrides else "")
     )
+    print(
+        f"bus load: {report.load_worst:.1%} worst case ({report.load_nominal:.1%} nominal)"
+        f" at {cfg.bus.control_rate_hz:g} Hz"
+    )
+    for warning in warnings:
+        print(f"warning: {warning}")
     return 0

@@ -24,7 +24,19 @@ _PART_RE = re.compile(r"([A-Za-z_]\w*)((?:\[\d+\])*)")
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """A SafeLoader that refuses duplicate keys instead of keeping the last one."""
+    """A SafeLoader that refuses duplicate keys and reads only ``true``/``false`` as booleans.
+
+    PyYAML implements YAML 1.1, where ``yes``, ``no``, ``on`` and ``off`` are booleans
+    too, so ``--set bus.accept_overload=yes`` (or ``country: no``) would silently become a
+    boolean. Here booleans follow YAML 1.2's core schema: ``true``/``false`` (any of
+    ``true``, ``True``, ``TRUE``); every other word stays a string, and a boolean field
+    given one is refused by the schema with "expected true or false".
+    """
+
+    yaml_implicit_resolvers = {  # noqa: RUF012  (PyYAML reads it from the class)
+        first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:bool"]
+        for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+    }
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
@@ -40,6 +52,34 @@ def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool",
+    re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"),
+    list("tTfF"),
+)
+
+
+def _load_yaml(text: str, source: str, key_path: str = "") -> Any:
+    """Parse ``text`` with the strict loader; a syntax error is one line naming
+    ``source:line:column`` (1-based) and the problem."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        problem = " ".join(str(exc.problem or exc.context or "syntax error").split())
+        if exc.context and exc.problem:
+            problem = f"{problem} ({' '.join(str(exc.context).split())})"
+        if mark is None or source == "--set":  # a --set value is one line of its own
+            raise ConfigError(source, key_path, f"invalid YAML: {problem}") from None
+        raise ConfigError(
+            source,
+            key_path,
+            f"invalid YAML: {problem}",
+            line=mark.line + 1,
+            column=mark.column + 1,
+        ) from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, key_path, f"invalid YAML: {' '.join(str(exc).split())}") from None
 
 
 def read_yaml(path: Path) -> Any:
@@ -48,10 +88,7 @@ def read_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(path), "", f"cannot read file: {exc.strerror or exc}") from exc
-    try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), "", f"invalid YAML: {exc}") from exc
+    data = _load_yaml(text, str(path))
     return {} if data is None else data
 
 
@@ -111,10 +148,7 @@ class Layers:
                 "--set", assignment, "expected KEY.PATH=VALUE, e.g. bus.control_rate_hz=250"
             )
         key_path, raw = m.group(1), m.group(2).strip()
-        try:
-            value = yaml.safe_load(raw) if raw else None
-        except yaml.YAMLError as exc:
-            raise ConfigError("--set", key_path, f"value is not valid YAML: {exc}") from exc
+        value = _load_yaml(raw, "--set", key_path) if raw else None
         steps: list[str | int] = []
         for part in key_path.split("."):
             pm = _PART_RE.fullmatch(part)

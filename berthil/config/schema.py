@@ -18,6 +18,12 @@ from berthil.errors import ConfigError
 Vec3 = tuple[float, float, float]
 MakeError = Callable[[str, str], ConfigError]
 
+WATCHDOG_MIN_PERIODS = 2
+"""The drives' command watchdog (0x2201) must allow at least this many control periods."""
+WATCHDOG_MAX_PERIODS = 25
+"""... and at most this many: a silent master leaves current on the arm this long (50 ms at
+500 Hz; the Franka research interface stops after ~3 lost packets at 1 kHz)."""
+
 
 @dataclass(frozen=True, slots=True)
 class ModelConfig:
@@ -118,3 +124,19 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+
+    def validate(self, make_error: MakeError) -> None:
+        """Values that are each in range but unsafe together (see drivers/README.md)."""
+        period_s = 1.0 / self.bus.control_rate_hz
+        period_ms = 1000.0 * period_s
+        rate = f"bus.control_rate_hz = {self.bus.control_rate_hz:g} Hz"
+        watchdog_ms = self.driver.command_watchdog_time_ms
+        lo_ms = WATCHDOG_MIN_PERIODS * period_ms
+        hi_ms = WATCHDOG_MAX_PERIODS * period_ms
+        if not lo_ms <= watchdog_ms <= hi_ms:
+            raise make_error(
+                "driver.command_watchdog_time_ms",
+                f"{watchdog_ms} ms must be {WATCHDOG_MIN_PERIODS} to {WATCHDOG_MAX_PERIODS}"
+                f" control periods ({lo_ms:g} to {hi_ms:g} ms at {rate}): shorter trips on"
+                " one late cycle, longer keeps current on the arm after the master is gone",
+            )
