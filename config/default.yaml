@@ -127,3 +127,29 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
     heartbeat_loss: []
     # {cob_id, rate_hz, start_s, duration_s, max_frames}: a babbling node floods one identifier
     babble: []
+
+telemetry:                    # live telemetry over Zenoh (berthil/telemetry), off the control path
+  enabled: true
+  robot: bert2                # key space berthil/<robot>/... (one key-expression chunk)
+  zenoh:
+    enabled: true             # false: no Zenoh at all (the session log is still written)
+    mode: peer                # peer | client | router
+    listen: ["tcp/127.0.0.1:7447"]  # a monitor on the same host connects here without config
+    connect: []               # endpoints to connect to (e.g. a router)
+    config_path: null         # a zenoh JSON5 file (config/zenoh/*.json5): replaces mode/listen/connect
+    wait_for_subscriber_s: 0.0  # at start, wait up to this long for a subscriber of .../control
+  drives_every_n_cycles: 10   # .../drives (health counters, status bits): every n-th cycle
+  truth_every_n_cycles: 5     # .../truth (emulator ground truth): every n-th cycle
+  queue_bytes: 4194304        # loop side: records waiting for the telemetry process; beyond, dropped and counted
+  start_timeout_s: 20.0       # the telemetry process must be up (Zenoh open, log created) within this
+  params:                     # parameter channel berthil/<robot>/params/<key.path>: OFF by default
+    enabled: false            # false: no subscriber is declared, nothing received can change anything
+    allowed: []               # key paths a put may ask the controller to change, e.g. controller.reference.stiffness_n_per_m
+
+log:                          # MCAP session logs (berthil/log)
+  enabled: true
+  folder: sessions            # one file per session: <folder>/<UTC time>_<robot>.mcap
+  chunk_size_bytes: 262144    # a chunk is closed at this uncompressed size...
+  flush_interval_s: 0.5       # ...or after this long: a killed writer loses at most about this much
+  compression: zstd           # zstd | lz4 | none
+  joint_states_every_n_cycles: 10  # foxglove.JointStates for the 3D panel, from .../control

@@ -18,24 +18,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     check.set_defaults(func=run_check)
 
 
-def _plain(obj: object) -> object:
-    import dataclasses
-    from types import MappingProxyType
-
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, (dict, MappingProxyType)):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, tuple):
-        return [_plain(v) for v in obj]
-    return obj
-
-
 def run_show(args: argparse.Namespace) -> int:
     import yaml
 
+    from berthil.config import to_plain
+
     cfg = load_config_from_args(args)
-    print(yaml.safe_dump(_plain(cfg), sort_keys=False), end="")
+    print(yaml.safe_dump(to_plain(cfg), sort_keys=False), end="")
     return 0
 
 

@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from berthil.cli import bus_cmd, config_cmd, emulate_cmd, model_cmd
+from berthil.cli import bus_cmd, config_cmd, emulate_cmd, log_cmd, model_cmd
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     config_cmd.register(sub)
     bus_cmd.register(sub)
     emulate_cmd.register(sub)
+    log_cmd.register(sub)
     return parser
 
 

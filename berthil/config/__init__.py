@@ -7,7 +7,7 @@ from pathlib import Path
 
 from berthil.config.loader import load_file, load_layers, read_yaml
 from berthil.config.schema import BerthilConfig
-from berthil.config.typed import bounds, convert
+from berthil.config.typed import bounds, convert, to_plain
 from berthil.paths import DEFAULT_CONFIG_PATH
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "load_file",
     "load_layers",
     "read_yaml",
+    "to_plain",
 ]
 
 

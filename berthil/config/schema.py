@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
+from berthil.config.telemetry_schema import LogConfig, TelemetryConfig
 from berthil.config.typed import bounds
 from berthil.errors import ConfigError
 
@@ -118,3 +119,5 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    telemetry: TelemetryConfig
+    log: LogConfig

@@ -214,6 +214,17 @@ def _convert_dataclass(cls: type[T], value: Any, path: str, source: SourceOf) ->
     return obj
 
 
+def to_plain(obj: Any) -> Any:
+    """A config object (dataclasses, mappings, tuples) as plain dicts, lists and scalars."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (dict, types.MappingProxyType)):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (tuple, list)):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
 def convert(cls: type[T], data: Any, source: SourceOf | str) -> T:
     """Convert plain data (from YAML) into an instance of the dataclass ``cls``.
 

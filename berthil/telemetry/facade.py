@@ -1,0 +1,539 @@
+"""What the controller loop calls: :class:`Telemetry`, publisher and recorder in one.
+
+The loop encodes each sample (msgspec JSON, a few µs), appends it to one buffer per
+cycle, and hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`)
+through a non-blocking pipe: one ``os.write`` per cycle. Zenoh, MCAP, compression and
+disk I/O run in that process, so they cost the control loop neither GIL time nor a
+delayed wake-up. Nothing here ever blocks the loop: when the pipe is full the bytes
+wait in a bounded queue (``telemetry.queue_bytes``); beyond it whole batches are
+dropped and counted (:attr:`TelemetryStats.dropped_records`). A record is never cut.
+
+Usage in ``berthil run`` (see README, "Telemetry and session logs")::
+
+    tel = Telemetry.from_config(cfg, clock=clock, joint_names=names, seed=seed)
+    session.add_frame_tap(tel.frame_tap)
+    print(f"session log: {tel.path}")
+    tel.event("state", "running")
+    while ...:
+        fb = session.step(current_ma)
+        ...
+        tel.publish_drives(fb, session.health)       # rate-limited, health taken when due
+        tel.publish_truth(fb.cycle, fb.t_s, session.truth)   # emulator only, rate-limited
+        tel.publish_control(control_sample(...))      # last: sends the cycle's batch
+    stats = tel.close()
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import platform
+import select
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import msgspec
+
+from berthil.clock import Clock, MonotonicClock
+from berthil.paths import REPO_ROOT, resolve
+from berthil.telemetry.schemas import ControlSample, Event, EventKind, encode
+from berthil.telemetry.wire import FRAME, HEADER, Kind, record
+from berthil.telemetry.zsession import TelemetryError
+
+if TYPE_CHECKING:
+    from berthil.config.schema import BerthilConfig
+    from berthil.driver.client import FeedbackSet
+    from berthil.driver.health import HealthSnapshot
+    from berthil.emulator.truth import GroundTruth
+
+_F_SETPIPE_SZ = 1031
+PIPE_SIZE_BYTES = 1 << 20
+"""Requested pipe capacity (Linux; the default is 64 KiB)."""
+CLOSE_TIMEOUT_S = 30.0
+"""Longest wait for the telemetry process to finish the log at close() [s]."""
+DEPENDENCIES = (
+    "numpy",
+    "python-can",
+    "canopen",
+    "pin",
+    "mujoco",
+    "eclipse-zenoh",
+    "mcap",
+    "msgspec",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ParameterRequest:
+    """A parameter put that arrived over ``…/params/<key_path>`` (only when enabled)."""
+
+    key_path: str
+    value: Any
+
+
+@dataclass(slots=True)
+class TelemetryStats:
+    """What the loop side handed over and what it had to drop."""
+
+    records: int = 0
+    """Records written to the telemetry process (samples, events, frame batches)."""
+    frames: int = 0
+    """CAN frames handed over."""
+    bytes: int = 0
+    dropped_records: int = 0
+    """Records dropped because the queue was full or the telemetry process had died."""
+    dropped_frames: int = 0
+    agent: dict[str, Any] | None = None
+    """The telemetry process's own figures at close (published, messages, frames, path)."""
+
+
+def session_file_name(robot: str, when: datetime) -> str:
+    """``<UTC time>_<robot>.mcap``, e.g. ``20261213T124200Z_bert2.mcap``."""
+    return f"{when.strftime('%Y%m%dT%H%M%S')}Z_{robot}.mcap"
+
+
+def git_revision() -> str:
+    """The repository's commit (``+dirty`` when it has changes), or ``unknown``."""
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
+
+
+def versions() -> dict[str, str]:
+    """berthil's, Python's and the dependencies' versions."""
+    out = {"python": platform.python_version()}
+    for name in ("berthil", *DEPENDENCIES):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+class Telemetry:
+    """Publisher and session recorder of one controller run (see the module docstring).
+
+    Build it with :meth:`from_config`. All ``publish_*`` methods, :meth:`event` and
+    :meth:`frame_tap` return at once; :meth:`frame_tap` may be called from any thread.
+
+    Args:
+        cfg: the whole config (``telemetry``, ``log``, bus channel, paths).
+        clock: the session clock: every ``t_s`` given to telemetry is on it.
+        joint_names: joint order (drives sample, ``foxglove.JointStates``).
+        seed: stored in the log's metadata.
+        calibration: answered by ``…/config`` and attached to the log (JSON-able).
+        attachments: extra files for the log, ``(name, path)``.
+        log_path: the session file (default ``<log.folder>/<UTC time>_<robot>.mcap``).
+        now: wall-clock time of the start (default: now, UTC).
+    """
+
+    def __init__(
+        self,
+        cfg: BerthilConfig,
+        *,
+        clock: Clock | None = None,
+        joint_names: Sequence[str] = (),
+        seed: int | None = None,
+        calibration: Mapping[str, Any] | None = None,
+        attachments: Sequence[tuple[str, str | Path]] = (),
+        log_path: str | Path | None = None,
+        now: datetime | None = None,
+    ) -> None:
+        tcfg, lcfg = cfg.telemetry, cfg.log
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.robot = tcfg.robot
+        self.stats = TelemetryStats()
+        self._frames: list[tuple[float, int, bytes, bool]] = []
+        self._buf = bytearray()
+        self._buf_records = 0
+        self._pending = b""
+        self._queue_bytes = tcfg.queue_bytes
+        self._drives_every = tcfg.drives_every_n_cycles
+        self._truth_every = tcfg.truth_every_n_cycles
+        self._status_buf = b""
+        self._params: list[ParameterRequest] = []
+        self._closed = False
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._dead = False
+        self.zenoh_on = tcfg.enabled and tcfg.zenoh.enabled
+        self.log_on = lcfg.enabled
+        self.active = self.zenoh_on or self.log_on
+        """False when both Zenoh and the log are off: every call is a no-op."""
+        start_wall = now if now is not None else datetime.now(timezone.utc)
+        self.path: Path | None = None
+        if self.log_on:
+            self.path = (
+                Path(log_path)
+                if log_path is not None
+                else resolve(lcfg.folder) / session_file_name(self.robot, start_wall)
+            )
+        if not self.active:
+            return
+        t0_s = self.clock.now_s()
+        epoch_ns = int(start_wall.timestamp() * 1e9)
+        from berthil.config import to_plain
+
+        plain_cfg = to_plain(cfg)
+        session = {
+            "robot": self.robot,
+            "log_path": str(self.path) if self.path else None,
+            "start_utc": start_wall.isoformat(),
+            "epoch_ns": epoch_ns,
+            "t0_s": t0_s,
+            "seed": seed,
+            "joint_names": list(joint_names),
+        }
+        self._session_info = {
+            "config": plain_cfg,
+            "calibration": dict(calibration) if calibration is not None else None,
+            "session": session,
+        }
+        info = {
+            "robot": self.robot,
+            "channel": str(cfg.bus.channel),
+            "joint_names": list(joint_names),
+            "epoch_ns": epoch_ns,
+            "t0_s": t0_s,
+            "log_path": str(self.path) if self.path else None,
+            "log": to_plain(lcfg) if self.log_on else None,
+            "zenoh": to_plain(tcfg.zenoh) if self.zenoh_on else None,
+            "params_enabled": self.zenoh_on and tcfg.params.enabled,
+            "params_allowed": list(tcfg.params.allowed),
+            "metadata": {
+                "berthil": {**versions(), "git_revision": git_revision()},
+                "session": {
+                    "robot": self.robot,
+                    "seed": "" if seed is None else str(seed),
+                    "start_utc": start_wall.isoformat(),
+                    "control_rate_hz": str(cfg.bus.control_rate_hz),
+                    "bus": f"{cfg.bus.interface}:{cfg.bus.channel}",
+                    "emulator_mode": cfg.emulator.mode,
+                },
+            },
+            "attachments": self._attachments(cfg, plain_cfg, calibration, attachments),
+            "session": self._session_info,
+        }
+        self._start(msgspec.json.encode(info), tcfg.start_timeout_s)
+        if self.zenoh_on and tcfg.zenoh.wait_for_subscriber_s > 0.0:
+            self.wait_for_subscriber(tcfg.zenoh.wait_for_subscriber_s)
+
+    @classmethod
+    def from_config(cls, cfg: BerthilConfig, **kwargs: Any) -> Telemetry:
+        """:class:`Telemetry` for ``cfg`` (keyword arguments as for the constructor)."""
+        return cls(cfg, **kwargs)
+
+    @staticmethod
+    def _attachments(
+        cfg: BerthilConfig,
+        plain_cfg: Any,
+        calibration: Mapping[str, Any] | None,
+        extra: Sequence[tuple[str, str | Path]],
+    ) -> list[dict[str, Any]]:
+        import yaml
+
+        def data(name: str, media_type: str, raw: bytes) -> dict[str, Any]:
+            return {"name": name, "media_type": media_type, "data": raw}
+
+        out = [data("config.yaml", "application/yaml", yaml.safe_dump(plain_cfg).encode())]
+        if calibration is not None:
+            out.append(
+                data("calibration.json", "application/json", json.dumps(calibration).encode())
+            )
+        files = [
+            ("model.xml", cfg.model.mjcf_path, "application/xml"),
+            ("bert2.dbc", "drivers/bert2.dbc", "text/plain"),
+            ("bert2_drive.eds", cfg.driver.eds_path, "text/plain"),
+            ("drive_params.yaml", cfg.drives.params_path, "application/yaml"),
+        ]
+        for name, path in extra:
+            files.append((name, str(path), "application/octet-stream"))
+        for name, path, media_type in files:
+            p = resolve(path)
+            if p.is_file():
+                out.append({"name": name, "media_type": media_type, "path": str(p)})
+        return out
+
+    # ------------------------------------------------------------------ process
+
+    def _start(self, start_payload: bytes, timeout_s: float) -> None:
+        r_in, w_in = os.pipe()
+        r_out, w_out = os.pipe()
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(w_in, _F_SETPIPE_SZ, PIPE_SIZE_BYTES)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "berthil.telemetry.agent", str(r_in), str(w_out)],
+                pass_fds=(r_in, w_out),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                close_fds=True,
+            )
+        finally:
+            os.close(r_in)
+            os.close(w_out)
+        self._fd = w_in
+        self._status_fd = r_out
+        os.write(w_in, record(Kind.START, start_payload))
+        os.set_blocking(w_in, False)
+        msg = self._wait_status(("ready", "error"), timeout_s)
+        if msg is None or "error" in msg:
+            reason = (
+                msg["error"]
+                if msg is not None
+                else f"not ready within telemetry.start_timeout_s = {timeout_s} s"
+            )
+            self._kill()
+            raise TelemetryError(f"telemetry process for robot {self.robot!r}: {reason}")
+
+    def _kill(self) -> None:
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
+        for fd in (getattr(self, "_fd", None), getattr(self, "_status_fd", None)):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._dead = True
+
+    def _read_status(self, timeout_s: float) -> list[dict[str, Any]]:
+        """Status lines available within ``timeout_s`` (0: only those already there)."""
+        fd = self._status_fd
+        ready, _, _ = select.select([fd], [], [], timeout_s)
+        if not ready:
+            return []
+        data = os.read(fd, 65536)
+        if not data:
+            self._dead = True
+            return []
+        self._status_buf += data
+        *lines, self._status_buf = self._status_buf.split(b"\n")
+        out = []
+        for line in lines:
+            msg = json.loads(line)
+            if "param" in msg:
+                self._params.append(ParameterRequest(**msg["param"]))
+            out.append(msg)
+        return out
+
+    def _wait_status(self, keys: Sequence[str], timeout_s: float) -> dict[str, Any] | None:
+        deadline = time.monotonic() + timeout_s
+        while not self._dead:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return None
+            for msg in self._read_status(left):
+                if any(k in msg for k in keys):
+                    return msg
+        return None
+
+    # ------------------------------------------------------------------ loop side
+
+    def frame_tap(self, timestamp_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        """Every CAN frame the master sends (``is_rx`` False) or receives; any thread.
+
+        ``timestamp_s`` is on the session clock. The frame goes out with the next flush.
+        """
+        self._frames.append((timestamp_s, arbitration_id, bytes(data), is_rx))
+
+    def publish_control(self, sample: ControlSample) -> None:
+        """Publish and log one ``…/control`` sample, then send the cycle's batch."""
+        if self.active:
+            self._add(Kind.CONTROL, encode(sample), sample.t_s)
+            self.flush()
+
+    def publish_drives(
+        self, fb: FeedbackSet, health: HealthSnapshot | Callable[[], HealthSnapshot]
+    ) -> None:
+        """``…/drives`` every ``telemetry.drives_every_n_cycles`` (by ``fb.cycle``).
+
+        ``health`` may be a callable (``session.health``): it is called only when due.
+        """
+        if not self.active or fb.cycle % self._drives_every:
+            return
+        from berthil.telemetry.samples import drives_sample
+
+        snapshot = health() if callable(health) else health
+        self._add(Kind.DRIVES, encode(drives_sample(fb, snapshot, self._joint_names)), fb.t_s)
+
+    def publish_truth(
+        self, cycle: int, t_s: float, truth: GroundTruth | Callable[[], GroundTruth]
+    ) -> None:
+        """``…/truth`` every ``telemetry.truth_every_n_cycles``; ``truth`` may be a callable."""
+        if not self.active or cycle % self._truth_every:
+            return
+        from berthil.telemetry.samples import truth_sample
+
+        snapshot = truth() if callable(truth) else truth
+        self._add(Kind.TRUTH, encode(truth_sample(cycle, t_s, snapshot)), t_s)
+
+    def event(
+        self,
+        kind: EventKind,
+        name: str,
+        detail: str = "",
+        *,
+        t_s: float | None = None,
+        cycle: int | None = None,
+    ) -> None:
+        """Publish and log an event (state change, fault, experiment phase); sent at once."""
+        if not self.active:
+            return
+        t = self.clock.now_s() if t_s is None else t_s
+        self._add(
+            Kind.EVENT, encode(Event(t_s=t, cycle=cycle, kind=kind, name=name, detail=detail)), t
+        )
+        self.flush()
+
+    def set_calibration(self, calibration: Mapping[str, Any]) -> None:
+        """Answer ``…/config`` queries with this calibration from now on."""
+        if not self.active:
+            return
+        self._session_info["calibration"] = dict(calibration)
+        self._add(Kind.SESSION_INFO, json.dumps(self._session_info).encode(), 0.0)
+        self.flush()
+
+    @property
+    def _joint_names(self) -> list[str]:
+        return list(self._session_info["session"]["joint_names"])
+
+    def _add(self, kind: Kind, payload: bytes, t_s: float) -> None:
+        self._buf += HEADER.pack(kind, len(payload), t_s)
+        self._buf += payload
+        self._buf_records += 1
+
+    def flush(self) -> None:
+        """Send everything buffered (frames included) to the telemetry process; never blocks."""
+        if not self.active:
+            return
+        frames = self._frames
+        n = len(frames)
+        n_frames = 0
+        if n:
+            batch = frames[:n]
+            del frames[:n]  # frames tapped meanwhile (other threads) stay for the next flush
+            pack = FRAME.pack
+            payload = b"".join([pack(t, i, 1 if rx else 0, len(d)) + d for t, i, d, rx in batch])
+            self._buf += HEADER.pack(Kind.FRAMES, len(payload), 0.0)
+            self._buf += payload
+            self._buf_records += 1
+            n_frames = n
+        if not self._buf:
+            return
+        buf, records = bytes(self._buf), self._buf_records
+        self._buf.clear()
+        self._buf_records = 0
+        if self._dead or len(self._pending) > self._queue_bytes:
+            self.stats.dropped_records += records
+            self.stats.dropped_frames += n_frames
+            if self._pending and not self._dead:
+                self._write(b"")
+            return
+        self.stats.records += records
+        self.stats.frames += n_frames
+        self.stats.bytes += len(buf)
+        self._write(buf)
+
+    def _write(self, buf: bytes) -> None:
+        data = self._pending + buf if self._pending else buf
+        try:
+            written = os.write(self._fd, data)
+        except BlockingIOError:
+            written = 0
+        except (BrokenPipeError, OSError):
+            self._dead = True
+            self._pending = b""
+            return
+        self._pending = data[written:]
+
+    # ------------------------------------------------------------------ control
+
+    @property
+    def alive(self) -> bool:
+        """The telemetry process is running."""
+        return (
+            self.active and not self._dead and self._proc is not None and self._proc.poll() is None
+        )
+
+    def wait_for_subscriber(self, timeout_s: float) -> bool:
+        """Block until a subscriber of ``…/control`` is connected (for tests and tools)."""
+        if not self.zenoh_on or self._dead:
+            return False
+        self.flush()
+        self._blocking_write(
+            record(Kind.WAIT_SUBSCRIBER, json.dumps({"timeout_s": timeout_s}).encode())
+        )
+        msg = self._wait_status(("subscribed",), timeout_s + 5.0)
+        return bool(msg and msg["subscribed"])
+
+    def poll_parameters(self) -> list[ParameterRequest]:
+        """Parameter requests received since the last call (empty unless the channel is on)."""
+        if not self.active or self._dead:
+            return []
+        self._read_status(0.0)
+        out, self._params = self._params, []
+        return out
+
+    def _blocking_write(self, data: bytes) -> None:
+        """Write everything pending plus ``data`` (only outside the control loop)."""
+        os.set_blocking(self._fd, True)
+        try:
+            os.write(self._fd, self._pending + data)
+            self._pending = b""
+        except (BrokenPipeError, OSError):
+            self._dead = True
+        finally:
+            if not self._dead:
+                os.set_blocking(self._fd, False)
+
+    def close(self) -> TelemetryStats:
+        """Send what is left, let the telemetry process finish the log; safe twice."""
+        if self._closed or not self.active:
+            self._closed = True
+            return self.stats
+        self._closed = True
+        try:
+            self.flush()
+            if not self._dead:
+                self._blocking_write(record(Kind.CLOSE, b""))
+                msg = self._wait_status(("closed", "error"), CLOSE_TIMEOUT_S)
+                if msg is not None:
+                    self.stats.agent = msg.get("closed") or {"error": msg.get("error")}
+            if self._proc is not None:
+                self._proc.wait(CLOSE_TIMEOUT_S)
+        finally:
+            self._kill()
+        return self.stats
+
+    def __enter__(self) -> Telemetry:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = ["ParameterRequest", "Telemetry", "TelemetryStats", "git_revision", "versions"]
