@@ -10,7 +10,15 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from berthil.cli import bus_cmd, config_cmd, emulate_cmd, log_cmd, model_cmd
+from berthil.cli import (
+    bus_cmd,
+    config_cmd,
+    emulate_cmd,
+    log_cmd,
+    model_cmd,
+    monitor_cmd,
+    record_cmd,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     bus_cmd.register(sub)
     emulate_cmd.register(sub)
     log_cmd.register(sub)
+    record_cmd.register(sub)
+    monitor_cmd.register(sub)
     return parser
 
 
