@@ -18,6 +18,7 @@ from berthil.cli import (
     model_cmd,
     monitor_cmd,
     record_cmd,
+    report_cmd,
 )
 
 
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     log_cmd.register(sub)
     record_cmd.register(sub)
     monitor_cmd.register(sub)
+    report_cmd.register(sub)
     return parser
 
 

@@ -1,0 +1,54 @@
+"""``berthil report SESSION.mcap``: plots of Figs. 4-7 and metrics JSON from a session log."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "report",
+        help="PNG plots (X/X_r/X_d, forces, c and currents) and metrics JSON from a session log",
+    )
+    p.add_argument("file", type=Path, metavar="SESSION.mcap")
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="folder for the PNGs and metrics.json (default: SESSION_report/ next to the file)",
+    )
+    p.add_argument("--robot", default=None, help="only this robot's keys (default: any)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from berthil.log.recover import LogError
+    from berthil.log.report import report
+
+    if not args.file.is_file():
+        raise LogError(f"{args.file}: no such file")
+    out = args.output or args.file.with_name(args.file.stem + "_report")
+    pngs, metrics_path = report(args.file, out, args.robot)
+    m = json.loads(metrics_path.read_text())
+    rms = m["tracking_rms_m"]
+    print(
+        f"tracking RMS (X - X_r): x {rms['x'] * 1e3:.3f} mm, y {rms['y'] * 1e3:.3f} mm,"
+        f" z {rms['z'] * 1e3:.3f} mm; saturated {m['saturation']['fraction']:.1%} of cycles;"
+        f" c mean {m['c']['mean']:.3f}; late cycles {m['late_cycles']['count']}"
+    )
+    for push in m["pushes"]:
+        cfg = push.get("configured", {})
+        ref = f" (configured {cfg['stiffness_n_per_m']:g})" if cfg else ""
+        print(
+            f"push {push['axis']} at {push['start_s']:.2f} s, {push['peak_force_n']:+.2f} N:"
+            f" K {push['stiffness_n_per_m']:.2f} N/m{ref}, C {push['damping_n_s_per_m']:.2f}"
+            f" N·s/m, M {push['mass_kg']:.2f} kg (R² {push['r_squared']:.3f})"
+        )
+    for p in [*pngs, metrics_path]:
+        print(f"wrote {p}")
+    return 0

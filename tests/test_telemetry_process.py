@@ -1,0 +1,205 @@
+"""The telemetry process: crash safety, liveliness and the config queryable, the
+read-only default, a loop that never blocks, the monitor, the shipped zenoh configs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from berthil.cli.main import main
+from berthil.clock import ManualClock
+from berthil.log.record import controller_alive, query_session
+from berthil.paths import CONFIG_DIR
+from berthil.telemetry.facade import Telemetry
+from berthil.telemetry.keys import KeySpace
+from berthil.telemetry.zsession import open_session, tool_config
+from tests.telemetry_helpers import JOINTS, endpoint, synthetic_control, telemetry_config
+
+KEYS = KeySpace("bert2")
+
+
+def tool_session(cfg: object) -> zenoh.Session:
+    return open_session(tool_config(cfg.telemetry.zenoh), "test")  # type: ignore[attr-defined]
+
+
+def test_a_recorder_killed_with_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    """Real time at 500 Hz; the telemetry process is SIGKILLed 5 s in; ``berthil log
+    recover`` gives a valid file holding every cycle up to at most 1 s before the kill."""
+    cfg = telemetry_config(tmp_path, zenoh=False)
+    tel = Telemetry.from_config(cfg, joint_names=JOINTS, log_path=tmp_path / "killed.mcap")
+    assert tel._proc is not None
+    period = 0.002
+    t0 = time.perf_counter()
+    k = 0
+    try:
+        while (now := time.perf_counter()) - t0 < 5.0:
+            for j in range(13):
+                tel.frame_tap(now, 0x181 + j % 4, bytes([k % 256, j]), True)
+            tel.publish_control(synthetic_control(k, now))
+            k += 1
+            while time.perf_counter() < t0 + k * period:
+                pass
+        os.kill(tel._proc.pid, signal.SIGKILL)
+        tel._proc.wait(5.0)
+        for extra in range(k, k + 50):  # the loop goes on; nothing raises, drops are counted
+            tel.publish_control(synthetic_control(extra, time.perf_counter()))
+    finally:
+        tel.close()
+    assert tel.stats.dropped_records > 0
+    killed = tmp_path / "killed.mcap"
+    with open(killed, "rb") as f, pytest.raises(Exception):  # noqa: B017  (truncated)
+        make_reader(f).get_summary()
+    assert main(["log", "recover", str(killed), "-o", str(tmp_path / "ok.mcap")]) == 0
+    with open(tmp_path / "ok.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        cycles = [
+            json.loads(m.data)["cycle"] for _, _, m in reader.iter_messages(topics=[KEYS.control])
+        ]
+        attachments = {a.name for a in reader.iter_attachments()}
+    assert summary is not None and summary.statistics is not None
+    assert cycles == list(range(len(cycles)))
+    assert cycles[-1] >= k - 1 - round(1.0 / period), (cycles[-1], k)
+    assert {"config.yaml", "bert2.dbc"} <= attachments
+
+
+def test_liveliness_token_and_config_queryable_while_the_controller_runs(tmp_path: Path) -> None:
+    cfg = telemetry_config(tmp_path, "log.enabled=false")
+    tel = Telemetry.from_config(cfg, joint_names=JOINTS, seed=3, calibration={"scale": [1, 2]})
+    session = tool_session(cfg)
+    try:
+        assert controller_alive(session, KEYS, 2.0)
+        answer = query_session(session, KEYS, 2.0)
+        assert answer is not None
+        assert answer["calibration"] == {"scale": [1, 2]}
+        assert answer["session"]["seed"] == 3 and answer["session"]["joint_names"] == JOINTS
+        assert answer["config"]["bus"]["channel"] == cfg.bus.channel
+        tel.set_calibration({"scale": [3, 4]})
+        deadline = time.monotonic() + 2.0
+        while (query_session(session, KEYS, 1.0) or {}).get("calibration") != {"scale": [3, 4]}:
+            assert time.monotonic() < deadline
+        tel.close()
+        assert not controller_alive(session, KEYS, 0.5)
+    finally:
+        tel.close()
+        session.close()
+
+
+@pytest.mark.parametrize("enabled", [False, True], ids=["disabled", "enabled"])
+def test_a_parameter_put_reaches_the_loop_only_when_the_channel_is_enabled(
+    tmp_path: Path, enabled: bool
+) -> None:
+    key = "controller.reference.stiffness_n_per_m"
+    cfg = telemetry_config(
+        tmp_path,
+        "log.enabled=false",
+        f"telemetry.params.enabled={'true' if enabled else 'false'}",
+        f"telemetry.params.allowed=[{key}]",
+    )
+    tel = Telemetry.from_config(cfg, joint_names=JOINTS)
+    session = tool_session(cfg)
+    try:
+        before = query_session(session, KEYS, 2.0)
+        time.sleep(0.2)  # let the (possible) subscriber's declaration reach this session
+        session.put(f"{KEYS.params}/{key}", json.dumps([30.0, 40.0, 30.0]))
+        session.put(f"{KEYS.params}/bus.node_ids", json.dumps([9]))  # never allowed
+        requests = []
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            requests += tel.poll_parameters()
+            time.sleep(0.02)
+        after = query_session(session, KEYS, 2.0)
+    finally:
+        tel.close()
+        session.close()
+    if enabled:
+        assert [(r.key_path, r.value) for r in requests] == [(key, [30.0, 40.0, 30.0])]
+        assert tel.stats.agent is not None and tel.stats.agent["params_refused"] == 1
+    else:
+        assert requests == []
+        assert tel.stats.agent is not None and tel.stats.agent["params_forwarded"] == 0
+        assert tel.stats.agent["params_refused"] == 0  # nobody even listened
+    assert before == after  # the running config did not change either way
+
+
+def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path) -> None:
+    cfg = telemetry_config(tmp_path, "telemetry.queue_bytes=65536", zenoh=False)
+    clock = ManualClock()
+    tel = Telemetry.from_config(cfg, clock=clock, joint_names=JOINTS)
+    assert tel._proc is not None
+    os.kill(tel._proc.pid, signal.SIGSTOP)
+    try:
+        worst = 0.0
+        for k in range(3000):
+            clock.advance(0.002)
+            t = time.perf_counter()
+            tel.publish_control(synthetic_control(k, clock.now_s()))
+            worst = max(worst, time.perf_counter() - t)
+        assert tel.stats.dropped_records > 0
+        assert tel.stats.records + tel.stats.dropped_records == 3000
+        assert len(tel._pending) <= 65536 + 4096
+        assert worst < 0.05  # a blocked write would hang here for good
+    finally:
+        os.kill(tel._proc.pid, signal.SIGCONT)
+        tel.close()
+    assert tel.stats.agent is not None
+    with open(tel.path, "rb") as f:  # type: ignore[arg-type]
+        n = sum(1 for _ in make_reader(f).iter_messages(topics=[KEYS.control]))
+    assert n == tel.stats.records
+
+
+def test_monitor_says_clearly_when_no_controller_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = telemetry_config(tmp_path)
+    assert main(["monitor", "--connect", endpoint(cfg)]) == 1
+    assert "no controller is running for robot 'bert2'" in capsys.readouterr().err
+    assert main(["monitor", "--json", "--connect", endpoint(cfg)]) == 1
+    assert json.loads(capsys.readouterr().out)["error"] == "no_controller"
+
+
+def test_monitor_json_shows_the_running_controller(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import threading
+
+    cfg = telemetry_config(tmp_path, "log.enabled=false")
+    tel = Telemetry.from_config(cfg, joint_names=JOINTS)
+    stop = threading.Event()
+
+    def loop() -> None:
+        k = 0
+        while not stop.is_set():
+            tel.publish_control(synthetic_control(k, k * 0.002))
+            k += 1
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=loop)
+    thread.start()
+    try:
+        args = ["monitor", "--json", "--connect", endpoint(cfg), "--count", "3", "--rate-hz", "5"]
+        assert main(args) == 0
+    finally:
+        stop.set()
+        thread.join()
+        tel.close()
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 3
+    last = lines[-1]
+    assert last["control"]["state"] == "tracking" and last["controls"] > 0
+    assert last["tracking_error_m"] == pytest.approx([-0.001] * 3)
+
+
+@pytest.mark.parametrize("name", ["router", "client", "controller_multihost"])
+def test_shipped_zenoh_configs_parse(name: str) -> None:
+    cfg = zenoh.Config.from_file(str(CONFIG_DIR / "zenoh" / f"{name}.json5"))
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    if name == "router":
+        assert json.loads(cfg.get_json("access_control/default_permission")) == "deny"
