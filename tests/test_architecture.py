@@ -15,6 +15,9 @@ PURE = (
     "berthil.errors",
     "berthil.model",
     "berthil.protocol",
+    "berthil.telemetry.schemas",
+    "berthil.telemetry.keys",
+    "berthil.telemetry.wire",
 )
 
 

@@ -109,7 +109,7 @@ def test_a_subscriber_in_another_process_receives_every_control_sample(tmp_path:
         if rec.poll() is None:
             rec.kill()
             rec.wait()
-    assert stats.dropped_records == 0 and stats.records == 10000
+    assert stats.dropped_records == 0 and stats.frames == 5000 * 13
     assert "the controller stopped" in out
     recorded = read_log(rec_path)
     assert control_cycles(recorded) == list(range(5000))

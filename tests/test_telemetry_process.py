@@ -142,9 +142,10 @@ def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path)
             t = time.perf_counter()
             tel.publish_control(synthetic_control(k, clock.now_s()))
             worst = max(worst, time.perf_counter() - t)
+        tel.flush()  # the last batch (publish_control writes every 5 ms)
         assert tel.stats.dropped_records > 0
         assert tel.stats.records + tel.stats.dropped_records == 3000
-        assert len(tel._pending) <= 65536 + 4096
+        assert len(tel._pending) < 4 * 65536  # queue_bytes plus at most one 5 ms batch
         assert worst < 0.05  # a blocked write would hang here for good
     finally:
         os.kill(tel._proc.pid, signal.SIGCONT)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import collections
 import json
 import os
-import select
 import signal
 import sys
 import threading
@@ -43,8 +42,11 @@ from berthil.telemetry.wire import Kind, RecordReader, unpack_frames
 from berthil.telemetry.zsession import controller_config, open_session
 
 READ_SIZE = 1 << 20
-TICK_S = 0.05
-"""Longest wait for records before the agent flushes, forwards events, checks time [s]."""
+POLL_S = 0.005
+"""The agent polls the pipe: it sleeps this long when the pipe is empty [s]. A reader
+blocked in ``read``/``select`` would be woken by every cycle's write, which costs the
+writing control loop a wake-up in the kernel and both processes a context switch per
+cycle; polling takes a cycle's records in batches of about 5 ms instead."""
 
 
 class Attachment(msgspec.Struct, frozen=True):
@@ -307,17 +309,21 @@ def run(fd_in: int, fd_out: int) -> int:
                 closing = True
                 break
             agent.handle(kind, t_s, payload)
+        os.set_blocking(fd_in, False)
         while not closing:
-            ready, _, _ = select.select([fd_in], [], [], TICK_S)
-            if ready:
+            try:
                 data = os.read(fd_in, READ_SIZE)
-                if not data:
+            except BlockingIOError:
+                agent.tick()
+                time.sleep(POLL_S)
+                continue
+            if not data:
+                break
+            for kind, t_s, payload in reader.feed(data):
+                if kind is Kind.CLOSE:
+                    closing = True
                     break
-                for kind, t_s, payload in reader.feed(data):
-                    if kind is Kind.CLOSE:
-                        closing = True
-                        break
-                    agent.handle(kind, t_s, payload)
+                agent.handle(kind, t_s, payload)
             agent.tick()
     except Exception as exc:  # noqa: BLE001  (reported to the loop, then the exit code)
         status.send(error=f"{type(exc).__name__}: {exc}")

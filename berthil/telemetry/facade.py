@@ -1,12 +1,13 @@
 """What the controller loop calls: :class:`Telemetry`, publisher and recorder in one.
 
-The loop encodes each sample (msgspec JSON, a few µs), appends it to one buffer per
-cycle, and hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`)
-through a non-blocking pipe: one ``os.write`` per cycle. Zenoh, MCAP, compression and
-disk I/O run in that process, so they cost the control loop neither GIL time nor a
-delayed wake-up. Nothing here ever blocks the loop: when the pipe is full the bytes
-wait in a bounded queue (``telemetry.queue_bytes``); beyond it whole batches are
-dropped and counted (:attr:`TelemetryStats.dropped_records`). A record is never cut.
+The loop encodes each sample (msgspec JSON, a few µs), appends it to one buffer, and
+hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`) through a
+non-blocking pipe: one ``os.write`` every ``BATCH_S`` (5 ms), not one per cycle.
+Zenoh, MCAP, compression and disk I/O run in that process, so they cost the control
+loop neither GIL time nor a delayed wake-up. Nothing here ever blocks the loop: when
+the pipe is full the bytes wait in a bounded queue (``telemetry.queue_bytes``); beyond
+it whole batches are dropped and counted (:attr:`TelemetryStats.dropped_records`).
+A record is never cut.
 
 Usage in ``berthil run`` (see README, "Telemetry and session logs")::
 
@@ -58,6 +59,10 @@ if TYPE_CHECKING:
 _F_SETPIPE_SZ = 1031
 PIPE_SIZE_BYTES = 1 << 20
 """Requested pipe capacity (Linux; the default is 64 KiB)."""
+BATCH_S = 0.005
+"""The loop writes its buffer to the pipe at most this often (real time) [s]: a write
+per cycle would put a syscall in every cycle; the telemetry process polls at the same
+period anyway (``agent.POLL_S``). Events, ``flush()`` and ``close()`` write at once."""
 CLOSE_TIMEOUT_S = 30.0
 """Longest wait for the telemetry process to finish the log at close() [s]."""
 DEPENDENCIES = (
@@ -170,6 +175,7 @@ class Telemetry:
         self._frames: list[tuple[float, int, bytes, bool]] = []
         self._buf = bytearray()
         self._buf_records = 0
+        self._next_write_s = 0.0
         self._pending = b""
         self._queue_bytes = tcfg.queue_bytes
         self._drives_every = tcfg.drives_every_n_cycles
@@ -361,10 +367,11 @@ class Telemetry:
         self._frames.append((timestamp_s, arbitration_id, bytes(data), is_rx))
 
     def publish_control(self, sample: ControlSample) -> None:
-        """Publish and log one ``…/control`` sample, then send the cycle's batch."""
+        """Publish and log one ``…/control`` sample; the buffer goes out every ``BATCH_S``."""
         if self.active:
             self._add(Kind.CONTROL, encode(sample), sample.t_s)
-            self.flush()
+            if time.perf_counter() >= self._next_write_s:
+                self.flush()
 
     def publish_drives(
         self, fb: FeedbackSet, health: HealthSnapshot | Callable[[], HealthSnapshot]
@@ -430,6 +437,7 @@ class Telemetry:
         """Send everything buffered (frames included) to the telemetry process; never blocks."""
         if not self.active:
             return
+        self._next_write_s = time.perf_counter() + BATCH_S
         frames = self._frames
         n = len(frames)
         n_frames = 0
