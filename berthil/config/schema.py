@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
+from berthil.config.telemetry_schema import LogConfig, TelemetryConfig
 from berthil.config.typed import bounds
 from berthil.errors import ConfigError
 
@@ -124,6 +125,8 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    telemetry: TelemetryConfig
+    log: LogConfig
 
     def validate(self, make_error: MakeError) -> None:
         """Values that are each in range but unsafe together (see drivers/README.md)."""
