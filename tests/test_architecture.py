@@ -18,6 +18,9 @@ PURE = (
     "berthil.errors",
     "berthil.model",
     "berthil.protocol",
+    "berthil.telemetry.schemas",
+    "berthil.telemetry.keys",
+    "berthil.telemetry.wire",
 )
 
 

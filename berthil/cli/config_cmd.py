@@ -18,32 +18,36 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     check.set_defaults(func=run_check)
 
 
-def _plain(obj: object) -> object:
-    import dataclasses
-    from types import MappingProxyType
-
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, (dict, MappingProxyType)):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, tuple):
-        return [_plain(v) for v in obj]
-    return obj
-
-
 def run_show(args: argparse.Namespace) -> int:
     import yaml
 
+    from berthil.config import to_plain
+
     cfg = load_config_from_args(args)
-    print(yaml.safe_dump(_plain(cfg), sort_keys=False), end="")
+    print(yaml.safe_dump(to_plain(cfg), sort_keys=False), end="")
     return 0
 
 
 def run_check(args: argparse.Namespace) -> int:
-    load_config_from_args(args)
+    """Validate the layers, then give the bus-load verdict the drive client would give.
+
+    Exits 2 (through :class:`~berthil.errors.BusLoadError`, with the arithmetic) when the
+    configured cycle would load the bus above 80 % and ``bus.accept_overload`` is false,
+    so that ``config check`` never says OK for a config the client refuses.
+    """
+    from berthil.driver.bus import configured_bus_load
+
+    cfg = load_config_from_args(args)
+    report, warnings = configured_bus_load(cfg.bus)
     layers = ["config/default.yaml", *args.config]
     print(
         f"config OK: {' + '.join(layers)}"
         + (f" + {len(args.overrides)} --set" if args.overrides else "")
     )
+    print(
+        f"bus load: {report.load_worst:.1%} worst case ({report.load_nominal:.1%} nominal)"
+        f" at {cfg.bus.control_rate_hz:g} Hz"
+    )
+    for warning in warnings:
+        print(f"warning: {warning}")
     return 0
