@@ -141,3 +141,25 @@ def test_model_gravity_regressor_api(arm: ArmModel) -> None:
         y = arm.gravity_regressor(q)
         assert y.shape == (4, 40)
         assert np.allclose(y @ theta, arm.gravity(q), atol=1e-12)
+
+
+def test_axial_terms_are_the_gradients_of_the_two_lumped_potentials(arm: ArmModel) -> None:
+    """W1..W6 = −∂u_A/∂q (shoulder joints) and −∂u_B/∂q (all joints), by central differences."""
+
+    def u_a(q: np.ndarray) -> float:
+        return float(np.cos(q[0]) * np.cos(q[1]))
+
+    def u_b(q: np.ndarray) -> float:
+        s, c = np.sin(q), np.cos(q)
+        return float(s[0] * c[2] * s[3] + c[0] * s[1] * s[2] * s[3] + c[0] * c[1] * c[3])
+
+    h = 1e-6
+    for q in random_poses(arm, 10, 6, within_limits=False):
+        w = AXIAL.evaluate(q)
+        grad_a = np.array([(u_a(q + h * e) - u_a(q - h * e)) / (2 * h) for e in np.eye(4)])
+        grad_b = np.array([(u_b(q + h * e) - u_b(q - h * e)) / (2 * h) for e in np.eye(4)])
+        assert np.allclose(-grad_a, [w[0], w[1], 0.0, 0.0], atol=1e-8)
+        assert np.allclose(-grad_b, w[2:6], atol=1e-8)
+        # and the model's lumped moments: G = g·A·∇(−u_A) + g·B·∇(−u_B)
+        height_hand = arm.position_ee_in_base(q)[2]
+        assert height_hand == pytest.approx(-0.27325 * u_a(q) - (0.2308 + 0.14) * u_b(q))

@@ -108,6 +108,8 @@ def test_round_trip_and_what_the_controller_loads(arm: ArmModel, tmp_path: Path)
     q = np.deg2rad([10.0, 20.0, -30.0, -40.0])
     assert np.allclose(both.estimator.gravity_torque_n_m(q), arm.gravity(q), atol=1e-9)
     counts = both.bridge.torque_n_m_to_counts(arm.gravity(q))
+    assert np.allclose(both.estimator.measured_torque_n_m(counts), arm.gravity(q))
+    assert np.allclose(both.bridge.counts_to_torque_n_m(counts), arm.gravity(q))
     est = both.estimator.estimate(q, counts, arm.jacobian_position(q))
     assert np.allclose(est.f_ext_n, 0.0, atol=1e-6)
 
