@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from berthil.config.calibration_schema import CalibrationConfig
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
 from berthil.config.telemetry_schema import LogConfig, TelemetryConfig
@@ -125,6 +126,7 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    calibration: CalibrationConfig
     telemetry: TelemetryConfig
     log: LogConfig
 
