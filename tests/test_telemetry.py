@@ -123,8 +123,6 @@ def test_a_subscriber_in_another_process_receives_every_control_sample(tmp_path:
 
 EMULATED = (
     "bus.tpdo2_every_n_syncs=5",
-    "driver.feedback_timeout_s=0.5",
-    "driver.sdo_timeout_s=0.5",
     "driver.stop_cycles=3",
     "telemetry.drives_every_n_cycles=3",
     "telemetry.truth_every_n_cycles=2",

@@ -35,7 +35,7 @@ def run_check(args: argparse.Namespace) -> int:
     configured cycle would load the bus above 80 % and ``bus.accept_overload`` is false,
     so that ``config check`` never says OK for a config the client refuses.
     """
-    from berthil.driver.bus import configured_bus_load
+    from berthil.bus.factory import configured_bus_load
 
     cfg = load_config_from_args(args)
     report, warnings = configured_bus_load(cfg.bus)

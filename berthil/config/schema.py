@@ -11,8 +11,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from berthil.config.calibration_schema import CalibrationConfig
-from berthil.config.driver_schema import DriverConfig
+from berthil.config.driver_schema import FEEDBACK_TIMEOUT_PERIOD_FRACTION, DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
+from berthil.config.session_schema import SessionConfig
 from berthil.config.telemetry_schema import LogConfig, TelemetryConfig
 from berthil.config.typed import bounds
 from berthil.errors import ConfigError
@@ -129,12 +130,21 @@ class BerthilConfig:
     calibration: CalibrationConfig
     telemetry: TelemetryConfig
     log: LogConfig
+    session: SessionConfig
 
     def validate(self, make_error: MakeError) -> None:
         """Values that are each in range but unsafe together (see drivers/README.md)."""
         period_s = 1.0 / self.bus.control_rate_hz
         period_ms = 1000.0 * period_s
         rate = f"bus.control_rate_hz = {self.bus.control_rate_hz:g} Hz"
+        timeout_s = self.driver.feedback_timeout_s
+        if timeout_s is not None and timeout_s >= period_s:
+            raise make_error(
+                "driver.feedback_timeout_s",
+                f"{timeout_s:g} s must be below the control period 1 / bus.control_rate_hz ="
+                f" {period_s:g} s ({rate}): a cycle must end before the next SYNC is due;"
+                f" null waits {FEEDBACK_TIMEOUT_PERIOD_FRACTION:g} of the period",
+            )
         watchdog_ms = self.driver.command_watchdog_time_ms
         lo_ms = WATCHDOG_MIN_PERIODS * period_ms
         hi_ms = WATCHDOG_MAX_PERIODS * period_ms
