@@ -10,7 +10,7 @@ from berthil.calibration import PoseSelectionSettings, select_calibration_poses
 from berthil.config import load_config
 from berthil.control.hold import HoldGains, JointHold, MinimumJerkMove
 from berthil.drives import DriveSet
-from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.simulation import ArmSimulation
 from berthil.errors import BerthilError
 from berthil.model import ArmModel
 
@@ -86,7 +86,7 @@ def test_minimum_jerk_move_profile() -> None:
 def test_holds_a_calibration_pose_on_the_emulated_arm_with_a_hung_weight(arm: ArmModel) -> None:
     cfg = load_config()
     drives = DriveSet.load()
-    emu = ArmEmulator.from_config(cfg)
+    emu = ArmSimulation.from_config(cfg)
     hold = JointHold(arm, drives, HoldGains.from_config(cfg.calibration.hold))
     target = select_calibration_poses(
         arm, PoseSelectionSettings.from_config(cfg.calibration, drives)
