@@ -26,7 +26,7 @@ driver:                       # the master-side drive client (berthil/driver)
   boot_timeout_s: 2.0         # wait for every boot-up heartbeat after NMT reset communication
   sdo_timeout_s: 0.1          # one SDO response during bring-up
   enable_timeout_s: 0.5       # all drives must report operation enabled within this
-  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables
+  command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables; 2-25 control periods
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
 
 controller:
@@ -127,6 +127,60 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
     heartbeat_loss: []
     # {cob_id, rate_hz, start_s, duration_s, max_frames}: a babbling node floods one identifier
     babble: []
+
+telemetry:                    # live telemetry over Zenoh (berthil/telemetry), off the control path
+  enabled: true
+  robot: bert2                # key space berthil/<robot>/... (one key-expression chunk)
+  zenoh:
+    enabled: true             # false: no Zenoh at all (the session log is still written)
+    mode: peer                # peer | client | router
+    listen: ["tcp/127.0.0.1:7447"]  # a monitor on the same host connects here without config
+    connect: []               # endpoints to connect to (e.g. a router)
+    config_path: null         # a zenoh JSON5 file (config/zenoh/*.json5): replaces mode/listen/connect
+    wait_for_subscriber_s: 0.0  # at start, wait up to this long for a subscriber of .../control
+  drives_every_n_cycles: 10   # .../drives (health counters, status bits): every n-th cycle
+  truth_every_n_cycles: 5     # .../truth (emulator ground truth): every n-th cycle
+  queue_bytes: 4194304        # loop side: records waiting for the telemetry process; beyond, dropped and counted
+  start_timeout_s: 20.0       # the telemetry process must be up (Zenoh open, log created) within this
+  params:                     # parameter channel berthil/<robot>/params/<key.path>: OFF by default
+    enabled: false            # false: no subscriber is declared, nothing received can change anything
+    allowed: []               # key paths a put may ask the controller to change, e.g. controller.reference.stiffness_n_per_m
+
+log:                          # MCAP session logs (berthil/log)
+  enabled: true
+  folder: sessions            # one file per session: <folder>/<UTC time>_<robot>.mcap
+  chunk_size_bytes: 262144    # a chunk is closed at this uncompressed size...
+  flush_interval_s: 0.5       # ...or after this long: a killed writer loses at most about this much
+  compression: zstd           # zstd | lz4 | none
+  joint_states_every_n_cycles: 10  # foxglove.JointStates for the 3D panel, from .../control
+
+calibration:                  # bridge calibration, φ identification, external force (berthil/calibration)
+  results_dir: results        # where berthil calibrate / identify write (YAML + PNG) and the controller reads; relative to the repository root (gitignored)
+  weights_kg: [0.5, 1.0, 2.0] # weights hung at the hand in every pose (as config/experiments/calibration_weights.yaml)
+  poses:                      # the held poses (berthil/calibration/poses.py)
+    count: 6                  # number of poses
+    margin_deg: 3.0           # every joint at least this far inside its limits (neutral abduction sits on +45°)
+    grid_levels: 5            # candidate values per joint over the shrunk range
+    torque_limit_fraction: 0.8  # |torque| with the heaviest weight <= this x min(drive current limit, bridge range)
+    min_separation_deg: 15.0  # two chosen poses differ by more than this in some joint
+  fit:                        # checks of the bridge fit (berthil/calibration/bridge.py)
+    excitation_warn_n_m: [1.0, 1.0, 0.5, 0.5]  # warn when the weights change a joint's torque by less
+    never_loaded_n_m: 0.05    # error (no fit) when they change it by less
+    stuck_bridge_counts: 3.0  # error when a bridge's readings span at most this while its torque changes
+    min_distinct_poses: 3     # error with fewer distinct poses
+    distinct_pose_deg: 2.0    # poses closer than this in every joint count as one
+  identification:             # φ of eq. (19) (berthil/calibration/rls.py, regressor.py)
+    regressor: axial          # W(q): axial (6 terms + constant, exact for centres of mass on the link axes), monomial (12 + 1), general (36 + 1, any mass distribution)
+    rls_forgetting_factor: 1.0    # λ in (0, 1]; 1 = no forgetting
+    rls_initial_covariance: 1.0e+6 # P0 = this x I
+  external_force:             # T_ext = Dz(T_meas - φ W(q)), F_ext = J_SVD^-T T_ext (berthil/calibration/external.py)
+    dead_zone_n_m: [0.02, 0.02, 0.01, 0.01]  # per-joint dead-zone half width (eq. (10) form)
+    inverse: svd              # svd (the paper's), pinv (plain pseudo-inverse) or damped
+    min_singular_value_m_per_rad: 0.01  # svd: directions of J with a smaller singular value are dropped
+    damping_m_per_rad: 0.02   # damped: rho of J^T (J J^T + rho^2 I)^-1
+  hold:                       # joint-space hold of the procedures: tau = G(q) + J^T (0,0,m g) + K (q* - q) - D q'
+    stiffness_n_m_per_rad: [60.0, 60.0, 30.0, 30.0]
+    damping_n_m_s_per_rad: [3.0, 3.0, 1.5, 1.5]
 
 session:                      # how the arm is run (berthil/session); lock-step needs none of it
   late_threshold_fraction: 0.25  # real time: a cycle whose SYNC goes out more than this fraction of the control period after its deadline is late (0.5 ms at 500 Hz)

@@ -9,12 +9,18 @@ import pytest
 
 EDGE_MODULES = ("can", "zenoh", "mcap", "mujoco", "cantools", "canopen")
 PURE = (
+    "berthil.calibration",
+    "berthil.control",
+    "berthil.control.hold",
     "berthil.config",
     "berthil.drives",
     "berthil.clock",
     "berthil.errors",
     "berthil.model",
     "berthil.protocol",
+    "berthil.telemetry.schemas",
+    "berthil.telemetry.keys",
+    "berthil.telemetry.wire",
 )
 
 

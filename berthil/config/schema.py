@@ -10,14 +10,22 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from berthil.config.calibration_schema import CalibrationConfig
 from berthil.config.driver_schema import FEEDBACK_TIMEOUT_PERIOD_FRACTION, DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
 from berthil.config.session_schema import SessionConfig
+from berthil.config.telemetry_schema import LogConfig, TelemetryConfig
 from berthil.config.typed import bounds
 from berthil.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
 MakeError = Callable[[str, str], ConfigError]
+
+WATCHDOG_MIN_PERIODS = 2
+"""The drives' command watchdog (0x2201) must allow at least this many control periods."""
+WATCHDOG_MAX_PERIODS = 25
+"""... and at most this many: a silent master leaves current on the arm this long (50 ms at
+500 Hz; the Franka research interface stops after ~3 lost packets at 1 kHz)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,16 +127,31 @@ class BerthilConfig:
     driver: DriverConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    calibration: CalibrationConfig
+    telemetry: TelemetryConfig
+    log: LogConfig
     session: SessionConfig
 
     def validate(self, make_error: MakeError) -> None:
+        """Values that are each in range but unsafe together (see drivers/README.md)."""
         period_s = 1.0 / self.bus.control_rate_hz
+        period_ms = 1000.0 * period_s
+        rate = f"bus.control_rate_hz = {self.bus.control_rate_hz:g} Hz"
         timeout_s = self.driver.feedback_timeout_s
         if timeout_s is not None and timeout_s >= period_s:
             raise make_error(
                 "driver.feedback_timeout_s",
                 f"{timeout_s:g} s must be below the control period 1 / bus.control_rate_hz ="
-                f" {period_s:g} s (bus.control_rate_hz = {self.bus.control_rate_hz:g}): a cycle"
-                " must end before the next SYNC is due; null waits"
-                f" {FEEDBACK_TIMEOUT_PERIOD_FRACTION:g} of the period",
+                f" {period_s:g} s ({rate}): a cycle must end before the next SYNC is due;"
+                f" null waits {FEEDBACK_TIMEOUT_PERIOD_FRACTION:g} of the period",
+            )
+        watchdog_ms = self.driver.command_watchdog_time_ms
+        lo_ms = WATCHDOG_MIN_PERIODS * period_ms
+        hi_ms = WATCHDOG_MAX_PERIODS * period_ms
+        if not lo_ms <= watchdog_ms <= hi_ms:
+            raise make_error(
+                "driver.command_watchdog_time_ms",
+                f"{watchdog_ms} ms must be {WATCHDOG_MIN_PERIODS} to {WATCHDOG_MAX_PERIODS}"
+                f" control periods ({lo_ms:g} to {hi_ms:g} ms at {rate}): shorter trips on"
+                " one late cycle, longer keeps current on the arm after the master is gone",
             )

@@ -141,6 +141,12 @@ class LockstepSession:
         return self.arm.simulation.time_s
 
     @property
+    def clock(self) -> ManualClock:
+        """The master's clock: simulated time, advanced one period per :meth:`step` (for
+        time stamps of telemetry and logs on the same time base as the feedback)."""
+        return self._clock
+
+    @property
     def cycle(self) -> int:
         """Index of the last cycle (the last FeedbackSet's ``cycle``)."""
         return self.client.cycle
