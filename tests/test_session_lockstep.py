@@ -53,14 +53,14 @@ def run(cfg: BerthilConfig, cycles: int) -> tuple[list[Frame], list[np.ndarray],
 def test_two_runs_with_the_same_seed_give_the_same_frames_and_truth_another_seed_does_not() -> None:
     first = run(config("emulator.seed=3"), 5000)
     second = run(config("emulator.seed=3"), 5000)
-    other = run(config("emulator.seed=4"), 5000)
+    other = run(config("emulator.seed=4"), 1000)  # a prefix is enough to differ
     frames, truths, degraded = first
     assert degraded == 0  # no fault injected: the emulator answered every SYNC
     assert len(frames) > 5000 * 9  # SYNC + 4 TPDO1 + 4 RPDO1 per cycle, and more
     assert first[0] == second[0]  # frame for frame, time stamps (simulated) included
     np.testing.assert_array_equal(np.array(first[1]), np.array(second[1]))
-    assert other[0] != first[0]
-    assert not np.array_equal(np.array(other[1]), np.array(first[1]))
+    assert other[0] != first[0][: len(other[0])]
+    assert not np.array_equal(np.array(other[1]), np.array(first[1][: len(other[1])]))
     # the push moved the arm: the truth is not a resting arm
     q = np.array(truths)[:, :4]
     assert np.ptp(q, axis=0).max() > 1e-3
