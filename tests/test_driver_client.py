@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -252,3 +253,24 @@ def test_client_refuses_bus_node_ids_that_differ_from_the_drive_parameters() -> 
     cfg = load_config(overrides=["bus.node_ids=[1, 2, 3, 5]"])
     with pytest.raises(ConfigError, match=r"bus\.node_ids"):
         DriveClient.from_config(cfg)
+
+
+def test_a_frame_read_late_keeps_its_receive_time_with_a_real_time_clock() -> None:
+    from berthil.bus.timestamps import MAX_TRUSTED_AGE_S, frame_age_s
+
+    assert frame_age_s(100.0, wall_now_s=100.25) == pytest.approx(0.25)
+    assert frame_age_s(100.0, wall_now_s=99.0) == 0.0  # stamped in the future
+    assert frame_age_s(0.0, wall_now_s=MAX_TRUSTED_AGE_S + 1.0) == 0.0  # no stamp at all
+    for stamps in (True, False):
+        with make_rig() as rig:
+            rig.client._rx.rx_timestamps = stamps  # what a MonotonicClock selects
+            rig.cycle()
+            rig.fake.inject(0x703, bytes([NmtState.OPERATIONAL]))  # read only at the next SYNC
+            time.sleep(0.06)  # real time passes; the rig's manual clock stands still
+            rig.client.sync()
+            rig.client.collect()
+            age = rig.client.health().drives[2].heartbeat_age_s
+            if stamps:
+                assert 0.06 <= age < 1.0  # placed on the clock by its receive stamp
+            else:
+                assert age == 0.0  # read now, by the simulated clock

@@ -39,16 +39,7 @@ RPDO1_OBJECTS: frozenset[ObjectAddress] = frozenset(
 )
 """Objects written by RPDO1 only (an SDO write to them is refused)."""
 
-MASTER_CONFIGURED: tuple[ObjectAddress, ...] = (
-    OD_HEARTBEAT_PRODUCER_TIME_MS,
-    OD_TPDO2_TRANSMISSION_TYPE,
-    OD_COMMAND_WATCHDOG_TIME_MS,
-    OD_CURRENT_LIMIT_MA,
-)
-"""What the master writes (and reads back) to every drive at bring-up."""
-
 __all__ = [
-    "MASTER_CONFIGURED",
     "OD_APPLIED_CURRENT_MA",
     "OD_BRIDGE_COUNTS",
     "OD_COMMAND_ALIVE",

@@ -29,9 +29,4 @@ def frame_age_s(timestamp_s: float, wall_now_s: float | None = None) -> float:
     return 0.0
 
 
-def wall_now_s() -> float:
-    """Wall-clock time on python-can's time-stamp base (epoch seconds) [s]."""
-    return time.time()  # noqa: TID251  (python-can stamps frames with the wall clock)
-
-
-__all__ = ["MAX_TRUSTED_AGE_S", "frame_age_s", "wall_now_s"]
+__all__ = ["MAX_TRUSTED_AGE_S", "frame_age_s"]

@@ -347,9 +347,6 @@ class DriveClient:
         """
         self._rx.taps.append(tap)
 
-    def remove_frame_tap(self, tap: FrameTap) -> None:
-        self._rx.taps.remove(tap)
-
     def __enter__(self) -> DriveClient:
         return self
 
