@@ -64,6 +64,7 @@ def bench_main(
     doc: str | None,
     run: Callable[[int, int], str],
     default_iterations: int,
+    default_repeats: int = 7,
     argv: list[str] | None = None,
 ) -> int:
     """Parse ``--iterations --repeats --write --output``, run, print, and write if asked."""
@@ -71,7 +72,9 @@ def bench_main(
     parser.add_argument(
         "--iterations", type=int, default=default_iterations, help="cycles per repeat"
     )
-    parser.add_argument("--repeats", type=int, default=7, help="repeats per variant")
+    parser.add_argument(
+        "--repeats", type=int, default=default_repeats, help="repeats per variant"
+    )
     parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
     args = parser.parse_args(argv)

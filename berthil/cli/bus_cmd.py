@@ -1,9 +1,10 @@
-"""``berthil bus load|info``: the bus-load arithmetic and the resolved bus layout."""
+"""``berthil bus load|info|serve``: the bus-load arithmetic, the resolved bus layout, a TCP hub."""
 
 from __future__ import annotations
 
 import argparse
 
+from berthil.cli import bus_serve_cmd
 from berthil.cli.common import add_config_options, load_config_from_args
 
 
@@ -22,6 +23,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     add_config_options(info)
     info.set_defaults(func=run_info)
+    bus_serve_cmd.register_serve(bsub)
 
 
 def run_load(args: argparse.Namespace) -> int:

@@ -3,6 +3,11 @@
 Runs :class:`~berthil.emulator.runner.EmulatedArm` on ``bus.interface`` /
 ``bus.channel`` (e.g. ``--set bus.interface=socketcan --set bus.channel=vcan0``) until
 ``--duration-s`` is over or Ctrl-C, then prints what happened on the bus.
+
+On python-can's ``virtual`` interface (the default) no other process can reach the
+arm, and the command says so. On ``berthil-tcp`` (``-c config/hardware/tcp_loopback.yaml``)
+it hosts the bus's hub, so masters and tools in other processes join it, unless
+``--join-hub`` (a hub already runs: ``berthil bus serve``).
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ from berthil.cli.common import add_config_options, load_config_from_args
 
 POLL_S = 0.05
 """How often the command checks for the end of the run and the emulator thread [s]."""
+IN_PROCESS_INTERFACES = frozenset({"virtual"})
+"""python-can interfaces whose bus other processes cannot reach."""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -34,10 +41,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         help="override emulator.mode (lockstep: each SYNC advances the physics one period)",
     )
+    p.add_argument(
+        "--join-hub",
+        action="store_true",
+        help="berthil-tcp bus: join the hub already serving bus.channel (berthil bus serve)"
+        " instead of hosting it",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from berthil.bus.tcp import INTERFACE as TCP_INTERFACE
+    from berthil.bus.tcp_hub import host_hub
     from berthil.clock import MonotonicClock
     from berthil.emulator.runner import EmulatedArm
     from berthil.errors import ConfigError
@@ -46,8 +61,30 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--duration-s", "duration_s", f"must be > 0, got {args.duration_s}")
     cfg = load_config_from_args(args)
     clock = MonotonicClock()
-    arm = EmulatedArm(cfg, mode=args.mode, clock=clock)
     bus = cfg.bus
+    if bus.interface in IN_PROCESS_INTERFACES:
+        print(
+            f"berthil emulate: note: bus.interface {bus.interface!r} lives in this process only:"
+            " no other process can reach this arm. For a master or tool in another process"
+            " use -c config/hardware/tcp_loopback.yaml (a TCP bus on 127.0.0.1), or -c"
+            " config/hardware/socketcan_vcan0.yaml on a Linux host with vcan.",
+            flush=True,
+        )
+    hub = None
+    if bus.interface == TCP_INTERFACE and not args.join_hub:
+        hub = host_hub(bus, on_event=lambda text: print(f"berthil emulate: {text}", flush=True))
+        print(
+            f"berthil emulate: hosting the {TCP_INTERFACE} bus on {hub.address}; other"
+            f" processes join with the same -c profile, or can.Bus(interface={TCP_INTERFACE!r},"
+            f" channel={str(hub.address)!r})",
+            flush=True,
+        )
+    try:
+        arm = EmulatedArm(cfg, mode=args.mode, clock=clock)
+    except BaseException:
+        if hub is not None:
+            hub.close()
+        raise
     print(
         f"berthil emulate: {arm.mode} arm, nodes {list(bus.node_ids)}, period"
         f" {arm.period_s * 1e3:g} ms, on {bus.interface}:{bus.channel}"
@@ -67,7 +104,11 @@ def run(args: argparse.Namespace) -> int:
         interrupted = True
     finally:
         stats = arm.stats()
-        arm.close()
+        try:
+            arm.close()
+        finally:
+            if hub is not None:
+                hub.close()
     f = stats.faults
     print(
         f"{'interrupted' if interrupted else 'done'}: {stats.cycles} SYNCs,"
