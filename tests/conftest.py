@@ -8,6 +8,8 @@ from collections.abc import Iterator
 import can.interfaces.virtual
 import pytest
 
+from berthil.bus.tcp import open_tcp_buses
+
 
 def _open_virtual_buses() -> dict[str, int]:
     with can.interfaces.virtual.channels_lock:
@@ -16,11 +18,18 @@ def _open_virtual_buses() -> dict[str, int]:
 
 @pytest.fixture(autouse=True)
 def no_leaks() -> Iterator[None]:
-    """Fail a test that leaves a python-can virtual bus open or an emulator thread running."""
+    """Fail a test that leaves a python-can virtual or berthil-tcp bus open, or an emulator or
+    TCP hub thread running."""
     before = _open_virtual_buses()
     yield
     after = _open_virtual_buses()
     leaked = {name: n - before.get(name, 0) for name, n in after.items() if n > before.get(name, 0)}
     assert not leaked, f"virtual bus(es) left open, per channel: {leaked}"
-    threads = [t.name for t in threading.enumerate() if t.name.startswith("berthil-emulator")]
-    assert not threads, f"emulator thread(s) still running: {threads}"
+    tcp = [bus.channel_info for bus in open_tcp_buses()]
+    assert not tcp, f"berthil-tcp bus(es) left open: {tcp}"
+    threads = [
+        t.name
+        for t in threading.enumerate()
+        if t.name.startswith(("berthil-emulator", "berthil-tcp-hub"))
+    ]
+    assert not threads, f"emulator or hub thread(s) still running: {threads}"

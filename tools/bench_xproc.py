@@ -105,7 +105,7 @@ def responder_bus(bridge: str, port: int, channel: str) -> tuple[can.BusABC, Cal
     """The responder's end of ``bridge`` and what closes whatever it hosts."""
     address = f"127.0.0.1:{port}"
     if bridge == "remote":
-        from can_remote import RemoteServer
+        from can_remote import RemoteServer  # pip install -e '.[bench]'
 
         server = RemoteServer("127.0.0.1", port, channel=channel, bustype="virtual")
         threading.Thread(target=server.serve_forever, daemon=True).start()
@@ -431,6 +431,10 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def run_all(iterations: int, repeats: int) -> str:
+    try:
+        import can_remote  # noqa: F401
+    except ImportError:
+        sys.exit("bench_xproc: python-can-remote is missing: pip install -e '.[bench]'")
     results: dict[tuple[str, float], list[RunResult]] = {}
     for _ in range(repeats):
         for bridge in BRIDGES:

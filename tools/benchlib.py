@@ -72,9 +72,7 @@ def bench_main(
     parser.add_argument(
         "--iterations", type=int, default=default_iterations, help="cycles per repeat"
     )
-    parser.add_argument(
-        "--repeats", type=int, default=default_repeats, help="repeats per variant"
-    )
+    parser.add_argument("--repeats", type=int, default=default_repeats, help="repeats per variant")
     parser.add_argument("--write", action="store_true", help="update the section in BENCHMARKS.md")
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="file for --write")
     args = parser.parse_args(argv)

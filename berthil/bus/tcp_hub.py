@@ -54,6 +54,7 @@ from berthil.bus.tcp_wire import (
     encode_hello_reply,
     mark_echo,
     parse_address,
+    record_boundary,
 )
 
 if TYPE_CHECKING:
@@ -72,6 +73,10 @@ HANDOVER_S = 0.002
 ``recv`` before it polls them itself again [s] (the longest a relay between other
 peers waits while that reader handles a frame)."""
 CLOSE_WAIT_S = 5.0
+CLOSE_LINGER_S = 5.0
+"""How long a disconnected peer has to read the hub's reason before its socket is closed [s]."""
+LINGER_POLL_S = 0.5
+"""Longest wait on the sockets while a disconnected peer lingers [s]."""
 """Longest wait for the hub thread to stop [s]."""
 
 
@@ -86,7 +91,19 @@ class PeerInfo:
 
 
 class _SocketPeer:
-    __slots__ = ("closing", "inbuf", "name", "outbuf", "ready", "receive_own", "remote", "sock")
+    __slots__ = (
+        "close_by_s",
+        "closing",
+        "head",
+        "head_off",
+        "inbuf",
+        "name",
+        "ready",
+        "receive_own",
+        "remote",
+        "sock",
+        "tail",
+    )
 
     def __init__(self, sock: socket.socket, remote: str) -> None:
         self.sock = sock
@@ -95,8 +112,42 @@ class _SocketPeer:
         self.ready = False
         self.receive_own = False
         self.closing: str | None = None
+        """Why the hub disconnects this peer (once the bytes queued for it are out)."""
+        self.close_by_s = math.inf
         self.inbuf = bytearray()
-        self.outbuf = bytearray()
+        # Bytes queued for the peer: ``head`` (from a record boundary; its first
+        # ``head_off`` bytes are written), then ``tail`` (whole records).
+        self.head = b""
+        self.head_off = 0
+        self.tail = bytearray()
+
+    def pending(self) -> int:
+        """Bytes queued for this peer, not yet taken by its socket."""
+        return len(self.head) - self.head_off + len(self.tail)
+
+    def truncate(self, last: bytes) -> None:
+        """Drop what is queued, except the rest of a record partly written; then ``last``."""
+        if self.head_off == 0:
+            self.head = b""
+        else:  # the stream must not break inside a record
+            self.head = self.head[: record_boundary(self.head, self.head_off)]
+        self.tail = bytearray(last)
+
+    def flush(self) -> None:
+        """Write what the socket takes (raises OSError as ``send`` does)."""
+        while True:
+            if self.head_off < len(self.head):
+                try:
+                    n = self.sock.send(memoryview(self.head)[self.head_off :])
+                except BlockingIOError:
+                    return
+                self.head_off += n
+                if self.head_off < len(self.head):
+                    return
+            if not self.tail:
+                self.head, self.head_off = b"", 0
+                return
+            self.head, self.head_off, self.tail = bytes(self.tail), 0, bytearray()
 
 
 class LocalPort:
@@ -160,7 +211,8 @@ class LocalPort:
         self.hub.detach(self)
         if self.closed_reason is None:
             self.closed_reason = "this peer shut down"
-        self._queue.put(b"")  # wakes a thread waiting in read()
+        self._queue.put(b"")  # wakes a thread waiting in read() on the queue...
+        self.hub._wake()  # ... or polling the sockets
 
 
 class TcpHub:
@@ -169,7 +221,10 @@ class TcpHub:
     Args:
         channel: the address to listen on, as a bus channel (``"127.0.0.1:47230"``;
             port 0: any free port, read :attr:`address` after :meth:`start`).
-        max_backlog_bytes: bytes a socket peer may fall behind before it is disconnected.
+        max_backlog_bytes: bytes a socket peer may fall behind (beyond what the kernel
+            buffers) before it is disconnected.
+        send_buffer_bytes: the kernel's send buffer per peer socket (``SO_SNDBUF``);
+            None: the kernel's default, grown as needed.
         on_event: called in the hub thread with one line per peer that joins or leaves
             (default: logged at INFO).
 
@@ -181,6 +236,7 @@ class TcpHub:
         channel: object = None,
         *,
         max_backlog_bytes: int = MAX_BACKLOG_BYTES,
+        send_buffer_bytes: int | None = None,
         on_event: Callable[[str], None] | None = None,
     ) -> None:
         try:
@@ -192,11 +248,13 @@ class TcpHub:
                 self.address, f"max_backlog_bytes must be >= 1, got {max_backlog_bytes}"
             )
         self.max_backlog_bytes = max_backlog_bytes
+        self.send_buffer_bytes = send_buffer_bytes
         self._on_event = on_event or (lambda text: log.info("%s", text))
         self._lock = threading.Lock()
         self._sockets: list[_SocketPeer] = []
         self._locals: list[LocalPort] = []
         self._dirty: set[_SocketPeer] = set()
+        self._lingering: set[_SocketPeer] = set()
         self._listener: socket.socket | None = None
         self._selector: selectors.BaseSelector | None = None
         self._wake_r: socket.socket | None = None
@@ -305,9 +363,9 @@ class TcpHub:
     def peers(self) -> list[PeerInfo]:
         """The peers on the bus now."""
         with self._lock:
-            return [PeerInfo(p.name, p.remote) for p in self._sockets if p.ready] + [
-                PeerInfo(p.name, "in-process") for p in self._locals
-            ]
+            return [
+                PeerInfo(p.name, p.remote) for p in self._sockets if p.ready and p.closing is None
+            ] + [PeerInfo(p.name, "in-process") for p in self._locals]
 
     # ------------------------------------------------------------------ in-process peers
 
@@ -352,9 +410,9 @@ class TcpHub:
 
     def _deliver(self, peer: _SocketPeer, chunk: bytes) -> None:
         """Write to one socket peer, or queue what it does not take (under the lock)."""
-        if peer.outbuf:
-            peer.outbuf += chunk
-            if len(peer.outbuf) > self.max_backlog_bytes:
+        if peer.pending():
+            peer.tail += chunk
+            if peer.pending() > self.max_backlog_bytes:
                 self._begin_close(
                     peer,
                     f"this peer fell more than {self.max_backlog_bytes} bytes behind the bus"
@@ -366,17 +424,22 @@ class TcpHub:
         except BlockingIOError:
             n = 0
         except OSError as exc:
-            peer.closing = f"{type(exc).__name__}: {exc}"
-            peer.outbuf.clear()
-            self._mark_dirty(peer)
+            self._set_closing(peer, f"{type(exc).__name__}: {exc}", b"")
             return
         if n < len(chunk):
-            peer.outbuf += chunk[n:]
+            peer.head, peer.head_off = chunk, n
             self._mark_dirty(peer)
 
     def _begin_close(self, peer: _SocketPeer, reason: str) -> None:
-        peer.closing = reason
-        peer.outbuf[:] = encode_control(reason)
+        """Disconnect ``peer``: what is queued for it is replaced by the reason (under the lock)."""
+        self._set_closing(peer, reason, encode_control(reason))
+
+    def _set_closing(self, peer: _SocketPeer, reason: str, last: bytes) -> None:
+        if peer.closing is None:
+            peer.closing = reason
+            peer.close_by_s = time.monotonic() + CLOSE_LINGER_S
+            self._lingering.add(peer)
+        peer.truncate(last)
         self._mark_dirty(peer)
 
     def _mark_dirty(self, peer: _SocketPeer) -> None:
@@ -386,7 +449,9 @@ class TcpHub:
 
     def _wake(self) -> None:
         if self._wake_w is not None:
-            with contextlib.suppress(BlockingIOError):  # a wake-up is already pending
+            # BlockingIOError: a wake-up is already pending; OSError (EBADF): the hub has
+            # closed, there is no one to wake.
+            with contextlib.suppress(OSError):
                 self._wake_w.send(b"\0")
 
     # ------------------------------------------------------------------ the thread
@@ -418,13 +483,16 @@ class TcpHub:
                         return port.take()
                 if held:
                     try:
-                        if not self._stop:
+                        # The last poller may have queued ours just before letting go.
+                        chunk = port.take()
+                        if chunk is None and not self._stop:
                             self._poll_owner = me
                             self._poll_once(left)
                     finally:
                         self._poll_owner = None
                         self._poll_lock.release()
-                    chunk = port.take()
+                    if chunk is None:
+                        chunk = port.take()
                     if chunk is not None or left == 0.0:
                         return chunk
                 else:
@@ -470,6 +538,8 @@ class TcpHub:
         """One round on the sockets (the caller holds ``_poll_lock``)."""
         sel, wake = self._selector, self._wake_r
         assert sel is not None and wake is not None  # set by start()
+        if self._lingering:  # come back to close the peers that do not read their reason
+            timeout_s = LINGER_POLL_S if timeout_s is None else min(timeout_s, LINGER_POLL_S)
         for key, mask in sel.select(timeout_s):
             if key.data == "listen":
                 self._accept()
@@ -496,6 +566,8 @@ class TcpHub:
                 return
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self.send_buffer_bytes is not None:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.send_buffer_bytes)
             peer = _SocketPeer(sock, f"{remote[0]}:{remote[1]}")
             with self._lock:
                 self._sockets.append(peer)
@@ -542,9 +614,9 @@ class TcpHub:
         if hello.version != VERSION:
             reason = f"protocol version {hello.version}, this hub speaks {VERSION}"
             with self._lock:
-                peer.closing = reason
-                peer.outbuf[:] = encode_hello_reply(STATUS_REFUSED) + encode_control(reason)
-                self._mark_dirty(peer)
+                self._set_closing(
+                    peer, reason, encode_hello_reply(STATUS_REFUSED) + encode_control(reason)
+                )
             return False
         with self._lock:
             self._deliver(peer, encode_hello_reply(STATUS_OK))
@@ -555,16 +627,10 @@ class TcpHub:
 
     def _flush(self, peer: _SocketPeer) -> None:
         with self._lock:
-            if peer.outbuf:
-                try:
-                    n = peer.sock.send(peer.outbuf)
-                except BlockingIOError:
-                    n = 0
-                except OSError as exc:
-                    peer.outbuf.clear()
-                    peer.closing = peer.closing or f"{type(exc).__name__}: {exc}"
-                    n = 0
-                del peer.outbuf[:n]
+            try:
+                peer.flush()
+            except OSError as exc:
+                self._set_closing(peer, f"{type(exc).__name__}: {exc}", b"")
             self._dirty.add(peer)
 
     def _tidy(self) -> None:
@@ -573,13 +639,17 @@ class TcpHub:
         assert sel is not None
         with self._lock:
             dirty, self._dirty = self._dirty, set()
+            now = time.monotonic()
+            overdue = [p for p in self._lingering if p.close_by_s <= now]
+        for peer in overdue:
+            self._remove(peer, f"{peer.closing} (it did not read that within {CLOSE_LINGER_S:g} s)")
         for peer in dirty:
             if peer not in self._sockets:
                 continue
-            if peer.closing is not None and not peer.outbuf:
+            if peer.closing is not None and not peer.pending():
                 self._remove(peer, peer.closing)
                 continue
-            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if peer.outbuf else 0)
+            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if peer.pending() else 0)
             if sel.get_key(peer.sock).events != events:
                 sel.modify(peer.sock, events, peer)
 
@@ -589,6 +659,7 @@ class TcpHub:
                 return
             self._sockets.remove(peer)
             self._dirty.discard(peer)
+            self._lingering.discard(peer)
         if self._selector is not None:
             with contextlib.suppress(KeyError, ValueError):
                 self._selector.unregister(peer.sock)
@@ -606,7 +677,8 @@ class TcpHub:
         for peer in sockets:
             with contextlib.suppress(OSError):
                 if peer.ready:
-                    peer.sock.send(bytes(peer.outbuf) + record)  # best effort: it may be full
+                    peer.truncate(record)  # what it has not taken, for the reason
+                    peer.flush()  # best effort: its socket may be full
             with contextlib.suppress(OSError):
                 peer.sock.shutdown(socket.SHUT_RDWR)
             peer.sock.close()

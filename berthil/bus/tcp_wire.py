@@ -214,6 +214,14 @@ def complete_length(buf: bytes | bytearray | memoryview, *, allow_control: bool 
     return off
 
 
+def record_boundary(buf: bytes | bytearray, pos: int) -> int:
+    """The first record boundary at or after ``pos`` in ``buf`` (whole records from byte 0)."""
+    off = 0
+    while off < pos:
+        off += HEADER_SIZE + _payload_size(buf[off], buf[off + 1], off)
+    return off
+
+
 def mark_echo(chunk: bytes) -> bytes:
     """``chunk`` (whole frame records) with :data:`FLAG_ECHO` set on every record."""
     out = bytearray(chunk)
