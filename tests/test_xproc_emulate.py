@@ -15,6 +15,7 @@ import math
 import re
 import time
 from collections.abc import Callable, Iterator
+from typing import NamedTuple
 
 import canopen
 import numpy as np
@@ -34,15 +35,33 @@ EDS = str(DRIVERS_DIR / "bert2_drive.eds")
 NODES = (1, 2, 3, 4)
 
 
+class Emulated(NamedTuple):
+    proc: Proc
+    address: str
+    """The hub's ``host:port``."""
+    cfg: BerthilConfig
+    """The master's config: the profile on that address."""
+    drives: DriveSet
+
+
 @pytest.fixture
-def emulate() -> Iterator[tuple[Proc, str]]:
-    """``berthil emulate -c tcp_loopback.yaml`` on a free port; ``(process, host:port)``."""
+def emulate() -> Iterator[Emulated]:
+    """``berthil emulate -c tcp_loopback.yaml`` on a free port, and the master's config."""
     address = f"127.0.0.1:{free_port()}"
     proc = Proc.berthil("emulate", "-c", PROFILE, "--set", f"bus.channel={address}")
     try:
         proc.wait_for(f"hosting the berthil-tcp bus on {address}")
         proc.wait_for("peer joined: pid")  # the emulated arm is on its bus
-        yield proc, address
+        cfg = load_config(
+            [PROFILE],
+            [
+                f"bus.channel={address}",
+                "bus.tpdo2_every_n_syncs=5",
+                "driver.feedback_timeout_s=0.5",
+                "driver.stop_cycles=3",
+            ],
+        )
+        yield Emulated(proc, address, cfg, DriveSet.load(resolve(cfg.drives.params_path)))
     finally:
         proc.close()
 
@@ -55,24 +74,10 @@ def syncs_seen(proc: Proc) -> int:
     return int(match.group(1))
 
 
-def client_config(address: str) -> BerthilConfig:
-    return load_config(
-        [PROFILE],
-        [
-            f"bus.channel={address}",
-            "bus.tpdo2_every_n_syncs=5",
-            "driver.feedback_timeout_s=0.5",
-            "driver.stop_cycles=3",
-        ],
-    )
-
-
 def test_the_drive_client_brings_up_the_arm_of_another_process_and_cycles(
-    emulate: tuple[Proc, str],
+    emulate: Emulated,
 ) -> None:
-    proc, address = emulate
-    cfg = client_config(address)
-    drives = DriveSet.load(resolve(cfg.drives.params_path))
+    proc, _, cfg, _ = emulate
     clock = MonotonicClock()
     client = DriveClient.from_config(cfg, clock=clock)
     cycles = 60
@@ -96,18 +101,15 @@ def test_the_drive_client_brings_up_the_arm_of_another_process_and_cycles(
         health = client.health()
         assert all(d.rejected_total == 0 and d.missed_cycles == 0 for d in health.drives)
         assert all(d.heartbeats > 0 for d in health.drives)
-        assert drives.node_ids == NODES
     finally:
         client.shutdown()
     assert syncs_seen(proc) >= cycles
 
 
 def test_a_plain_canopen_master_starts_identifies_and_decodes_the_arm_of_another_process(
-    emulate: tuple[Proc, str],
+    emulate: Emulated,
 ) -> None:
-    proc, address = emulate
-    cfg = client_config(address)
-    drives = DriveSet.load(resolve(cfg.drives.params_path))
+    proc, address, cfg, drives = emulate
     network = canopen.Network()
     network.NOTIFIER_CYCLE = 0.05  # disconnect() waits for one notifier cycle
     network.connect(interface="berthil-tcp", channel=address)

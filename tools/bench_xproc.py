@@ -446,31 +446,49 @@ def run_all(iterations: int, repeats: int) -> str:
                     f" rt p99 {pct(r.round_trip_ms, 0.99):.3f} ms",
                     file=sys.stderr,
                 )
-    head = (
-        "| bridge | rate [Hz] | cycles | frames lost / sent | late cycles (> 0.8 T)"
-        " | SYNC one-way p50 / p99 [ms] | TPDO1 one-way p50 / p99 [ms]"
-        " | 4 RPDO1 one-way p50 / p99 [ms]"
-        " | round trip p50 / p99 / max [ms] | CPU per frame [us] | burst of 10^4: arrived, rate |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
-    )
-    rows = [head]
+
+    def spread(values: list[float], fmt: str) -> str:
+        """Median of the runs and their min-max."""
+        return (
+            f"{statistics.median(values):{fmt}} ({min(values):{fmt}}-{max(values):{fmt}})"
+            if len(values) > 1
+            else f"{values[0]:{fmt}}"
+        )
+
+    delivery = [
+        "| bridge | rate [Hz] | cycles | frames lost / sent | late cycles (> 0.8 T), per run"
+        " | CPU per frame [us] | burst of 10^4: arrived | burst rate [frames/s] |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    latency = [
+        "| bridge | rate [Hz] | SYNC one-way p50 / p99 [ms] | TPDO1 one-way p50 / p99 [ms]"
+        " | 4 RPDO1 one-way p50 / p99 [ms] | round trip p50 [ms] | round trip p99 [ms], per run"
+        " | round trip max [ms] |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for (bridge, rate), runs in results.items():
+        name = BRIDGES[bridge]
         down = [x for r in runs for x in r.down_ms]
         up = [x for r in runs for x in r.up_ms]
         cmd = [x for r in runs for x in r.cmd_ms]
         rt = [x for r in runs for x in r.round_trip_ms]
         rt_max = max((x for x in rt if not math.isnan(x)), default=math.nan)
-        rows.append(
-            f"| {BRIDGES[bridge]} | {rate:.0f} | {sum(r.cycles for r in runs):,}"
+        delivery.append(
+            f"| {name} | {rate:.0f} | {sum(r.cycles for r in runs):,}"
             f" | {sum(r.frames_lost for r in runs):,} / {sum(r.frames_sent for r in runs):,}"
-            f" | {sum(r.late_cycles for r in runs):,}"
+            f" | {spread([float(r.late_cycles) for r in runs], ',.0f')}"
+            f" | {spread([r.cpu_us_per_frame for r in runs], '.1f')}"
+            f" | {min(r.burst_arrived for r in runs):,}"
+            f" | {spread([r.burst_rate_per_s for r in runs], ',.0f')} |"
+        )
+        latency.append(
+            f"| {name} | {rate:.0f}"
             f" | {pct(down, 0.5):.3f} / {pct(down, 0.99):.3f}"
             f" | {pct(up, 0.5):.3f} / {pct(up, 0.99):.3f}"
             f" | {pct(cmd, 0.5):.3f} / {pct(cmd, 0.99):.3f}"
-            f" | {pct(rt, 0.5):.3f} / {pct(rt, 0.99):.3f} / {rt_max:.2f}"
-            f" | {statistics.median(r.cpu_us_per_frame for r in runs):.1f}"
-            f" | {min(r.burst_arrived for r in runs):,},"
-            f" {statistics.median(r.burst_rate_per_s for r in runs):,.0f}/s |"
+            f" | {pct(rt, 0.5):.3f}"
+            f" | {spread([pct(r.round_trip_ms, 0.99) for r in runs], '.3f')}"
+            f" | {rt_max:.2f} |"
         )
     notes = (
         f"{repeats} run(s) x {iterations:,} cycles per bridge and rate (after {WARMUP} warm-up"
@@ -483,9 +501,12 @@ def run_all(iterations: int, repeats: int) -> str:
         " master to responder; *arrived* counts the responder's receipts. For comparison,"
         " python-can's `udp_multicast` (not run here: multicast is outside the loopback-only"
         " rule) lost 2,147 of a 5,000-frame burst between two processes, measured on the"
-        " development machines (43 %)."
+        " development machines (43 %). Percentiles pool the cycles of all runs; *per run*:"
+        " median of the runs (min-max). The machine is shared: compare rows of one run."
     )
-    return "\n".join([notes, "", *rows, "", machine_line("python-can", "python-can-remote")])
+    return "\n".join(
+        [notes, "", *delivery, "", *latency, "", machine_line("python-can", "python-can-remote")]
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

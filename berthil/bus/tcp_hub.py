@@ -23,6 +23,7 @@ runs one alone.
 from __future__ import annotations
 
 import contextlib
+import errno
 import ipaddress
 import logging
 import math
@@ -225,8 +226,9 @@ class TcpHub:
             buffers) before it is disconnected.
         send_buffer_bytes: the kernel's send buffer per peer socket (``SO_SNDBUF``);
             None: the kernel's default, grown as needed.
-        on_event: called in the hub thread with one line per peer that joins or leaves
-            (default: logged at INFO).
+        on_event: called with one line per peer that joins or leaves, in the thread that
+            polls the sockets then (the hub's or an in-process reader's; default: logged
+            at INFO).
 
     Use it as a context manager, or :meth:`start` and :meth:`close` (safe twice).
     """
@@ -298,7 +300,7 @@ class TcpHub:
             listener.listen(64)
         except OSError as exc:
             listener.close()
-            if exc.errno == 98:  # EADDRINUSE
+            if exc.errno == errno.EADDRINUSE:
                 raise TcpHubError(
                     self.address,
                     "address in use",

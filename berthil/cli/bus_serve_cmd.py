@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import argparse
 
-from berthil.cli.common import add_config_options, load_config_from_args
+from berthil.cli.common import (
+    add_config_options,
+    add_duration_option,
+    checked_duration_s,
+    load_config_from_args,
+    run_until,
+)
 
 POLL_S = 0.1
 """How often the command checks for the end of the run [s]."""
@@ -22,36 +28,26 @@ def register_serve(bsub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="run the hub of a berthil-tcp bus (bus.interface=berthil-tcp) until Ctrl-C",
     )
     add_config_options(serve)
-    serve.add_argument(
-        "--duration-s",
-        type=float,
-        default=None,
-        metavar="S",
-        help="stop after S seconds of wall-clock time (default: until Ctrl-C)",
-    )
+    add_duration_option(serve)
     serve.set_defaults(func=run_serve)
 
 
 def run_serve(args: argparse.Namespace) -> int:
     from berthil.bus.tcp_hub import host_hub
     from berthil.clock import MonotonicClock
-    from berthil.errors import ConfigError
 
-    if args.duration_s is not None and not args.duration_s > 0.0:
-        raise ConfigError("--duration-s", "duration_s", f"must be > 0, got {args.duration_s}")
+    duration_s = checked_duration_s(args)
     cfg = load_config_from_args(args)
     clock = MonotonicClock()
     hub = host_hub(cfg.bus, on_event=lambda text: print(text, flush=True))
     print(
         f"berthil bus serve: serving the berthil-tcp bus on {hub.address}"
-        + (f" for {args.duration_s:g} s" if args.duration_s else " (Ctrl-C stops)"),
+        + (f" for {duration_s:g} s" if duration_s else " (Ctrl-C stops)"),
         flush=True,
     )
-    t_end = None if args.duration_s is None else clock.now_s() + args.duration_s
     interrupted = False
     try:
-        while (t_end is None or clock.now_s() < t_end) and hub.running:
-            clock.sleep_until(clock.now_s() + POLL_S)
+        run_until(clock, duration_s, lambda: hub.running, POLL_S)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -6,6 +6,9 @@ import argparse
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from berthil.clock import Clock
     from berthil.config import BerthilConfig
 
 
@@ -32,3 +35,40 @@ def load_config_from_args(args: argparse.Namespace) -> BerthilConfig:
     from berthil.config import load_config
 
     return load_config(args.config, args.overrides)
+
+
+def add_duration_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of wall-clock time (default: until Ctrl-C)",
+    )
+
+
+def checked_duration_s(args: argparse.Namespace) -> float | None:
+    """``--duration-s`` of a command that runs until then or Ctrl-C (None: until Ctrl-C).
+
+    Raises:
+        ConfigError: not above 0.
+    """
+    from berthil.errors import ConfigError
+
+    duration_s: float | None = args.duration_s
+    if duration_s is not None and not duration_s > 0.0:
+        raise ConfigError("--duration-s", "duration_s", f"must be > 0, got {duration_s}")
+    return duration_s
+
+
+def run_until(
+    clock: Clock, duration_s: float | None, running: Callable[[], bool], poll_s: float
+) -> None:
+    """Sleep until ``duration_s`` has passed (None: for ever) or ``running()`` turns false,
+    looking every ``poll_s``; Ctrl-C (KeyboardInterrupt) is the caller's."""
+    t_end = None if duration_s is None else clock.now_s() + duration_s
+    while t_end is None or clock.now_s() < t_end:
+        wake = clock.now_s() + poll_s
+        clock.sleep_until(wake if t_end is None else min(wake, t_end))
+        if not running():
+            break

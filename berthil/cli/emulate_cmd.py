@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import argparse
 
-from berthil.cli.common import add_config_options, load_config_from_args
+from berthil.cli.common import (
+    add_config_options,
+    add_duration_option,
+    checked_duration_s,
+    load_config_from_args,
+    run_until,
+)
 
 POLL_S = 0.05
 """How often the command checks for the end of the run and the emulator thread [s]."""
@@ -28,13 +34,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="run the emulated arm (drives, physics, faults) on the configured CAN bus",
     )
     add_config_options(p)
-    p.add_argument(
-        "--duration-s",
-        type=float,
-        default=None,
-        metavar="S",
-        help="stop after S seconds of wall-clock time (default: until Ctrl-C)",
-    )
+    add_duration_option(p)
     p.add_argument(
         "--mode",
         choices=("lockstep", "realtime"),
@@ -55,10 +55,8 @@ def run(args: argparse.Namespace) -> int:
     from berthil.bus.tcp_hub import host_hub
     from berthil.clock import MonotonicClock
     from berthil.emulator.runner import EmulatedArm
-    from berthil.errors import ConfigError
 
-    if args.duration_s is not None and not args.duration_s > 0.0:
-        raise ConfigError("--duration-s", "duration_s", f"must be > 0, got {args.duration_s}")
+    duration_s = checked_duration_s(args)
     cfg = load_config_from_args(args)
     clock = MonotonicClock()
     bus = cfg.bus
@@ -88,18 +86,13 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"berthil emulate: {arm.mode} arm, nodes {list(bus.node_ids)}, period"
         f" {arm.period_s * 1e3:g} ms, on {bus.interface}:{bus.channel}"
-        + (f" for {args.duration_s:g} s" if args.duration_s else " (Ctrl-C stops)"),
+        + (f" for {duration_s:g} s" if duration_s else " (Ctrl-C stops)"),
         flush=True,
     )
-    t_end = None if args.duration_s is None else clock.now_s() + args.duration_s
     interrupted = False
     try:
         arm.start()
-        while t_end is None or clock.now_s() < t_end:
-            wake = clock.now_s() + POLL_S
-            clock.sleep_until(wake if t_end is None else min(wake, t_end))
-            if not arm.running:
-                break
+        run_until(clock, duration_s, lambda: arm.running, POLL_S)
     except KeyboardInterrupt:
         interrupted = True
     finally:
