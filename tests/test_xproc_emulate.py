@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from tcp_helpers import Proc, free_port
 
+from berthil.bus.tcp_hub import TcpHub
 from berthil.cli.main import main
 from berthil.clock import MonotonicClock
 from berthil.config import BerthilConfig, load_config
@@ -190,3 +191,15 @@ def test_bus_serve_runs_a_hub_alone(capsys: pytest.CaptureFixture[str]) -> None:
     assert "done: 0 peers joined" in out
     assert main(["bus", "serve", "--duration-s", "0.05"]) == 2  # the default bus is virtual
     assert "only a berthil-tcp bus has a hub to serve" in capsys.readouterr().err
+
+
+def test_emulate_joins_a_hub_that_already_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    events: list[str] = []
+    with TcpHub("127.0.0.1:0", on_event=events.append) as hub:
+        args = ["emulate", "-c", PROFILE, "--set", f"bus.channel={hub.address}", "--join-hub"]
+        assert main([*args, "--duration-s", "0.05"]) == 0
+        assert main([*args[:-1], "--duration-s", "0.05"]) == 2  # hosting: the port is taken
+    out = capsys.readouterr()
+    assert "hosting" not in out.out
+    assert f"{hub.address} is in use" in out.err
+    assert [e.split(":")[0] for e in events] == ["peer joined", "peer left"]
