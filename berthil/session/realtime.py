@@ -18,11 +18,15 @@ SYNC). The deadline monitor (:attr:`RealtimeSession.deadline`,
 whole period late re-anchors the schedule (an overrun: the lost periods are not
 made up with a burst of SYNCs).
 
-GIL: with the emulator in a thread of this process, a wake-up of the control
-thread can wait for the emulator thread to give up the interpreter lock, for up to
-``sys.getswitchinterval()`` (5 ms by default). While the session runs it sets the
-switch interval to ``session.gil_switch_interval_s`` (restored by :meth:`close`);
-``tools/bench_realtime.py`` measures the effect.
+GIL: a wake-up of the control thread waits until any other Python thread of the
+process gives up the interpreter lock: when it blocks, or after
+``sys.getswitchinterval()`` (5 ms by default). The emulator thread blocks often
+(it matters little), but a thread that computes without pause (e.g. encoding
+telemetry) delays every cycle by about one switch interval: measured with such a
+thread, 99 % of cycles late at 5 ms, 11 % at 0.2 ms (``tools/bench_realtime.py``).
+The session sets the switch interval to ``session.gil_switch_interval_s`` (0.2 ms)
+while it runs and restores it in :meth:`close`. Keep heavy work out of the control
+process's other threads.
 
 An emulator thread that died raises :class:`EmulatorDeadError` at the next step.
 """
@@ -36,7 +40,12 @@ from berthil.clock import Clock, MonotonicClock
 from berthil.driver.client import DriveClient
 from berthil.drives import DriveSet
 from berthil.paths import resolve
-from berthil.session.base import EmulatorDeadError, SessionError
+from berthil.session.base import (
+    EmulatorDeadError,
+    SessionError,
+    claim_virtual_channel,
+    release_virtual_channel,
+)
 from berthil.session.deadline import DeadlineMonitor, DeadlineStats
 
 if TYPE_CHECKING:
@@ -84,12 +93,20 @@ class RealtimeSession:
         """Late cycles and their lateness."""
         self.arm: EmulatedArm | None = None
         """The emulated drives (``emulator="thread"``), else ``None``."""
-        if emulator == "thread":
-            from berthil.emulator.runner import EmulatedArm
+        self._claimed: str | None = None
+        if emulator == "thread" and cfg.bus.interface == "virtual" and cfg.bus.channel:
+            claim_virtual_channel(cfg.bus.channel)
+            self._claimed = cfg.bus.channel
+        try:
+            if emulator == "thread":
+                from berthil.emulator.runner import EmulatedArm
 
-            self.arm = EmulatedArm(cfg, mode="realtime", clock=MonotonicClock())
-        self.client = DriveClient.from_config(cfg, clock=self.clock, bus=bus)
-        """The master (``sdo_read``, state, faults)."""
+                self.arm = EmulatedArm(cfg, mode="realtime", clock=MonotonicClock())
+            self.client: DriveClient = DriveClient.from_config(cfg, clock=self.clock, bus=bus)
+            """The master (``sdo_read``, state, faults)."""
+        except BaseException:
+            self._release_channel()
+            raise
         self._t_next_s = 0.0
         self._started = False
         self._closed = False
@@ -114,11 +131,11 @@ class RealtimeSession:
         if self._started:
             raise SessionError("start() was already called")
         self._started = True
+        gil = self.cfg.session.gil_switch_interval_s
+        if gil is not None:
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(gil)
         if self.arm is not None:
-            gil = self.cfg.session.gil_switch_interval_s
-            if gil is not None:
-                self._switch_interval_s = sys.getswitchinterval()
-                sys.setswitchinterval(gil)
             self.arm.start()
         fb = self.client.bring_up()
         self._t_next_s = fb.t_sync_s
@@ -190,9 +207,15 @@ class RealtimeSession:
                 if self.arm is not None:
                     self.arm.close()
             finally:
+                self._release_channel()
                 if self._switch_interval_s is not None:
                     sys.setswitchinterval(self._switch_interval_s)
                     self._switch_interval_s = None
+
+    def _release_channel(self) -> None:
+        if self._claimed is not None:
+            release_virtual_channel(self._claimed)
+            self._claimed = None
 
     def _check_usable(self) -> None:
         if self._closed:
