@@ -29,27 +29,52 @@ driver:                       # the master-side drive client (berthil/driver)
   command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
 
-controller:
+controller:                   # the adaptive compliance controller (berthil/control), README "The controller"
   reference:                  # eq. (8), per axis x, y, z (values of the paper's Fig. 5)
     mass_kg: [2.0, 2.0, 2.0]
     damping_n_s_per_m: [20.0, 40.0, 20.0]
     stiffness_n_per_m: [10.0, 20.0, 10.0]
-  gains:                      # eqs. (3)-(7), (12)-(16); starting points from facts.md
-    lambda_per_s: [20.0, 20.0, 20.0]
-    k_n_s_per_m: 5.0
-    k_beta_f: [200.0, 200.0, 200.0]
-    k_beta_a: [2.0, 2.0, 2.0]
-    k_beta_b: [5.0, 5.0, 5.0]
-    k_beta_k: [50.0, 50.0, 50.0]
-    k_alpha0_per_s: 0.1
-    k_alpha1_per_m: 0.0
-    k_alpha2_per_n_s: 1.0
-  anti_windup:                # eqs. (10), (11), (17)
-    k_f_n: 40.0
-    delta: 0.5
-  posture:                    # eq. (9)
-    gain: 1.0
-    damping_n_m_s_per_rad: 3.0
+  gains:                      # eqs. (3)-(7), (12)-(16); diagonals per axis x, y, z (README "Gains")
+    lambda_per_s: [80.0, 80.0, 80.0]      # Λ: r = ė + Λe, Ẋ*_d = Ẋ_d + Λe, Ẍ*_d = Ẍ_d + Λė
+    k_n_s_per_m: 40.0                     # k: fixed feedback (2k + K̂) r of eq. (3)
+    k_beta_f_n_per_m: [1000.0, 1000.0, 1000.0]    # K_β1, eq. (4): f̂ (gravity, friction, static forces)
+    k_beta_a_kg_s2_per_m2: [2.0, 2.0, 2.0]        # K_β2, eq. (5): Â (Cartesian inertia)
+    k_beta_b_kg_per_m2: [5.0, 5.0, 5.0]           # K_β3, eq. (6): B̂ (velocity terms)
+    k_beta_k_kg_per_m2: [50.0, 50.0, 50.0]        # K_β4, eq. (7): K̂ (adaptive feedback gain)
+    # forgetting factors, eq. (16): K_α = K_α0 + K_α1 ||Ẋ|| + K_α2 DZ(||F||), per estimate
+    forgetting_f: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
+    forgetting_a: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
+    forgetting_b: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
+    forgetting_k: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
+    initial_estimates: model  # model: f̂ = J̄ᵀG and Â = A at the start pose, B̂ = K̂ = 0; zero: all 0
+  anti_windup:                # eqs. (10)-(17)
+    enabled: true             # false: eqs. (3)-(7) alone (F̂ = F, c = 1), for comparison
+    k_f_n: 40.0               # K_f: artificial limit on ||F||, eq. (10)
+    delta: 0.5                # δ of the scheduling element c, eq. (11)
+  posture:                    # T_p of eq. (9), projected by Nᵀ = I − Jᵀ J̄ᵀ
+    enabled: true
+    effort_gain_rad: 1.0      # T_p = −gain ∇U_p, U_p = Gᵀ K_m⁻¹ G [N·m]
+    activation_n_m: [14.4, 14.4, 9.0, 9.0]  # K_m diagonal: each joint's torque at its current limit
+    damping_n_m_s_per_rad: 3.0              # null-space damping −D q̇ (settles the redundant motion)
+    null_space_gravity: true  # + Nᵀ G: the model's gravity in the null space (the task part is f̂'s)
+    limit_band_deg: 10.0      # a spring pushes a joint back when it is closer than this to a limit
+    limit_stiffness_n_m_per_rad: 100.0
+  safety:                     # checked by the loop every cycle; a breach is a controlled stop
+    cartesian_speed_limit_m_per_s: 0.25   # ISO 10218 reduced speed at the tool
+    f_ext_bound_n: 140.0      # |F_ext| (ISO/TS 15066 quasi-static contact, hand)
+    f_hat_bound_n: 200.0      # ||f̂||
+    a_hat_bound_kg: 100.0     # ||Â|| (Frobenius)
+    b_hat_bound_n_s_per_m: 1000.0   # ||B̂||
+    k_hat_bound_n_s_per_m: 1000.0   # ||K̂||
+  trajectory:                 # X_r(t), times from the controller's start
+    kind: circle_xz           # hold: stay at a point; circle_xz: Fig. 4 circle (cos in x, sin in z, constant y)
+    center_in_base_m: [0.205, 0.46, -0.355]  # circle centre / hold point; null (hold only): the start position
+    radius_m: 0.03
+    frequency_hz: 0.2
+    approach_s: 3.0           # quintic move from the start position to the path's first point
+    spin_up_s: 1.0            # the circle's angular speed ramps smoothly from 0 over this time
+    path_margin_deg: 3.0      # every joint must stay this far inside its limits along the path
+    path_check_step_s: 0.05   # sampling of the path check (inverse kinematics with posture)
 
 emulator:                     # the MuJoCo drive emulator (berthil/emulator); model joint order
   seed: 7                     # draws the true bridge scales/offsets and the sensor noise

@@ -15,6 +15,13 @@ PURE = (
     "berthil.errors",
     "berthil.model",
     "berthil.protocol",
+    "berthil.control",
+    "berthil.control.antiwindup",
+    "berthil.control.law",
+    "berthil.control.path",
+    "berthil.control.posture",
+    "berthil.control.reference_model",
+    "berthil.control.trajectory",
 )
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.emulator_schema import EmulatorConfig
@@ -16,6 +17,7 @@ from berthil.config.typed import bounds
 from berthil.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
 MakeError = Callable[[str, str], ConfigError]
 
 
@@ -70,34 +72,85 @@ class ReferenceModelConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ForgettingConfig:
+    """Forgetting factor of one adaptive estimate, eq. (16) (eqs. (4)-(7) without the DZ
+    term): K_α = K_α0 + K_α1 ‖Ẋ‖ + K_α2 DZ(‖F‖), each a diagonal per axis x, y, z."""
+
+    k_alpha0_per_s: Vec3 = field(metadata=bounds(ge=0.0))
+    k_alpha1_per_m: Vec3 = field(metadata=bounds(ge=0.0))
+    k_alpha2_per_n_s: Vec3 = field(metadata=bounds(ge=0.0))
+
+
+@dataclass(frozen=True, slots=True)
 class AdaptiveGainsConfig:
-    """Gains of the adaptive control law eqs. (3)-(7), (12)-(16); diagonals per axis."""
+    """Gains of the adaptive control law, eqs. (3)-(7) and (12)-(16); diagonals per axis.
+
+    K_β units follow from each law: f̂ [N] (4), Â [kg] (5), B̂ and K̂ [N·s/m] (6), (7).
+    """
 
     lambda_per_s: Vec3 = field(metadata=bounds(gt=0.0))
     k_n_s_per_m: float = field(metadata=bounds(gt=0.0))
-    k_beta_f: Vec3 = field(metadata=bounds(ge=0.0))
-    k_beta_a: Vec3 = field(metadata=bounds(ge=0.0))
-    k_beta_b: Vec3 = field(metadata=bounds(ge=0.0))
-    k_beta_k: Vec3 = field(metadata=bounds(ge=0.0))
-    k_alpha0_per_s: float = field(metadata=bounds(ge=0.0))
-    k_alpha1_per_m: float = field(metadata=bounds(ge=0.0))
-    k_alpha2_per_n_s: float = field(metadata=bounds(ge=0.0))
+    k_beta_f_n_per_m: Vec3 = field(metadata=bounds(ge=0.0))
+    k_beta_a_kg_s2_per_m2: Vec3 = field(metadata=bounds(ge=0.0))
+    k_beta_b_kg_per_m2: Vec3 = field(metadata=bounds(ge=0.0))
+    k_beta_k_kg_per_m2: Vec3 = field(metadata=bounds(ge=0.0))
+    forgetting_f: ForgettingConfig
+    forgetting_a: ForgettingConfig
+    forgetting_b: ForgettingConfig
+    forgetting_k: ForgettingConfig
+    initial_estimates: Literal["model", "zero"]
 
 
 @dataclass(frozen=True, slots=True)
 class AntiWindupConfig:
-    """Anti-windup compensator, eqs. (10), (11), (17)."""
+    """Anti-windup compensator, eqs. (10)-(17); ``enabled: false`` runs eqs. (3)-(7) alone."""
 
+    enabled: bool
     k_f_n: float = field(metadata=bounds(gt=0.0))
     delta: float = field(metadata=bounds(gt=0.0))
 
 
 @dataclass(frozen=True, slots=True)
 class PostureConfig:
-    """Null-space posture control, eq. (9): effort minimisation plus damping."""
+    """Null-space posture torque of eq. (9): effort minimisation, limit band, damping."""
 
-    gain: float = field(metadata=bounds(ge=0.0))
+    enabled: bool
+    effort_gain_rad: float = field(metadata=bounds(ge=0.0))
+    activation_n_m: Vec4 = field(metadata=bounds(gt=0.0))
     damping_n_m_s_per_rad: float = field(metadata=bounds(ge=0.0))
+    null_space_gravity: bool
+    limit_band_deg: float = field(metadata=bounds(ge=0.0, le=45.0))
+    limit_stiffness_n_m_per_rad: float = field(metadata=bounds(ge=0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSafetyConfig:
+    """Bounds the controller's safety layer enforces (a breach is a controlled stop)."""
+
+    cartesian_speed_limit_m_per_s: float = field(metadata=bounds(gt=0.0))
+    f_ext_bound_n: float = field(metadata=bounds(gt=0.0))
+    f_hat_bound_n: float = field(metadata=bounds(gt=0.0))
+    a_hat_bound_kg: float = field(metadata=bounds(gt=0.0))
+    b_hat_bound_n_s_per_m: float = field(metadata=bounds(gt=0.0))
+    k_hat_bound_n_s_per_m: float = field(metadata=bounds(gt=0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectoryConfig:
+    """The reference trajectory X_r(t) of eq. (8), times from the controller's start."""
+
+    kind: Literal["hold", "circle_xz"]
+    center_in_base_m: Vec3 | None
+    radius_m: float = field(metadata=bounds(ge=0.0, le=0.5))
+    frequency_hz: float = field(metadata=bounds(ge=0.0, le=5.0))
+    approach_s: float = field(metadata=bounds(gt=0.0, le=60.0))
+    spin_up_s: float = field(metadata=bounds(gt=0.0, le=60.0))
+    path_margin_deg: float = field(metadata=bounds(ge=0.0, le=45.0))
+    path_check_step_s: float = field(metadata=bounds(gt=0.0, le=1.0))
+
+    def validate(self, make_error: MakeError) -> None:
+        if self.kind == "circle_xz" and self.center_in_base_m is None:
+            raise make_error("center_in_base_m", "a circle_xz trajectory needs its centre [m]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +159,8 @@ class ControllerConfig:
     gains: AdaptiveGainsConfig
     anti_windup: AntiWindupConfig
     posture: PostureConfig
+    safety: ControllerSafetyConfig
+    trajectory: TrajectoryConfig
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,6 +10,7 @@ from berthil.model.arm import (
     ArmQuantities,
     SingularConfigurationError,
 )
+from berthil.model.terms import CycleTerms
 
 __all__ = [
     "END_EFFECTOR_FRAME",
@@ -17,5 +18,6 @@ __all__ = [
     "NEUTRAL_POSE_DEG",
     "ArmModel",
     "ArmQuantities",
+    "CycleTerms",
     "SingularConfigurationError",
 ]

@@ -47,7 +47,7 @@ NEUTRAL_POSE_DEG: tuple[float, ...] = (2.97, 45.0, 1.76, -43.65)
 # J M⁻¹ Jᵀ is treated as singular when det <= tol · trace³. For a symmetric positive
 # definite 3×3 matrix det/trace³ <= 1/27, and with two equal large eigenvalues it is about
 # 1/(8 κ) for condition number κ, so the test fires for κ above roughly 1e11.
-_SINGULAR_DET_TOL = 1e-12
+SINGULAR_DET_TOL = 1e-12
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -174,6 +174,20 @@ class ArmModel:
     def source(self) -> str:
         """Where the model was loaded from (file path)."""
         return self._source
+
+    @property
+    def pinocchio_model(self) -> pin.Model:
+        """The pinocchio model (read it, never modify it; make your own ``createData()``).
+
+        For code that evaluates the model at its own pace with its own scratch data, such
+        as :class:`berthil.model.terms.CycleTerms` (the control loop's lean evaluation).
+        """
+        return self._model
+
+    @property
+    def end_effector_frame_id(self) -> int:
+        """pinocchio frame index of the ``end_effector`` site."""
+        return self._frame_id
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -423,7 +437,7 @@ def _inverse_spd3(s: FloatArray, q: FloatArray) -> FloatArray:
     c02 = b * e - c * d
     det = a * c00 + b * c01 + c * c02
     trace = a + d + f
-    if not det > _SINGULAR_DET_TOL * trace * trace * trace:  # also catches NaN
+    if not det > SINGULAR_DET_TOL * trace * trace * trace:  # also catches NaN
         raise SingularConfigurationError(q, det)
     c11 = a * f - c * c
     c12 = b * c - a * e

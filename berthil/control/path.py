@@ -1,0 +1,265 @@
+"""Will a reference path keep the arm inside its joint limits? Checked before a run.
+
+The hand's path fixes only 3 of the 4 joints; the fourth (the self-motion) is set by the
+posture torque. At rest its null-space balance is Nᵀ ∇Φ = 0
+(:func:`~berthil.control.posture.posture_potential_gradient`), so the posture the
+controller settles in, for a hand position X, is a local minimum of Φ over the
+self-motion {q : X(q) = X}. :func:`posture_ik` finds it by continuation from the
+previous sample: a damped least-squares step for the hand, a Newton step on Φ along the
+null-space direction of J. Along a slow path (the Fig. 4 circle takes 5 s a turn) the
+controller's posture stays close to it.
+
+:func:`check_path` samples the trajectory from the start pose over one repetition of
+the path and refuses it with :class:`PathLimitError`, naming the joint and the time,
+when a joint comes closer than the margin to a limit; :func:`check_experiment` does so
+for a whole config (the start pose is the emulator's initial pose unless given).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from berthil.config.schema import BerthilConfig
+from berthil.control.posture import PostureParams, posture_potential_gradient
+from berthil.control.trajectory import Trajectory, trajectory_from_config
+from berthil.errors import BerthilError
+from berthil.model import ArmModel
+
+FloatArray = npt.NDArray[np.float64]
+
+_DAMPING_M = 1e-3  # damped least squares λ [m]
+_NEWTON_STEP_LIMIT_RAD = 0.05  # largest self-motion step per iteration
+_CURVATURE_H_RAD = 1e-4  # finite-difference step for ∂²Φ along the null direction
+
+
+class PathCheckError(BerthilError):
+    """A reference path cannot be run safely (see the subclasses)."""
+
+
+class PathLimitError(PathCheckError):
+    """Along the path a joint comes closer to a limit than the required margin.
+
+    Attributes:
+        joint_name: the joint concerned.
+        time_s: when, from the controller's start [s].
+        q_rad: the predicted joint angles then [rad], (4,).
+        margin_rad: how far inside its limits the joint still is [rad] (negative: beyond).
+        required_margin_rad: the margin asked for [rad].
+        position_in_base_m: X_r at that time [m], (3,).
+    """
+
+    def __init__(
+        self,
+        joint_name: str,
+        time_s: float,
+        q_rad: FloatArray,
+        margin_rad: float,
+        required_margin_rad: float,
+        position_in_base_m: FloatArray,
+        limit_rad: float,
+    ) -> None:
+        self.joint_name = joint_name
+        self.time_s = time_s
+        self.q_rad = np.array(q_rad)
+        self.margin_rad = margin_rad
+        self.required_margin_rad = required_margin_rad
+        self.position_in_base_m = np.array(position_in_base_m)
+        x = ", ".join(f"{v:.4f}" for v in self.position_in_base_m)
+        super().__init__(
+            f"path leaves the joint-limit margin: {joint_name} at t = {time_s:.2f} s is"
+            f" {math.degrees(margin_rad):.2f}° from its limit {math.degrees(limit_rad):.1f}°"
+            f" (needs >= {math.degrees(required_margin_rad):.2f}°), hand at X_r = [{x}] m"
+        )
+
+
+class PathUnreachableError(PathCheckError):
+    """The hand cannot reach the path at some time (outside the workspace or singular).
+
+    Attributes:
+        time_s: when [s]; position_in_base_m: X_r then [m]; residual_m: distance left [m].
+    """
+
+    def __init__(self, time_s: float, position_in_base_m: FloatArray, residual_m: float) -> None:
+        self.time_s = time_s
+        self.position_in_base_m = np.array(position_in_base_m)
+        self.residual_m = residual_m
+        x = ", ".join(f"{v:.4f}" for v in self.position_in_base_m)
+        super().__init__(
+            f"path unreachable at t = {time_s:.2f} s: the inverse kinematics from the previous"
+            f" sample ends {residual_m * 1e3:.1f} mm short of X_r = [{x}] m"
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class PathReport:
+    """The predicted joint motion along a path that passed the check.
+
+    Attributes:
+        times_s: sample times (n,) [s].
+        q_rad: predicted joint angles (n, 4) [rad].
+        margin_rad: per joint, the smallest distance to either limit over the path (4,).
+        worst_time_s: per joint, when that smallest distance occurs (4,) [s].
+    """
+
+    times_s: FloatArray
+    q_rad: FloatArray
+    margin_rad: FloatArray
+    worst_time_s: FloatArray
+
+
+def _null_direction(jac: FloatArray) -> FloatArray:
+    """Unit vector spanning the null space of a rank-3 J (3, 4): signed 3×3 minors."""
+    n = np.array([(-1.0) ** j * np.linalg.det(np.delete(jac, j, axis=1)) for j in range(4)])
+    norm = float(np.linalg.norm(n))
+    return n / norm if norm > 0.0 else n
+
+
+def _gradient(model: ArmModel, q: FloatArray, posture: PostureParams) -> FloatArray:
+    return posture_potential_gradient(q, model.gravity(q), model.gravity_derivative(q), posture)
+
+
+def _curvature_along_self_motion(
+    model: ArmModel, q: FloatArray, n: FloatArray, slope: float, posture: PostureParams
+) -> float:
+    """d²Φ/ds² along the self-motion through q (hand fixed), by a finite difference.
+
+    The self-motion is curved: a step h along the null direction n moves the hand by
+    O(h²), so the step is pulled back onto the hand's position (one Gauss-Newton step)
+    before Φ's slope is read again. (nᵀ ∇²Φ n alone misses the curvature term, which
+    matters because ∇Φ has a large component across the self-motion.)
+    """
+    h = _CURVATURE_H_RAD
+    x = model.position_ee_in_base(q)
+    q_h = q + h * n
+    jac_h = model.jacobian_position(q_h)
+    q_h = q_h + jac_h.T @ np.linalg.solve(jac_h @ jac_h.T, x - model.position_ee_in_base(q_h))
+    n_h = _null_direction(model.jacobian_position(q_h))
+    if float(n_h @ n) < 0.0:
+        n_h = -n_h
+    return (float(n_h @ _gradient(model, q_h, posture)) - slope) / h
+
+
+def posture_ik(
+    model: ArmModel,
+    target_in_base_m: npt.ArrayLike,
+    q_init_rad: npt.ArrayLike,
+    posture: PostureParams,
+    *,
+    tol_m: float = 1e-7,
+    max_iterations: int = 100,
+) -> tuple[FloatArray, float]:
+    """The posture the controller settles in with the hand at a target, near ``q_init``.
+
+    Args:
+        model: the arm model.
+        target_in_base_m: hand position X [m], (3,).
+        q_init_rad: where to start (the previous sample's answer) [rad], (4,).
+        posture: the posture torque's parameters (defines Φ).
+        tol_m: hand position tolerance [m].
+        max_iterations: iteration limit.
+
+    Returns:
+        (q [rad] (4,), remaining hand position error [m]). Joint limits are not imposed:
+        the caller checks them.
+    """
+    target = np.asarray(target_in_base_m, dtype=np.float64)
+    q = np.array(q_init_rad, dtype=np.float64)
+    residual = math.inf
+    for _ in range(max_iterations):
+        err = target - model.position_ee_in_base(q)
+        residual = float(np.linalg.norm(err))
+        jac = model.jacobian_position(q)
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + _DAMPING_M**2 * np.eye(3), err)
+        n = _null_direction(jac)
+        slope = float(n @ _gradient(model, q, posture))
+        curvature = _curvature_along_self_motion(model, q, n, slope, posture)
+        if curvature > 1e-9:
+            ds = -slope / curvature
+        else:  # not convex here: a bounded step downhill
+            ds = -math.copysign(_NEWTON_STEP_LIMIT_RAD, slope)
+        ds = max(-_NEWTON_STEP_LIMIT_RAD, min(_NEWTON_STEP_LIMIT_RAD, ds))
+        q = q + dq + ds * n
+        if residual < tol_m and abs(ds) < 1e-9:
+            break
+    residual = float(np.linalg.norm(target - model.position_ee_in_base(q)))
+    return q, residual
+
+
+def check_path(
+    model: ArmModel,
+    trajectory: Trajectory,
+    q_start_rad: npt.ArrayLike,
+    posture: PostureParams,
+    margin_rad: float,
+    step_s: float,
+    *,
+    reach_tol_m: float = 1e-5,
+) -> PathReport:
+    """Predict the joints along the trajectory and refuse it if it leaves the margin.
+
+    Samples t = 0, step_s, ... up to ``trajectory.check_horizon_s`` (one repetition),
+    starting from the start pose.
+
+    Raises:
+        PathLimitError: a joint comes within ``margin_rad`` of a limit (the first time
+            and joint it happens).
+        PathUnreachableError: the hand cannot reach X_r at some sample.
+    """
+    if not step_s > 0.0:
+        raise ValueError(f"step_s must be > 0, got {step_s}")
+    lower, upper = model.lower_limits_rad, model.upper_limits_rad
+    names = model.joint_names
+    horizon = trajectory.check_horizon_s
+    times = np.arange(0.0, horizon + 0.5 * step_s, step_s)
+    q = np.array(q_start_rad, dtype=np.float64)
+    qs = np.empty((len(times), 4))
+    margin = np.full(4, np.inf)
+    worst_t = np.zeros(4)
+    for k, t in enumerate(times):
+        x_r = np.array(trajectory.sample(float(t))[0])
+        q, residual = posture_ik(model, x_r, q, posture, max_iterations=200 if k == 0 else 50)
+        if residual > reach_tol_m:
+            raise PathUnreachableError(float(t), x_r, residual)
+        qs[k] = q
+        to_lower, to_upper = q - lower, upper - q
+        here = np.minimum(to_lower, to_upper)
+        for j in range(4):
+            if here[j] < margin[j]:
+                margin[j], worst_t[j] = here[j], t
+            if here[j] < margin_rad:
+                limit = lower[j] if to_lower[j] < to_upper[j] else upper[j]
+                raise PathLimitError(names[j], float(t), q, float(here[j]), margin_rad, x_r, limit)
+    return PathReport(times_s=times, q_rad=qs, margin_rad=margin, worst_time_s=worst_t)
+
+
+def check_experiment(
+    config: BerthilConfig, model: ArmModel, q_start_rad: npt.ArrayLike | None = None
+) -> PathReport:
+    """:func:`check_path` for a whole config: its trajectory, posture and margin.
+
+    Args:
+        config: the loaded config (``controller.trajectory``, ``controller.posture``).
+        model: the arm model.
+        q_start_rad: start pose [rad]; default the emulator's ``initial_position_deg``.
+    """
+    traj_cfg = config.controller.trajectory
+    if q_start_rad is None:
+        q_start = np.deg2rad(np.array(config.emulator.initial_position_deg, dtype=np.float64))
+    else:
+        q_start = np.asarray(q_start_rad, dtype=np.float64)
+    trajectory = trajectory_from_config(traj_cfg, model.position_ee_in_base(q_start).tolist())
+    posture = PostureParams.from_config(
+        config.controller.posture, model.lower_limits_rad, model.upper_limits_rad
+    )
+    return check_path(
+        model,
+        trajectory,
+        q_start,
+        posture,
+        math.radians(traj_cfg.path_margin_deg),
+        traj_cfg.path_check_step_s,
+    )
