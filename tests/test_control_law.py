@@ -115,8 +115,11 @@ def test_fast_step_equals_the_numpy_reference_on_random_states(
         assert blended > 10
 
 
-def test_cycle_terms_match_the_model_api(arm: ArmModel) -> None:
+@pytest.mark.parametrize("one_pass", [True, False])
+def test_cycle_terms_match_the_model_api(arm: ArmModel, one_pass: bool) -> None:
     terms = CycleTerms(arm)
+    assert terms._one_pass  # this pinocchio: the gravity-derivative pass leaves J and G
+    terms._one_pass = one_pass  # False: the fallback for a pinocchio where it does not
     rng = np.random.default_rng(SEED)
     for _ in range(20):
         q = rng.uniform(arm.lower_limits_rad, arm.upper_limits_rad)
@@ -125,9 +128,8 @@ def test_cycle_terms_match_the_model_api(arm: ArmModel) -> None:
         np.testing.assert_allclose(terms.jac, arm.jacobian_position(q), rtol=0, atol=1e-14)
         np.testing.assert_allclose(terms.g, arm.gravity(q), rtol=0, atol=1e-12)
         np.testing.assert_allclose(terms.dg, arm.gravity_derivative(q), rtol=0, atol=1e-12)
-        minv = np.linalg.inv(arm.mass_matrix(q))
-        np.testing.assert_allclose(terms.minv, minv, rtol=1e-9, atol=1e-9)
-        np.testing.assert_array_equal(np.array(terms.minv), np.array(terms.minv).T)
+        np.testing.assert_allclose(terms.mass, arm.mass_matrix(q), rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(np.array(terms.mass), np.array(terms.mass).T)
 
 
 # --------------------------------------------------------------------------- eq. (9)

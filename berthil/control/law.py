@@ -2,7 +2,7 @@
 
 One :meth:`ComplianceController.step` is all the math of one control cycle:
 
-1. model terms at q: X, J, G, ∂G/∂q, M⁻¹ (:class:`~berthil.model.terms.CycleTerms`);
+1. model terms at q: X, J, G, ∂G/∂q, M (:class:`~berthil.model.terms.CycleTerms`);
    Ẋ = J q̇;
 2. reference model (8): X_d, Ẋ_d, Ẍ_d from X_r, Ẋ_r, Ẍ_r and the sensed F_ext
    (:class:`~berthil.control.reference_model.ReferenceModel`);
@@ -11,7 +11,8 @@ One :meth:`ComplianceController.step` is all the math of one control cycle:
 4. adaptive Cartesian force (3): F = Â Ẍ*_d + B̂ Ẋ*_d + f̂ + F_ext + (2k + K̂) r;
 5. anti-windup (10), (11), (17): DZ = max(‖F‖ − K_f, 0), c(DZ), F̂ = cF + (1 − c) K_f r/‖r‖;
 6. posture torque T_p (:mod:`berthil.control.posture`) through Nᵀ = I − Jᵀ J̄ᵀ (9),
-   J̄ = M⁻¹ Jᵀ A, A = (J M⁻¹ Jᵀ)⁻¹;
+   J̄ = M⁻¹ Jᵀ A, A = (J M⁻¹ Jᵀ)⁻¹; computed in closed form from J's one-dimensional
+   null space n: Nᵀ T_p = M n (nᵀ T_p) / (nᵀ M n), no inverse at all;
 7. joint torque (18): T = Sat(Jᵀ F̂ + Nᵀ T_p), Sat being each drive's ±current limit after
    torque → current through the drive parameters (:class:`~berthil.drives.DriveSet`);
 8. adaptation (12)-(16) (or (4)-(7) with the compensator off): each estimate θ of
@@ -84,9 +85,9 @@ class NonFiniteControlError(BerthilError):
 
 
 def _forgetting(config: ForgettingConfig, period_s: float) -> tuple[tuple[float, ...], ...]:
-    """(T K_α0, T K_α1, T K_α2) per axis, for the implicit forgetting step."""
+    """(1 + T K_α0, T K_α1, T K_α2) per axis: the implicit step divides by 1 + T K_α."""
     return (
-        tuple(period_s * x for x in config.k_alpha0_per_s),
+        tuple(1.0 + period_s * x for x in config.k_alpha0_per_s),
         tuple(period_s * x for x in config.k_alpha1_per_m),
         tuple(period_s * x for x in config.k_alpha2_per_n_s),
     )
@@ -230,8 +231,10 @@ class ComplianceController:
                 hand) [N], base frame, 3 floats.
 
         Raises:
-            SingularConfigurationError: J M⁻¹ Jᵀ is singular at q (elbow straight).
-            NonFiniteControlError: the torque came out NaN or infinite.
+            SingularConfigurationError: J has lost rank at q (elbow straight), so the
+                null-space projector of eq. (9) does not exist (posture torque on).
+            NonFiniteControlError: the torque came out NaN or infinite; nothing of this
+                cycle is returned or kept as ``current_ma``.
         """
         terms = self._terms
         terms.update(q_rad)
@@ -330,52 +333,41 @@ class ComplianceController:
                 tp3 += kl * (lo3 - q3)
             if self._p_nsg:
                 tp0, tp1, tp2, tp3 = tp0 + g0, tp1 + g1, tp2 + g2, tp3 + g3
-            # Nᵀ T_p = T_p − Jᵀ (J̄ᵀ T_p), J̄ᵀ T_p = A J M⁻¹ T_p, A = (J M⁻¹ Jᵀ)⁻¹.
-            (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = terms.minv
-            # M⁻¹ Jᵀ, column per task axis.
-            u00 = m00 * j00 + m01 * j01 + m02 * j02 + m03 * j03
-            u10 = m01 * j00 + m11 * j01 + m12 * j02 + m13 * j03
-            u20 = m02 * j00 + m12 * j01 + m22 * j02 + m23 * j03
-            u30 = m03 * j00 + m13 * j01 + m23 * j02 + m33 * j03
-            u01 = m00 * j10 + m01 * j11 + m02 * j12 + m03 * j13
-            u11 = m01 * j10 + m11 * j11 + m12 * j12 + m13 * j13
-            u21 = m02 * j10 + m12 * j11 + m22 * j12 + m23 * j13
-            u31 = m03 * j10 + m13 * j11 + m23 * j12 + m33 * j13
-            u02 = m00 * j20 + m01 * j21 + m02 * j22 + m03 * j23
-            u12 = m01 * j20 + m11 * j21 + m12 * j22 + m13 * j23
-            u22 = m02 * j20 + m12 * j21 + m22 * j22 + m23 * j23
-            u32 = m03 * j20 + m13 * j21 + m23 * j22 + m33 * j23
-            # J M⁻¹ Jᵀ (symmetric) and J M⁻¹ T_p = (M⁻¹ Jᵀ)ᵀ T_p.
-            s00 = j00 * u00 + j01 * u10 + j02 * u20 + j03 * u30
-            s01 = j00 * u01 + j01 * u11 + j02 * u21 + j03 * u31
-            s02 = j00 * u02 + j01 * u12 + j02 * u22 + j03 * u32
-            s11 = j10 * u01 + j11 * u11 + j12 * u21 + j13 * u31
-            s12 = j10 * u02 + j11 * u12 + j12 * u22 + j13 * u32
-            s22 = j20 * u02 + j21 * u12 + j22 * u22 + j23 * u32
-            z0 = u00 * tp0 + u10 * tp1 + u20 * tp2 + u30 * tp3
-            z1 = u01 * tp0 + u11 * tp1 + u21 * tp2 + u31 * tp3
-            z2 = u02 * tp0 + u12 * tp1 + u22 * tp2 + u32 * tp3
-            # A = (J M⁻¹ Jᵀ)⁻¹ by cofactors, then y = A z = J̄ᵀ T_p.
-            c00 = s11 * s22 - s12 * s12
-            c01 = s02 * s12 - s01 * s22
-            c02 = s01 * s12 - s02 * s11
-            det = s00 * c00 + s01 * c01 + s02 * c02
-            trace = s00 + s11 + s22
-            if not det > SINGULAR_DET_TOL * trace * trace * trace:
-                raise SingularConfigurationError(np.array(q_rad, dtype=np.float64), det)
-            c11 = s00 * s22 - s02 * s02
-            c12 = s01 * s02 - s00 * s12
-            c22 = s00 * s11 - s01 * s01
-            inv_det = 1.0 / det
-            y0 = (c00 * z0 + c01 * z1 + c02 * z2) * inv_det
-            y1 = (c01 * z0 + c11 * z1 + c12 * z2) * inv_det
-            y2 = (c02 * z0 + c12 * z1 + c22 * z2) * inv_det
-            # eq. (18) argument: Jᵀ F̂ + Nᵀ T_p = Jᵀ (F̂ − J̄ᵀ T_p) + T_p.
-            n0, n1, n2 = fa0 - y0, fa1 - y1, fa2 - y2
-            t0 = j00 * n0 + j10 * n1 + j20 * n2 + tp0
-            t1 = j01 * n0 + j11 * n1 + j21 * n2 + tp1
-            t2 = j02 * n0 + j12 * n1 + j22 * n2 + tp2
-            t3 = j03 * n0 + j13 * n1 + j23 * n2 + tp3
+            # eq. (9), Nᵀ = I − Jᵀ J̄ᵀ. J (3×4) has a one-dimensional null space spanned
+            # by n, n_j = (−1)^j det(J without column j); N = I − J̄ J projects onto it
+            # along range(M⁻¹ Jᵀ), so N = n nᵀ M / (nᵀ M n) and Nᵀ T_p = M n (nᵀ T_p)/(nᵀ M n).
+            p01 = j10 * j21 - j11 * j20  # 2×2 minors of J's rows 1 and 2
+            p02 = j10 * j22 - j12 * j20
+            p03 = j10 * j23 - j13 * j20
+            p12 = j11 * j22 - j12 * j21
+            p13 = j11 * j23 - j13 * j21
+            p23 = j12 * j23 - j13 * j22
+            n0 = j01 * p23 - j02 * p13 + j03 * p12
+            n1 = -(j00 * p23 - j02 * p03 + j03 * p02)
+            n2 = j00 * p13 - j01 * p03 + j03 * p01
+            n3 = -(j00 * p12 - j01 * p02 + j02 * p01)
+            # ‖n‖² = det(J Jᵀ) (Cauchy-Binet): J has lost rank when it is tiny.
+            tr = (
+                j00 * j00 + j01 * j01 + j02 * j02 + j03 * j03
+                + j10 * j10 + j11 * j11 + j12 * j12 + j13 * j13
+                + j20 * j20 + j21 * j21 + j22 * j22 + j23 * j23
+            )  # fmt: skip
+            nn = n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3
+            if not nn > SINGULAR_DET_TOL * tr * tr * tr:
+                raise self._singular(q_rad)
+            (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = terms.mass
+            mn0 = m00 * n0 + m01 * n1 + m02 * n2 + m03 * n3
+            mn1 = m01 * n0 + m11 * n1 + m12 * n2 + m13 * n3
+            mn2 = m02 * n0 + m12 * n1 + m22 * n2 + m23 * n3
+            mn3 = m03 * n0 + m13 * n1 + m23 * n2 + m33 * n3
+            s = (n0 * tp0 + n1 * tp1 + n2 * tp2 + n3 * tp3) / (
+                n0 * mn0 + n1 * mn1 + n2 * mn2 + n3 * mn3
+            )
+            # eq. (18) argument: Jᵀ F̂ + Nᵀ T_p.
+            t0 = j00 * fa0 + j10 * fa1 + j20 * fa2 + s * mn0
+            t1 = j01 * fa0 + j11 * fa1 + j21 * fa2 + s * mn1
+            t2 = j02 * fa0 + j12 * fa1 + j22 * fa2 + s * mn2
+            t3 = j03 * fa0 + j13 * fa1 + j23 * fa2 + s * mn3
         else:
             t0 = j00 * fa0 + j10 * fa1 + j20 * fa2  # T = Jᵀ F̂
             t1 = j01 * fa0 + j11 * fa1 + j21 * fa2
@@ -413,68 +405,55 @@ class ComplianceController:
             i3 = lim3 if i3 > 0.0 else -lim3
             sat = True
 
-        # eqs. (12)-(16) (with the compensator) or (4)-(7): implicit forgetting step.
+        # eqs. (12)-(16) (with the compensator) or (4)-(7): θ⁺ = (θ + T K_β c u) / (1 + T K_α),
+        # K_α = K_α0 + K_α1 ‖Ẋ‖ + K_α2 DZ per axis (row) and per estimate.
         speed = math.sqrt(xd0 * xd0 + xd1 * xd1 + xd2 * xd2)
         dza = dz if self._aw else 0.0
         cr0, cr1, cr2 = c * r0, c * r1, c * r2
-        (fa_0, fa_1, fa_2), (fb_0, fb_1, fb_2), (fc_0, fc_1, fc_2), (fd_0, fd_1, fd_2) = self._fg
-        # f̂, eq. (12)
+        forget_f, forget_a, forget_b, forget_k = self._fg
+        # f̂, eq. (12): K_β1 c r
+        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_f
         p0, p1, p2 = self._tkb_f
-        a0, a1, a2 = fa_0
-        s0, s1, s2 = fa_1
-        z0_, z1_, z2_ = fa_2
         self.f_hat = [
-            (fh0 + p0 * cr0) / (1.0 + a0 + s0 * speed + z0_ * dza),
-            (fh1 + p1 * cr1) / (1.0 + a1 + s1 * speed + z1_ * dza),
-            (fh2 + p2 * cr2) / (1.0 + a2 + s2 * speed + z2_ * dza),
+            (fh0 + p0 * cr0) / (o0 + sp0 * speed + dk0 * dza),
+            (fh1 + p1 * cr1) / (o1 + sp1 * speed + dk1 * dza),
+            (fh2 + p2 * cr2) / (o2 + sp2 * speed + dk2 * dza),
         ]
         # Â, eq. (13): K_β2 c r (Ẍ*_d)ᵀ
+        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_a
         p0, p1, p2 = self._tkb_a
-        a0, a1, a2 = fb_0
-        s0, s1, s2 = fb_1
-        z0_, z1_, z2_ = fb_2
-        w0_ = p0 * cr0
-        w1_ = p1 * cr1
-        w2_ = p2 * cr2
-        n0_ = 1.0 / (1.0 + a0 + s0 * speed + z0_ * dza)
-        n1_ = 1.0 / (1.0 + a1 + s1 * speed + z1_ * dza)
-        n2_ = 1.0 / (1.0 + a2 + s2 * speed + z2_ * dza)
+        w0, w1, w2 = p0 * cr0, p1 * cr1, p2 * cr2
+        n0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
+        n1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
+        n2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         self.a_hat = [
-            [(a00 + w0_ * as0) * n0_, (a01 + w0_ * as1) * n0_, (a02 + w0_ * as2) * n0_],
-            [(a10 + w1_ * as0) * n1_, (a11 + w1_ * as1) * n1_, (a12 + w1_ * as2) * n1_],
-            [(a20 + w2_ * as0) * n2_, (a21 + w2_ * as1) * n2_, (a22 + w2_ * as2) * n2_],
+            [(a00 + w0 * as0) * n0, (a01 + w0 * as1) * n0, (a02 + w0 * as2) * n0],
+            [(a10 + w1 * as0) * n1, (a11 + w1 * as1) * n1, (a12 + w1 * as2) * n1],
+            [(a20 + w2 * as0) * n2, (a21 + w2 * as1) * n2, (a22 + w2 * as2) * n2],
         ]
         # B̂, eq. (14): K_β3 c r (Ẋ*_d)ᵀ
+        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_b
         p0, p1, p2 = self._tkb_b
-        a0, a1, a2 = fc_0
-        s0, s1, s2 = fc_1
-        z0_, z1_, z2_ = fc_2
-        w0_ = p0 * cr0
-        w1_ = p1 * cr1
-        w2_ = p2 * cr2
-        n0_ = 1.0 / (1.0 + a0 + s0 * speed + z0_ * dza)
-        n1_ = 1.0 / (1.0 + a1 + s1 * speed + z1_ * dza)
-        n2_ = 1.0 / (1.0 + a2 + s2 * speed + z2_ * dza)
+        w0, w1, w2 = p0 * cr0, p1 * cr1, p2 * cr2
+        n0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
+        n1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
+        n2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         self.b_hat = [
-            [(b00 + w0_ * vs0) * n0_, (b01 + w0_ * vs1) * n0_, (b02 + w0_ * vs2) * n0_],
-            [(b10 + w1_ * vs0) * n1_, (b11 + w1_ * vs1) * n1_, (b12 + w1_ * vs2) * n1_],
-            [(b20 + w2_ * vs0) * n2_, (b21 + w2_ * vs1) * n2_, (b22 + w2_ * vs2) * n2_],
+            [(b00 + w0 * vs0) * n0, (b01 + w0 * vs1) * n0, (b02 + w0 * vs2) * n0],
+            [(b10 + w1 * vs0) * n1, (b11 + w1 * vs1) * n1, (b12 + w1 * vs2) * n1],
+            [(b20 + w2 * vs0) * n2, (b21 + w2 * vs1) * n2, (b22 + w2 * vs2) * n2],
         ]
         # K̂, eq. (15): K_β4 c r rᵀ
+        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_k
         p0, p1, p2 = self._tkb_k
-        a0, a1, a2 = fd_0
-        s0, s1, s2 = fd_1
-        z0_, z1_, z2_ = fd_2
-        w0_ = p0 * cr0
-        w1_ = p1 * cr1
-        w2_ = p2 * cr2
-        n0_ = 1.0 / (1.0 + a0 + s0 * speed + z0_ * dza)
-        n1_ = 1.0 / (1.0 + a1 + s1 * speed + z1_ * dza)
-        n2_ = 1.0 / (1.0 + a2 + s2 * speed + z2_ * dza)
+        w0, w1, w2 = p0 * cr0, p1 * cr1, p2 * cr2
+        n0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
+        n1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
+        n2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         self.k_hat = [
-            [(k00 + w0_ * r0) * n0_, (k01 + w0_ * r1) * n0_, (k02 + w0_ * r2) * n0_],
-            [(k10 + w1_ * r0) * n1_, (k11 + w1_ * r1) * n1_, (k12 + w1_ * r2) * n1_],
-            [(k20 + w2_ * r0) * n2_, (k21 + w2_ * r1) * n2_, (k22 + w2_ * r2) * n2_],
+            [(k00 + w0 * r0) * n0, (k01 + w0 * r1) * n0, (k02 + w0 * r2) * n0],
+            [(k10 + w1 * r0) * n1, (k11 + w1 * r1) * n1, (k12 + w1 * r2) * n1],
+            [(k20 + w2 * r0) * n2, (k21 + w2 * r1) * n2, (k22 + w2 * r2) * n2],
         ]
 
         self.x_m = x
@@ -491,6 +470,13 @@ class ComplianceController:
         current = [i0, i1, i2, i3]
         self.current_ma = current
         return current
+
+    def _singular(self, q_rad: FloatArray) -> SingularConfigurationError:
+        """The error for a pose where J has lost rank, with det(J M⁻¹ Jᵀ) there."""
+        q = np.array(q_rad, dtype=np.float64)
+        jac = self._model.jacobian_position(q)
+        det = float(np.linalg.det(jac @ np.linalg.solve(self._model.mass_matrix(q), jac.T)))
+        return SingularConfigurationError(q, det)
 
     # ------------------------------------------------------------------ read-outs
 

@@ -162,22 +162,26 @@ class ReferenceModel:
         Returns:
             (X_d [m], Ẋ_d [m/s], Ẍ_d [m/s²]) at this sample, lists of 3 floats.
         """
-        x_d: list[float] = []
-        xd_d: list[float] = []
-        xdd_d: list[float] = []
-        dev = self.deviation_m
-        rate = self.deviation_rate_m_per_s
-        new_dev: list[float] = []
-        new_rate: list[float] = []
-        for i, (p00, p01, p10, p11, g0, g1, inv_m, c_m, k_m) in enumerate(self._axes):
-            e = dev[i]
-            ed = rate[i]
-            u = -f_ext_paper_n[i]  # eq. (8): −F_ext drives ε
-            x_d.append(x_r[i] + e)
-            xd_d.append(xd_r[i] + ed)
-            xdd_d.append(xdd_r[i] + u * inv_m - c_m * ed - k_m * e)
-            new_dev.append(p00 * e + p01 * ed + g0 * u)
-            new_rate.append(p10 * e + p11 * ed + g1 * u)
-        self.deviation_m = new_dev
-        self.deviation_rate_m_per_s = new_rate
+        (e0, e1, e2), (r0, r1, r2) = self.deviation_m, self.deviation_rate_m_per_s
+        u0, u1, u2 = -f_ext_paper_n[0], -f_ext_paper_n[1], -f_ext_paper_n[2]  # eq. (8)
+        ax, ay, az = self._axes
+        x_d = [x_r[0] + e0, x_r[1] + e1, x_r[2] + e2]
+        xd_d = [xd_r[0] + r0, xd_r[1] + r1, xd_r[2] + r2]
+        # Ẍ_d = Ẍ_r + ε̈, M_s ε̈ = −F_ext − C_s ε̇ − K_s ε
+        xdd_d = [
+            xdd_r[0] + u0 * ax[6] - ax[7] * r0 - ax[8] * e0,
+            xdd_r[1] + u1 * ay[6] - ay[7] * r1 - ay[8] * e1,
+            xdd_r[2] + u2 * az[6] - az[7] * r2 - az[8] * e2,
+        ]
+        # (ε, ε̇)⁺ = Φ (ε, ε̇) + Γ u, u held over the period
+        self.deviation_m = [
+            ax[0] * e0 + ax[1] * r0 + ax[4] * u0,
+            ay[0] * e1 + ay[1] * r1 + ay[4] * u1,
+            az[0] * e2 + az[1] * r2 + az[4] * u2,
+        ]
+        self.deviation_rate_m_per_s = [
+            ax[2] * e0 + ax[3] * r0 + ax[5] * u0,
+            ay[2] * e1 + ay[3] * r1 + ay[5] * u1,
+            az[2] * e2 + az[3] * r2 + az[5] * u2,
+        ]
         return x_d, xd_d, xdd_d

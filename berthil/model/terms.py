@@ -4,10 +4,11 @@
 eqs. (1)-(2) (M, V q̇, J̇ q̇, A, J̄ ...) and hands each back as a fresh numpy array in a
 dataclass: about 20 small numpy temporaries, each costing about as much as a whole
 pinocchio call on this 4-joint arm (0.3-1 µs). The control law of eqs. (3)-(18) needs
-only X, J, G, ∂G/∂q and M⁻¹ (A and J̄ follow from J and M⁻¹ in closed form), and does its
-3- and 4-vector arithmetic faster on Python floats than numpy does on tiny arrays. So
-:class:`CycleTerms` runs exactly the pinocchio algorithms those terms need, on its own
-scratch ``Data``, and converts each result once with ``tolist()``.
+only X, J, G, ∂G/∂q and M (its null-space projector has a closed form in J and M, see
+:mod:`berthil.control.law`), and does its 3- and 4-vector arithmetic faster on Python
+floats than numpy does on tiny arrays. So :class:`CycleTerms` runs exactly the pinocchio
+algorithms those terms need, on its own scratch ``Data``, and converts each result once
+with ``tolist()``.
 
 Conventions as in :mod:`berthil.model.arm`: base frame fixed in the shoulder, joint order
 :data:`~berthil.model.arm.JOINT_NAMES`, SI units.
@@ -19,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from berthil.model.arm import ArmModel
+from berthil.model.arm import END_EFFECTOR_FRAME, ArmModel
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -27,7 +28,7 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 class CycleTerms:
-    """X, J, G, ∂G/∂q and M⁻¹ at one configuration, as lists of Python floats.
+    """X, J, G, ∂G/∂q and M at one configuration, as lists of Python floats.
 
     After :meth:`update` the attributes hold (all in the base frame, SI units):
 
@@ -35,45 +36,82 @@ class CycleTerms:
     * ``jac``: position Jacobian J [m/rad], 3 rows of 4 floats (``jac[i][j]`` = ∂X_i/∂q_j);
     * ``g``: generalized gravity G [N·m], 4 floats (holding torque is +G);
     * ``dg``: ∂G/∂q [N·m/rad], 4 rows of 4 floats (``dg[i][j]`` = ∂G_i/∂q_j);
-    * ``minv``: M⁻¹ [1/(kg·m²)], 4 rows of 4 floats, exactly symmetric.
+    * ``mass``: M, joint-space inertia with rotor armature [kg·m²], 4 rows of 4 floats,
+      exactly symmetric.
 
     Each ``update`` rebinds the attributes to new lists (a caller may keep the old ones).
     Owns one pinocchio ``Data``: one instance per thread.
     """
 
-    __slots__ = ("_data", "_fid", "_model", "dg", "g", "jac", "minv", "x")
+    __slots__ = ("_data", "_fid", "_model", "_one_pass", "dg", "g", "jac", "mass", "x")
 
     def __init__(self, arm: ArmModel) -> None:
         self._model = arm.pinocchio_model
         self._data = self._model.createData()
         self._fid = arm.end_effector_frame_id
+        self._one_pass = gravity_derivative_pass_fills_kinematics(self._model)
         self.x: list[float] = [0.0] * 3
         self.jac: list[list[float]] = [[0.0] * 4 for _ in range(3)]
         self.g: list[float] = [0.0] * 4
         self.dg: list[list[float]] = [[0.0] * 4 for _ in range(4)]
-        self.minv: list[list[float]] = [[0.0] * 4 for _ in range(4)]
+        self.mass: list[list[float]] = [[0.0] * 4 for _ in range(4)]
 
     def update(self, q_rad: FloatArray) -> None:
         """Evaluate every term at ``q_rad``: float64 array of shape (4,) [rad], joint order.
 
-        Five pinocchio algorithms: joint Jacobians (with forward kinematics), the frame's
-        placement, generalized gravity, its derivative, and M⁻¹ (articulated-body
-        algorithm, no mass matrix and no factorisation in Python).
+        Four pinocchio algorithms: the generalized-gravity derivative pass (which also
+        computes the joint placements, the joint Jacobians and G on its way), the frame's
+        placement and Jacobian, and the CRBA. Where that pass does not leave the
+        kinematics behind (see :func:`gravity_derivative_pass_fills_kinematics`), the
+        joint Jacobians and G are computed by their own algorithms after it.
         """
         model, data, fid = self._model, self._data, self._fid
-        pin.computeJointJacobians(model, data, q_rad)  # oMi and data.J at q
-        pin.updateFramePlacement(model, data, fid)
-        self.x = data.oMf[fid].translation.tolist()
-        self.jac = pin.getFrameJacobian(model, data, fid, _LWA)[:3].tolist()
-        self.g = pin.computeGeneralizedGravity(model, data, q_rad).tolist()
         self.dg = pin.computeGeneralizedGravityDerivatives(model, data, q_rad).tolist()
-        # M⁻¹ is symmetric; pinocchio only guarantees its upper triangle.
-        (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = (
-            pin.computeMinverse(model, data, q_rad).tolist()
-        )
-        self.minv = [
+        if self._one_pass:
+            self.g = data.g.tolist()
+        else:
+            pin.computeJointJacobians(model, data, q_rad)  # oMi and data.J at q
+            self.g = pin.computeGeneralizedGravity(model, data, q_rad).tolist()
+        self.x = pin.updateFramePlacement(model, data, fid).translation.tolist()
+        self.jac = pin.getFrameJacobian(model, data, fid, _LWA).tolist()[:3]
+        # M is symmetric; older pinocchio releases fill only its upper triangle.
+        (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = pin.crba(
+            model, data, q_rad
+        ).tolist()
+        self.mass = [
             [m00, m01, m02, m03],
             [m01, m11, m12, m13],
             [m02, m12, m22, m23],
             [m03, m13, m23, m33],
         ]
+
+
+def gravity_derivative_pass_fills_kinematics(model: pin.Model) -> bool:
+    """Whether ``computeGeneralizedGravityDerivatives`` leaves oMi, J and G in its Data.
+
+    Its forward pass computes the joint placements and the world-frame joint Jacobian
+    columns, its backward pass G (pinocchio's rnea-derivatives algorithm), but that is
+    how it works, not what it promises. Probed once against the dedicated algorithms at
+    a few configurations; if it ever differs, :class:`CycleTerms` runs those too.
+    """
+    fid = model.getFrameId(END_EFFECTOR_FRAME)
+    lower, upper = model.lowerPositionLimit, model.upperPositionLimit
+    for frac in (0.2, 0.55, 0.9):
+        q = lower + frac * (upper - lower)
+        probe = model.createData()
+        pin.computeGeneralizedGravityDerivatives(model, probe, q)
+        placement = pin.updateFramePlacement(model, probe, fid).translation.copy()
+        jac = pin.getFrameJacobian(model, probe, fid, _LWA).copy()
+        gravity = probe.g.copy()
+        ref = model.createData()
+        pin.computeJointJacobians(model, ref, q)
+        ok = (
+            np.allclose(
+                placement, pin.updateFramePlacement(model, ref, fid).translation, atol=1e-12
+            )
+            and np.allclose(jac, pin.getFrameJacobian(model, ref, fid, _LWA), atol=1e-12)
+            and np.allclose(gravity, pin.computeGeneralizedGravity(model, ref, q), atol=1e-12)
+        )
+        if not ok:
+            return False
+    return True
