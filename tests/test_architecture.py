@@ -22,6 +22,9 @@ PURE = (
     "berthil.control.posture",
     "berthil.control.reference_model",
     "berthil.control.trajectory",
+    "berthil.telemetry.schemas",
+    "berthil.telemetry.keys",
+    "berthil.telemetry.wire",
 )
 
 

@@ -10,7 +10,16 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from berthil.cli import bus_cmd, config_cmd, emulate_cmd, model_cmd
+from berthil.cli import (
+    bus_cmd,
+    config_cmd,
+    emulate_cmd,
+    log_cmd,
+    model_cmd,
+    monitor_cmd,
+    record_cmd,
+    report_cmd,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,6 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
     config_cmd.register(sub)
     bus_cmd.register(sub)
     emulate_cmd.register(sub)
+    log_cmd.register(sub)
+    record_cmd.register(sub)
+    monitor_cmd.register(sub)
+    report_cmd.register(sub)
     return parser
 
 
