@@ -1,8 +1,8 @@
 """Benchmark: one control step (all the math of one cycle) against a plain numpy version.
 
-The states are recorded once from a closed loop around the emulated arm (the Fig. 4
-circle of the default config, 500 Hz), then replayed into fresh controllers, so every
-variant computes exactly the same cycles. Each call is timed on its own
+The states are those of the default experiment's Fig. 4 circle at 500 Hz (the posture
+the path check predicts along it, with encoder-sized noise), replayed into fresh
+controllers, so every variant computes exactly the same cycles. Each call is timed on its own
 (``perf_counter_ns``); repeats are interleaved variant by variant so that the noise of a
 shared machine hits them alike.
 
@@ -35,6 +35,8 @@ from benchlib import bench_main, machine_line
 
 from berthil.config import load_config
 from berthil.control.law import ComplianceController
+from berthil.control.path import check_path
+from berthil.control.posture import PostureParams
 from berthil.control.trajectory import trajectory_from_config
 from berthil.emulator import ArmEmulator
 from berthil.model import ArmModel, CycleTerms
@@ -48,27 +50,34 @@ Cycle = tuple[FloatArray, FloatArray, list[float], list[float], list[float], lis
 
 
 def record_cycles(n: int) -> list[Cycle]:
-    """States of ``n`` cycles of the default experiment, closed loop around the physics."""
+    """``n`` cycles on the default experiment's Fig. 4 circle (500 Hz), from t = 4 s.
+
+    Joint angles from the path check's prediction of the posture along the path, q̇ from
+    their differences, both with seeded noise of the size the encoders and the tracking
+    error give (so e, r and the adaptation are not zero).
+    """
     cfg = load_config()
     period = 1.0 / cfg.bus.control_rate_hz
-    em = ArmEmulator.from_config(cfg)
-    drives = em.drives
     model = ArmModel.from_mjcf()
-    ctl = ComplianceController(model, drives, cfg.controller, period)
-    readings = em.reset()
-    q = drives.counts_to_rad(readings.position_counts.astype(np.float64))
-    v = readings.velocity_mrad_s * 1e-3
-    ctl.reset(q)
-    traj = trajectory_from_config(cfg.controller.trajectory, model.position_ee_in_base(q).tolist())
+    q_start = np.deg2rad(np.array(cfg.emulator.initial_position_deg))
+    traj = trajectory_from_config(
+        cfg.controller.trajectory, model.position_ee_in_base(q_start).tolist()
+    )
+    posture = PostureParams.from_config(
+        cfg.controller.posture, model.lower_limits_rad, model.upper_limits_rad
+    )
+    report = check_path(model, traj, q_start, posture, 0.0, period)
+    first = round(4.0 / period)
+    if first + n + 1 > len(report.times_s):
+        raise SystemExit(f"--iterations at most {len(report.times_s) - first - 1} here")
+    rng = np.random.default_rng(7)
     zero = [0.0, 0.0, 0.0]
     cycles: list[Cycle] = []
-    for k in range(n):
-        t = 4.0 + k * period  # on the circle
-        x_r, xd_r, xdd_r = traj.sample(t)
-        cycles.append((q, v, x_r, xd_r, xdd_r, zero, t))
-        readings = em.step_period(np.array(ctl.step(q, v, x_r, xd_r, xdd_r, zero)))
-        q = drives.counts_to_rad(readings.position_counts.astype(np.float64))
-        v = readings.velocity_mrad_s * 1e-3
+    for k in range(first, first + n):
+        t = float(report.times_s[k])
+        q = report.q_rad[k] + rng.normal(0.0, 2e-4, 4)
+        v = (report.q_rad[k + 1] - report.q_rad[k]) / period + rng.normal(0.0, 2e-3, 4)
+        cycles.append((q, v, *traj.sample(t), zero, t))
     return cycles
 
 
@@ -192,12 +201,15 @@ def run(iterations: int, repeats: int) -> str:
     ref_median = stats["numpy reference step"][0]
     plant_median = stats["plant alone (ArmEmulator.step_period, 1 kHz)"][0]
     lines = [
-        "One control step = all the math of one cycle: model terms (X, J, G, ∂G/∂q, M⁻¹), "
+        "One control step = all the math of one cycle: model terms (X, J, G, ∂G/∂q, M), "
         "reference model (8), adaptive law (3)-(7)/(12)-(16), anti-windup (10), (11), (17), "
         "posture torque and null-space projection (9), Sat and torque → current (18). "
-        f"{iterations} recorded cycles of the default experiment (Fig. 4 circle, 500 Hz) "
-        f"replayed per repeat, {repeats} repeats interleaved, each call timed alone; median "
-        "and p99 over all calls, spread = min-max of the per-repeat medians.",
+        f"{iterations} cycles of the default experiment (Fig. 4 circle, 500 Hz, predicted "
+        f"posture with encoder-sized noise) replayed per repeat, {repeats} repeats interleaved, "
+        "each call timed alone; median "
+        "and p99 over all calls, spread = min-max of the per-repeat medians. On a shared "
+        "machine the p99 includes preemption by other processes (a few ms), which hits the "
+        "longer calls more often.",
         "",
         "| variant | median [us] | p99 [us] | spread of medians [us] | vs fast step |",
         "|---|---:|---:|---:|---:|",
@@ -212,7 +224,8 @@ def run(iterations: int, repeats: int) -> str:
         f"Speed-up of the fast step over the numpy reference: **{ref_median / fast_median:.1f}x** "
         f"(target >= 6x). Plant alone: {1e6 / plant_median:,.0f} cycles/s "
         f"({plant_median:.1f} us per cycle) in the same run; fast step median "
-        f"{fast_median:.1f} us (target <= 40 us where the plant runs 25,000 cycles/s).",
+        f"{fast_median:.1f} us, i.e. **{fast_median * (1e6 / plant_median) / 25_000.0:.1f}"
+        " us scaled to a machine where the plant runs 25,000 cycles/s** (target <= 40 us).",
         "",
         machine_line("numpy", "pin", "mujoco"),
     ]
