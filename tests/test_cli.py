@@ -63,3 +63,17 @@ def test_config_check_gives_the_bus_load_verdict(capsys: pytest.CaptureFixture[s
     args = ["config", "check", "--set", "bus.control_rate_hz=1000"]
     assert main([*args, "--set", "bus.accept_overload=true"]) == 0
     assert "accepted on request" in capsys.readouterr().out
+
+
+def test_config_check_refuses_a_path_that_leaves_the_joint_limit_margin(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["config", "check"]) == 0
+    assert "reference path (circle_xz): every joint >= 3° inside its limits" in (
+        capsys.readouterr().out
+    )
+    centred_on_neutral = "controller.trajectory.center_in_base_m=[0.275, 0.3885, -0.3636]"
+    assert main(["config", "check", "--set", centred_on_neutral]) == 2
+    captured = capsys.readouterr()
+    assert "config OK" not in captured.out
+    assert "elbow_flexion at t = " in captured.err

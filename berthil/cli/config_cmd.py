@@ -29,16 +29,27 @@ def run_show(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    """Validate the layers, then give the bus-load verdict the drive client would give.
+    """Validate the layers, then give the bus-load verdict the drive client would give
+    and check the reference path against the joint limits as the controller would.
 
     Exits 2 (through :class:`~berthil.errors.BusLoadError`, with the arithmetic) when the
     configured cycle would load the bus above 80 % and ``bus.accept_overload`` is false,
-    so that ``config check`` never says OK for a config the client refuses.
+    and (through :class:`~berthil.control.path.PathCheckError`, naming the joint and the
+    time) when the trajectory would bring a joint within ``path_margin_deg`` of a limit,
+    so that ``config check`` never says OK for a config the client or the controller
+    refuses.
     """
+    import math
+
+    from berthil.control.path import check_experiment
     from berthil.driver.bus import configured_bus_load
+    from berthil.model import ArmModel
+    from berthil.paths import resolve
 
     cfg = load_config_from_args(args)
     report, warnings = configured_bus_load(cfg.bus)
+    model = ArmModel.from_mjcf(resolve(cfg.model.mjcf_path))
+    path = check_experiment(cfg, model)
     layers = ["config/default.yaml", *args.config]
     print(
         f"config OK: {' + '.join(layers)}"
@@ -47,6 +58,13 @@ def run_check(args: argparse.Namespace) -> int:
     print(
         f"bus load: {report.load_worst:.1%} worst case ({report.load_nominal:.1%} nominal)"
         f" at {cfg.bus.control_rate_hz:g} Hz"
+    )
+    closest = int(path.margin_rad.argmin())
+    traj = cfg.controller.trajectory
+    print(
+        f"reference path ({traj.kind}): every joint >= {traj.path_margin_deg:g}° inside its"
+        f" limits; closest {model.joint_names[closest]}"
+        f" {math.degrees(path.margin_rad[closest]):.1f}° at t = {path.worst_time_s[closest]:.2f} s"
     )
     for warning in warnings:
         print(f"warning: {warning}")
