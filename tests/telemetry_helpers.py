@@ -1,8 +1,7 @@
 """Shared pieces of the telemetry and session-log tests.
 
-``TappedBus`` and ``run_emulated_arm`` stand in for the lock-step session's
-``add_frame_tap`` wiring until it lands (TEAM.md): a python-can bus that reports every
-frame the master sends or receives as ``tap(timestamp_s, arbitration_id, data, is_rx)``.
+``run_emulated_arm`` runs the emulated arm in a lock-step session whose
+``add_frame_tap`` feeds the session log every frame the master sends or receives.
 """
 
 from __future__ import annotations
@@ -13,14 +12,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 
-from berthil.clock import Clock, ManualClock
 from berthil.config import BerthilConfig, load_config
-from berthil.driver import DriveClient
-from berthil.driver.bus import open_bus
-from berthil.emulator.runner import EmulatedArm
+from berthil.session import LockstepSession
 from berthil.telemetry.facade import Telemetry
 from berthil.telemetry.samples import control_sample
 from berthil.telemetry.schemas import ControlSample
@@ -90,56 +85,25 @@ def synthetic_control(cycle: int, t_s: float) -> ControlSample:
     )
 
 
-class TappedBus(can.BusABC):
-    """The master's bus with a frame tap on ``send`` and ``recv`` (clock time stamps)."""
-
-    def __init__(self, cfg: BerthilConfig, tap: Tap, clock: Clock) -> None:
-        self._inner = open_bus(cfg.bus)
-        self._tap = tap
-        self._clock = clock
-        self.channel_info = f"tapped {self._inner.channel_info}"
-        super().__init__(channel=cfg.bus.channel)
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._inner.send(msg, timeout)
-        self._tap(self._clock.now_s(), msg.arbitration_id, bytes(msg.data), False)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        return self._inner.recv(timeout), False
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        msg = super().recv(timeout)
-        if msg is not None:
-            self._tap(self._clock.now_s(), msg.arbitration_id, bytes(msg.data), True)
-        return msg
-
-    def shutdown(self) -> None:
-        self._inner.shutdown()
-        super().shutdown()
-
-
 def run_emulated_arm(cfg: BerthilConfig, cycles: int, **telemetry_kwargs: Any) -> Telemetry:
-    """Bring the emulated arm up through a tapped drive client, run ``cycles`` lock-step
-    cycles publishing control (from the feedback), drives and truth; close; return it."""
-    clock = ManualClock(0.0)
-    tel = Telemetry.from_config(cfg, clock=clock, joint_names=JOINTS, seed=7, **telemetry_kwargs)
-    bus = TappedBus(cfg, tel.frame_tap, clock)  # on the bus before the drives boot
-    arm = EmulatedArm(cfg).start()
-    client = DriveClient.from_config(cfg, clock=clock, bus=bus)
+    """Bring the emulated arm up in a lock-step session whose frame tap feeds the log, run
+    ``cycles`` cycles publishing control (from the feedback), drives and truth; close."""
+    session = LockstepSession.from_config(cfg)
+    tel = Telemetry.from_config(
+        cfg, clock=session.clock, joint_names=JOINTS, seed=7, **telemetry_kwargs
+    )
+    session.add_frame_tap(tel.frame_tap)  # before the drives boot
     try:
-        tel.event("state", "bring_up", t_s=clock.now_s())
-        client.bring_up()
-        arm.stop()
-        tel.event("state", "running", t_s=clock.now_s())
+        tel.event("state", "bring_up", t_s=session.time_s)
+        session.start()
+        tel.event("state", "running", t_s=session.time_s)
+        current = np.zeros(4)
+        limit_ma = session.client.current_limit_ma
         for k in range(cycles):
-            clock.advance(client.cycle_period_s)
-            client.sync()
-            arm.pump()
-            fb = client.collect()
+            fb = session.step(current)
             current = np.array([400.0, -300.0, 200.0, -100.0]) * np.sin(0.02 * k)
-            client.send_commands(current)
-            tel.publish_drives(fb, client.health)
-            tel.publish_truth(fb.cycle, fb.t_s, arm.truth_now)
+            tel.publish_drives(fb, session.health)
+            tel.publish_truth(fb.cycle, fb.t_s, session.truth)
             tel.publish_control(
                 control_sample(
                     cycle=fb.cycle,
@@ -155,7 +119,7 @@ def run_emulated_arm(cfg: BerthilConfig, cycles: int, **telemetry_kwargs: Any) -
                     tau_gravity_n_m=np.zeros(4),
                     current_ma=current,
                     applied_current_ma=fb.applied_current_ma,
-                    current_limit_ma=client.current_limit_ma,
+                    current_limit_ma=limit_ma,
                     saturated=fb.current_limit_active,
                     c=1.0,
                     dz=0.0,
@@ -166,15 +130,8 @@ def run_emulated_arm(cfg: BerthilConfig, cycles: int, **telemetry_kwargs: Any) -
                     lateness_s=0.0,
                 )
             )
-        tel.event("state", "stopping", t_s=clock.now_s())
-        arm.start()
-        client.shutdown()
-        arm.stop()
-        while bus.recv(0.05) is not None:  # frames that arrived after the notifier stopped
-            pass
+        tel.event("state", "stopping", t_s=session.time_s)
     finally:
-        client.shutdown()
-        arm.close()
-        bus.shutdown()
+        session.close()
         tel.close()
     return tel

@@ -41,8 +41,8 @@ def run_check(args: argparse.Namespace) -> int:
     """
     import math
 
+    from berthil.bus.factory import configured_bus_load
     from berthil.control.path import check_experiment
-    from berthil.driver.bus import configured_bus_load
     from berthil.model import ArmModel
     from berthil.paths import resolve
 
