@@ -83,6 +83,9 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
   drive:
     current_loop_time_constant_s: 0.0  # first-order current-loop lag; 0 = ideal
     coulomb_friction_n_m: [0.3, 0.3, 0.15, 0.15]  # ASSUMED drive-side friction (file has none)
+    brake:                    # holding brake, engaged while a drive is disabled (not powered, fault, stopped)
+      enabled: true           # false: a disabled drive lets its joint fall
+      holding_torque_n_m: [20.0, 20.0, 12.0, 12.0]  # ASSUMED (nothing is published about BERT II's brakes)
   model_error:                # the emulated plant vs the model file; 1.0 and 0.0 = no error
     link_mass_scale:          # x body mass (COM kept); bodies not listed keep 1.0
       shoulder_flexion_link: 1.0

@@ -31,6 +31,20 @@ MAX_WORLD_DAMPING_N_S_PER_M = 1.0e3
 
 
 @dataclass(frozen=True, slots=True)
+class BrakeConfig:
+    """A holding brake per joint on the drive side, engaged while its drive is disabled.
+
+    Nothing about the real BERT II arm's brakes is published: the holding torques are
+    ASSUMED (above the largest gravity torque of each joint, see models/README.md).
+    """
+
+    enabled: bool
+    holding_torque_n_m: Vec4 = field(
+        metadata=bounds(ge=0.0, le=100.0, doc="static torque the engaged brake holds")
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class DriveEmulationConfig:
     """The drive electronics and the drive (gear) side friction of the emulated arm."""
 
@@ -40,6 +54,7 @@ class DriveEmulationConfig:
     coulomb_friction_n_m: Vec4 = field(
         metadata=bounds(ge=0.0, le=10.0, doc="nominal drive-side Coulomb friction per joint")
     )
+    brake: BrakeConfig
 
 
 @dataclass(frozen=True, slots=True)

@@ -250,4 +250,5 @@ class ArmEmulator:
             bridge_offset_counts=np.array(cal.offset_counts),
             bridge_faults=tuple(f.value for f in self.sensors.bridge_faults),
             active_events=plant.active_event_labels,
+            brake_engaged=np.array(plant.brake_engaged),
         )

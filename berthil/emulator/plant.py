@@ -18,6 +18,14 @@ friction is ``dof_frictionloss`` ((file + ``coulomb_friction_n_m``) × ``frictio
 a solver constraint, so it also sticks; its time constant is set to 2 time steps so
 the creep below the friction level is small). Rotor inertia is ``dof_armature``.
 
+Holding brake (``drive.brake``): while a drive is disabled its joint's ``dof_frictionloss``
+is raised to the brake's holding torque and its ``dof_damping`` to
+:data:`BRAKE_DAMPING_N_M_S_PER_RAD` (MuJoCo's friction loss is a soft constraint that
+creeps under load, ~10 mrad/s at 1.4 N·m; the damper, integrated implicitly, keeps the
+creep below 1 mrad/s per 10 N·m). Both act on the drive side, so the torque sensor still
+carries the link's load. Enabling the drive releases the brake. Nothing about the real
+arm's brakes is published.
+
 Joint torque sensor (strain gauge between gear and link). The drive side obeys
 ``I_a q̈ = τ_m + τ_friction + τ_stop − τ_sensor``, so::
 
@@ -54,6 +62,9 @@ from berthil.errors import ConfigError, ModelError
 from berthil.paths import ARM_MODEL_PATH
 
 FloatArray = npt.NDArray[np.float64]
+
+BRAKE_DAMPING_N_M_S_PER_RAD = 1.0e4
+"""Viscous damping of an engaged brake [N·m·s/rad]: creep = load / this."""
 BoolArray = npt.NDArray[np.bool_]
 
 END_EFFECTOR_SITE = "end_effector"
@@ -135,6 +146,16 @@ class ArmPlant:
         self.nominal_damping = np.array(m.dof_damping, dtype=np.float64)
         self.nominal_frictionloss = np.array(m.dof_frictionloss, dtype=np.float64)
         self._apply_model_error(m)
+        self._friction_released = np.array(m.dof_frictionloss, dtype=np.float64)
+        brake = config.drive.brake
+        self._brake_on = brake.enabled
+        self._friction_braked = np.maximum(
+            self._friction_released, np.array(brake.holding_torque_n_m, dtype=np.float64)
+        )
+        self._damping_released = np.array(m.dof_damping, dtype=np.float64)
+        self._damping_braked = np.maximum(self._damping_released, BRAKE_DAMPING_N_M_S_PER_RAD)
+        self.brake_engaged = np.zeros(self.n, dtype=np.bool_)
+        """Brakes engaged over the last period, bool (n,) (a disabled drive's joint)."""
         self.plant_payload_mass_kg = float(config.model_error.payload_mass_kg)
         m.body_mass[self._payload_body] = self.plant_payload_mass_kg
         self._payload_now_kg = self.plant_payload_mass_kg
@@ -328,6 +349,10 @@ class ArmPlant:
             off = ~np.asarray(enabled, dtype=np.bool_).reshape(self.n)
             cmd[off] = 0.0
             current[off] = 0.0
+            if self._brake_on:
+                self._set_brakes(off)
+        elif self._brake_on and self.brake_engaged.any():
+            self._set_brakes(np.zeros(self.n, dtype=np.bool_))
         if alpha == 1.0:
             np.multiply(current, self._torque_per_ma, out=self.motor_torque_n_m)
 
@@ -359,6 +384,15 @@ class ArmPlant:
             raise PlantDivergedError(self.time_s, _warnings(d))
 
     # ------------------------------------------------------------------ internals
+
+    def _set_brakes(self, engaged: npt.NDArray[np.bool_]) -> None:
+        """Engage the brakes of ``engaged`` joints, release the others (on a change only)."""
+        if np.array_equal(engaged, self.brake_engaged):
+            return
+        self.brake_engaged[:] = engaged
+        m = self.mj_model
+        m.dof_frictionloss[:] = np.where(engaged, self._friction_braked, self._friction_released)
+        m.dof_damping[:] = np.where(engaged, self._damping_braked, self._damping_released)
 
     def _apply_world(self, t_s: float) -> None:
         """World force at ``t_s`` from the current kinematics into qfrc_applied (+ τ_m)."""

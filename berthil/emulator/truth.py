@@ -6,7 +6,7 @@ Pure (numpy only).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -41,6 +41,8 @@ class GroundTruth:
         bridge_offset_counts: the bridges' TRUE offsets [counts], (n,).
         bridge_faults: each bridge's fault name (``"none"`` when healthy).
         active_events: labels of the world events active over the last physics step.
+        brake_engaged: the holding brakes engaged over the last period (drive
+            disabled), bool (n,); all False where the constructor was not told.
     """
 
     time_s: float
@@ -59,6 +61,9 @@ class GroundTruth:
     bridge_offset_counts: FloatArray
     bridge_faults: tuple[str, ...]
     active_events: tuple[str, ...]
+    brake_engaged: npt.NDArray[np.bool_] = field(
+        default_factory=lambda: np.zeros(4, dtype=np.bool_)
+    )
 
     @property
     def f_ext_paper_n(self) -> FloatArray:
