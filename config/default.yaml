@@ -30,6 +30,7 @@ driver:                       # the master-side drive client (berthil/driver)
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
 
 controller:                   # the adaptive compliance controller (berthil/control), README "The controller"
+  duration_s: 20.0            # berthil run: how long the law runs (then a controlled stop); --duration-s overrides
   reference:                  # eq. (8), per axis x, y, z (values of the paper's Fig. 5)
     mass_kg: [2.0, 2.0, 2.0]
     damping_n_s_per_m: [20.0, 40.0, 20.0]
@@ -53,19 +54,26 @@ controller:                   # the adaptive compliance controller (berthil/cont
     delta: 0.5                # δ of the scheduling element c, eq. (11)
   posture:                    # T_p of eq. (9), projected by Nᵀ = I − Jᵀ J̄ᵀ
     enabled: true
-    effort_gain_rad: 1.0      # T_p = −gain ∇U_p, U_p = Gᵀ K_m⁻¹ G [N·m]
+    effort_gain_rad: 2.0      # T_p = −gain ∇U_p, U_p = Gᵀ K_m⁻¹ G [N·m]; the self-motion settles in ~5 s
     activation_n_m: [14.4, 14.4, 9.0, 9.0]  # K_m diagonal: each joint's torque at its current limit
     damping_n_m_s_per_rad: 3.0              # null-space damping −D q̇ (settles the redundant motion)
     null_space_gravity: true  # + Nᵀ G: the model's gravity in the null space (the task part is f̂'s)
     limit_band_deg: 10.0      # a spring pushes a joint back when it is closer than this to a limit
     limit_stiffness_n_m_per_rad: 100.0
-  safety:                     # checked by the loop every cycle; a breach is a controlled stop
+  estimate:                   # between the feedback and the law (berthil/loop/estimate.py)
+    f_ext_enabled: true       # false: F_ext = 0 in eqs. (3) and (8) (a stiff position controller: the Fig. 7 clamp)
+    f_ext_cutoff_hz: 5.0      # first-order low-pass on F_ext before eqs. (3), (8); 0 = none (unstable: README)
+    compensate_link_dynamics: true  # subtract the link's (M − I_a) q̈ + V q̇ (model) from the gauges' torque with G
+    acceleration_cutoff_hz: 20.0    # low-pass of the differenced joint velocity (q̈ for the above)
+  safety:                     # checked by the loop every cycle; a breach is a controlled stop (README "The loop")
+    joint_limit_margin_deg: 0.5           # a joint this close to a limit is a breach (checked once it has been inside)
     cartesian_speed_limit_m_per_s: 0.25   # ISO 10218 reduced speed at the tool
     f_ext_bound_n: 140.0      # |F_ext| (ISO/TS 15066 quasi-static contact, hand)
     f_hat_bound_n: 200.0      # ||f̂||
     a_hat_bound_kg: 100.0     # ||Â|| (Frobenius)
     b_hat_bound_n_s_per_m: 1000.0   # ||B̂||
     k_hat_bound_n_s_per_m: 1000.0   # ||K̂||
+    stop_hold_s: 1.0          # controlled stop: hold the pose (joint hold, calibration.hold gains) this long, then disable
   trajectory:                 # X_r(t), times from the controller's start
     kind: circle_xz           # hold: stay at a point; circle_xz: Fig. 4 circle (cos in x, sin in z, constant y)
     center_in_base_m: [0.205, 0.46, -0.355]  # circle centre / hold point; null (hold only): the start position

@@ -146,7 +146,8 @@ def test_the_margin_is_the_configured_one(arm: ArmModel) -> None:
 
 
 def test_an_unreachable_path_is_refused(arm: ArmModel) -> None:
-    cfg = load_config(overrides=["controller.trajectory.center_in_base_m=[1.0, 0.46, -0.355]"])
+    far = "controller.trajectory.center_in_base_m=[1.0, 0.46, -0.355]"  # 1 m from the shoulder
+    cfg = load_config(overrides=[far, "controller.trajectory.path_margin_deg=0.0"])
     with pytest.raises(PathUnreachableError, match="unreachable at t ="):
         check_experiment(cfg, arm)
 

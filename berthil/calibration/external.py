@@ -408,7 +408,12 @@ class ExternalForceEstimator:
         return np.array(self.gravity_torque_list(q))
 
     def estimate(
-        self, q_rad: npt.ArrayLike, bridge_counts: npt.ArrayLike, jacobian: npt.ArrayLike
+        self,
+        q_rad: npt.ArrayLike,
+        bridge_counts: npt.ArrayLike,
+        jacobian: npt.ArrayLike,
+        *,
+        known_torque_n_m: Sequence[float] | None = None,
     ) -> ExternalForceEstimate:
         """T_meas, T_G, T_ext and F_ext for one cycle.
 
@@ -417,14 +422,22 @@ class ExternalForceEstimator:
             bridge_counts: raw bridge readings [counts], shape (4,).
             jacobian: J(q), the end-effector position Jacobian in the base frame
                 [m/rad], shape (3, 4) (``ArmModel.evaluate(...).jacobian_position``).
+            known_torque_n_m: further body-own torques the gauges carry besides gravity,
+                subtracted before the dead zone: ``T_ext = Dz(T_meas − T_G − T_known)``
+                (the controller loop passes the link's inertial and Coriolis torques),
+                4 values [N·m]; None: none.
         """
         q = np.asarray(q_rad, dtype=np.float64).tolist()
         counts = np.asarray(bridge_counts, dtype=np.float64).tolist()
         jac = np.asarray(jacobian, dtype=np.float64).tolist()
         t_meas = self.measured_torque_list(counts)
         t_g = self.gravity_torque_list(q)
+        t_body = t_g
+        if known_torque_n_m is not None:
+            k0, k1, k2, k3 = known_torque_n_m
+            t_body = [t_g[0] + k0, t_g[1] + k1, t_g[2] + k2, t_g[3] + k3]
         dz = self._dz
-        t_ext = [dead_zone(t_meas[i] - t_g[i], dz[i]) for i in range(4)]
+        t_ext = [dead_zone(t_meas[i] - t_body[i], dz[i]) for i in range(4)]
         sol = force_from_torque(jac, t_ext, self._method, self._sigma_min, self._rho)
         f = sol.force_n
         r2 = 0.0

@@ -136,12 +136,24 @@ class PostureConfig:
 class ControllerSafetyConfig:
     """Bounds the controller's safety layer enforces (a breach is a controlled stop)."""
 
+    joint_limit_margin_deg: float = field(metadata=bounds(ge=0.0, le=10.0))
     cartesian_speed_limit_m_per_s: float = field(metadata=bounds(gt=0.0))
     f_ext_bound_n: float = field(metadata=bounds(gt=0.0))
     f_hat_bound_n: float = field(metadata=bounds(gt=0.0))
     a_hat_bound_kg: float = field(metadata=bounds(gt=0.0))
     b_hat_bound_n_s_per_m: float = field(metadata=bounds(gt=0.0))
     k_hat_bound_n_s_per_m: float = field(metadata=bounds(gt=0.0))
+    stop_hold_s: float = field(metadata=bounds(ge=0.0, le=60.0))
+
+
+@dataclass(frozen=True, slots=True)
+class StateEstimateConfig:
+    """The loop's state estimate between the feedback and the control law."""
+
+    f_ext_enabled: bool
+    f_ext_cutoff_hz: float = field(metadata=bounds(ge=0.0, le=1000.0))
+    compensate_link_dynamics: bool
+    acceleration_cutoff_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,10 +176,12 @@ class TrajectoryConfig:
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
+    duration_s: float = field(metadata=bounds(gt=0.0, le=86400.0))
     reference: ReferenceModelConfig
     gains: AdaptiveGainsConfig
     anti_windup: AntiWindupConfig
     posture: PostureConfig
+    estimate: StateEstimateConfig
     safety: ControllerSafetyConfig
     trajectory: TrajectoryConfig
 

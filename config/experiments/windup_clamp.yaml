@@ -1,9 +1,20 @@
-# The saturation / windup test: the hand is held by a stiff clamp (3000 N/m,
-# 100 N·s/m) for 5 s while the reference keeps moving, then released.
+# Fig. 7, anti-windup: the hand is held by a stiff clamp (3000 N/m, 100 N·s/m) for 5 s
+# while the Fig. 4 circle goes on, then released; run it again with
+# --set controller.anti_windup.enabled=false for the comparison. The sensed force is not
+# used (controller.estimate.f_ext_enabled: false): with it the compliant demand follows
+# the clamp and nothing winds up (and a 3000 N/m contact against C_s = 20 N·s/m rings at
+# ~6 Hz until the speed limit stops the arm); without it the law is a stiff position
+# controller whose error grows while the reference moves on, so the currents saturate.
 controller:
+  duration_s: 14.0
   anti_windup:
     k_f_n: 40.0
     delta: 0.5
+  estimate:
+    f_ext_enabled: false
+  safety:                     # room for the run without the compensator to wind up (with it,
+    f_hat_bound_n: 10000.0    # ||f̂|| stays near 30 N and ||K̂|| below 1): the comparison needs
+    k_hat_bound_n_s_per_m: 10000.0  # to see how far they grow; the speed limit still applies
 emulator:
   world:
     clamps:

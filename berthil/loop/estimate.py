@@ -1,0 +1,141 @@
+"""The loop's state estimate: feedback → q, q̇ and the sensed F_ext the law may use.
+
+Per cycle, from one :class:`~berthil.driver.types.FeedbackSet`:
+
+* q [rad], q̇ [rad/s]: the drives' encoder and velocity values as they are;
+* T_meas, T_G, T_ext and the raw F_ext: :class:`~berthil.calibration.ExternalForceEstimator`
+  (calibrated bridges, φ W(q) of eq. (19), dead zone, the paper's SVD inverse of J);
+* the link's own dynamics, subtracted with gravity before the dead zone
+  (``controller.estimate.compensate_link_dynamics``): ``(M(q) − I_a) q̈ + V(q, q̇) q̇`` from
+  the model, q̈ the drives' velocity differenced and low-passed
+  (``acceleration_cutoff_hz``);
+* F_ext for eqs. (3) and (8): the raw estimate through a first-order low-pass
+  (``controller.estimate.f_ext_cutoff_hz``, exact discretisation).
+
+**Why the low-pass.** The gauges measure the link side, ``M_link q̈ + C q̇ + G − Jᵀ F_hand``,
+so T_ext also holds the arm's own inertial torques. Through the ``+F_ext`` term of eq. (3)
+those feed the commanded force straight back: at high frequency the law cancels most of
+the arm's inertia, the loop gain rises and the arm oscillates into saturation (measured:
+10 mm RMS and 17 % of the cycles saturated on the Fig. 4 circle without the filter,
+1.8 mm and none with 5 Hz). The reference model (8) is itself a low-pass of F_ext, so the
+compliance is not changed below the cutoff.
+
+**Why the dynamics compensation.** The paper neglects the body's dynamic torques at low
+speed (section IV.A), but on the Fig. 4 circle the link's inertial force is ~0.2 N
+(3 kg of Cartesian inertia at 0.05 m/s²): with K_s = 10 N/m that alone moves X_d by
+several mm (measured: 4.0 mm RMS of X − X_r, against 0.5 mm with the compensation; the
+F_ext error falls from 0.19 N to 0.08 N RMS). The rotor armature I_a is on the drive
+side of the gauges, so it is left out of M.
+
+Sign: ``f_ext_n`` is the paper's F_ext = −(force on the hand) (see
+:mod:`berthil.control.reference_model`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from berthil.calibration.external import ExternalForceEstimator
+from berthil.driver.types import FeedbackSet
+from berthil.model import ArmModel
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class StateEstimator:
+    """q, q̇ and the filtered F_ext of one cycle (attributes, refreshed by :meth:`update`).
+
+    Args:
+        force: the calibrated external-force estimator.
+        model: the arm model (J for the force estimate; M, V for the dynamics).
+        f_ext_cutoff_hz: low-pass cutoff [Hz]; 0 passes the raw estimate.
+        period_s: control period [s].
+        compensate_link_dynamics: subtract the link's inertial and Coriolis torques.
+        acceleration_cutoff_hz: low-pass of the differenced velocity [Hz] (> 0).
+
+    Attributes after :meth:`update` (base frame, joint order):
+        q_rad, v_rad_s: float64 arrays (4,) [rad], [rad/s].
+        f_ext_raw_n: the unfiltered F_ext [N], 3 floats.
+        f_ext_n: the filtered F_ext the law uses [N], 3 floats.
+        torque_measured_n_m, torque_gravity_n_m, torque_external_n_m: arrays (4,) [N·m].
+        unexplained_torque_n_m: ‖T_ext − Jᵀ F_ext‖ [N·m].
+    """
+
+    def __init__(
+        self,
+        force: ExternalForceEstimator,
+        model: ArmModel,
+        f_ext_cutoff_hz: float,
+        period_s: float,
+        *,
+        compensate_link_dynamics: bool = True,
+        acceleration_cutoff_hz: float = 20.0,
+    ) -> None:
+        if not (f_ext_cutoff_hz >= 0.0 and period_s > 0.0 and acceleration_cutoff_hz > 0.0):
+            raise ValueError(
+                "need f_ext_cutoff_hz >= 0, acceleration_cutoff_hz > 0 and period_s > 0, got"
+                f" {f_ext_cutoff_hz}, {acceleration_cutoff_hz}, {period_s}"
+            )
+        self.force = force
+        self.model = model
+        self.period_s = float(period_s)
+        self.compensate_link_dynamics = compensate_link_dynamics
+        self._beta = 1.0 - math.exp(-2.0 * math.pi * acceleration_cutoff_hz * period_s)
+        self._armature = np.diag(np.array(model.pinocchio_model.armature, dtype=np.float64))
+        self._v_prev: FloatArray | None = None
+        self.qdd_rad_s2: FloatArray = np.zeros(4)
+        """The low-passed joint acceleration [rad/s²], (4,)."""
+        self.torque_dynamics_n_m: FloatArray = np.zeros(4)
+        """The link's dynamic torques subtracted [N·m], (4,) (zero when not compensated)."""
+        self._alpha = (
+            1.0 - math.exp(-2.0 * math.pi * f_ext_cutoff_hz * period_s)
+            if f_ext_cutoff_hz > 0.0
+            else 1.0
+        )
+        self.q_rad: FloatArray = np.zeros(4)
+        self.v_rad_s: FloatArray = np.zeros(4)
+        self.f_ext_raw_n: list[float] = [0.0, 0.0, 0.0]
+        self.f_ext_n: list[float] = [0.0, 0.0, 0.0]
+        self.torque_measured_n_m: FloatArray = np.zeros(4)
+        self.torque_gravity_n_m: FloatArray = np.zeros(4)
+        self.torque_external_n_m: FloatArray = np.zeros(4)
+        self.unexplained_torque_n_m = 0.0
+
+    def reset(self) -> None:
+        """Filters back to rest: F_ext 0 N, q̈ 0 (the start of a run)."""
+        self.f_ext_n = [0.0, 0.0, 0.0]
+        self.qdd_rad_s2 = np.zeros(4)
+        self._v_prev = None
+
+    def update(self, fb: FeedbackSet) -> None:
+        """Estimate from this cycle's feedback (``fb.ok`` or held values alike)."""
+        q, v = fb.q_rad, fb.v_rad_s
+        model = self.model
+        known = None
+        if self.compensate_link_dynamics:
+            if self._v_prev is not None:
+                self.qdd_rad_s2 = self.qdd_rad_s2 + self._beta * (
+                    (v - self._v_prev) / self.period_s - self.qdd_rad_s2
+                )
+            self._v_prev = v
+            link_inertia = model.mass_matrix(q) - self._armature
+            self.torque_dynamics_n_m = link_inertia @ self.qdd_rad_s2 + model.coriolis(q, v)
+            known = self.torque_dynamics_n_m.tolist()
+        est = self.force.estimate(
+            q, fb.bridge_counts, model.jacobian_position(q), known_torque_n_m=known
+        )
+        raw = est.f_ext_n.tolist()
+        a = self._alpha
+        f = self.f_ext_n
+        self.f_ext_n = [f[0] + a * (raw[0] - f[0]), f[1] + a * (raw[1] - f[1]),
+                        f[2] + a * (raw[2] - f[2])]  # fmt: skip
+        self.q_rad = q
+        self.v_rad_s = v
+        self.f_ext_raw_n = raw
+        self.torque_measured_n_m = est.torque_measured_n_m
+        self.torque_gravity_n_m = est.torque_gravity_n_m
+        self.torque_external_n_m = est.torque_external_n_m
+        self.unexplained_torque_n_m = est.unexplained_torque_n_m
