@@ -182,6 +182,7 @@ def test_a_drive_fault_or_lost_feedback_puts_0_ma_on_every_drive_within_3_period
     assert result.stop_reason.cause is cause
     assert result.state is LoopState.FAULT
     period = loop.session.period_s
+    assert result.stop_reason.t_s <= 2.0 + 3 * period + 1e-9  # the loop reacted at once
     assert wire.commands[-1][0] > 2.0 + 5 * period  # the stop cycles went out
     # every command on the wire is 0 mA (or disabled) within 3 periods of the fault
     assert wire.all_zero_from(2.0) <= 2.0 + 3 * period + 1e-9

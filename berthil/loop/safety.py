@@ -210,4 +210,4 @@ class SafetyMonitor:
 
 def finite_currents(current_ma: Sequence[float]) -> bool:
     """Every command finite (the last guard before the wire; NaN or ±inf anywhere fails)."""
-    return math.isfinite(math.fsum(current_ma)) and all(math.isfinite(x) for x in current_ma)
+    return all(math.isfinite(x) for x in current_ma)
