@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -175,3 +176,74 @@ def run_loop(
         result = loop.run(cfg.controller.duration_s if duration_s is None else duration_s)
         rec.final_truth = session.truth()
     return result, rec, loop
+
+
+def write_truth_results(cfg: BerthilConfig, directory: Path) -> None:
+    """Result files as ``berthil calibrate`` and ``berthil identify`` would write them for a
+    perfect calibration of this config's emulator (the stand-in of :func:`truth_estimator`,
+    through the files ``berthil run`` loads)."""
+    from datetime import datetime, timezone
+
+    from berthil.calibration import BridgeFit, JointBridgeFit
+    from berthil.calibration.results import (
+        GravityFitSummary,
+        ResultPaths,
+        bridge_record_from_fit,
+        gravity_record,
+        write_bridge_calibration,
+        write_gravity_parameters,
+    )
+
+    model = ArmModel.from_mjcf()
+    with LockstepSession.from_config(cfg) as session:
+        est = truth_estimator(cfg, session, model)
+        cal = session.arm.emulator.calibration
+    joints = {
+        name: JointBridgeFit(
+            scale_counts_per_n_m=float(s),
+            scale_standard_error_counts_per_n_m=0.0,
+            offset_counts=float(o),
+            offset_standard_error_counts=0.0,
+            scale_residual_rms_counts=0.0,
+            offset_residual_rms_counts=0.0,
+            torque_change_max_n_m=1.0,
+            torque_range_n_m=1.0,
+            n_differences=1,
+        )
+        for name, s, o in zip(
+            model.joint_names, cal.scale_counts_per_n_m, cal.offset_counts, strict=True
+        )
+    }
+    fit = BridgeFit(
+        joints=joints,
+        warnings=(),
+        pose_index=np.zeros(1, dtype=np.int64),
+        payload_mass_kg=np.zeros(1),
+        predicted_torque_n_m=np.zeros((1, 4)),
+        measured_torque_n_m=np.zeros((1, 4)),
+        residual_counts=np.zeros((1, 4)),
+        n_poses=1,
+    )
+    now = datetime.now(timezone.utc)
+    bridge = bridge_record_from_fit(
+        fit, robot=model.robot_name, created_utc=now, emulator_seed=cfg.emulator.seed,
+        weights_kg=cfg.calibration.weights_kg,
+    )  # fmt: skip
+    phi = np.array(est._phi)
+    gravity = gravity_record(
+        phi=phi,
+        phi_standard_error=np.zeros_like(phi),
+        regressor=AXIAL,
+        calibration=bridge,
+        created_utc=now,
+        emulator_seed=cfg.emulator.seed,
+        fit=GravityFitSummary(
+            n_samples=200, rank=AXIAL.n_terms, condition_number=1.0, forgetting_factor=1.0,
+            residual_rms_n_m=(0.0,) * 4, n_validation_poses=0, validation_rms_n_m=(0.0,) * 4,
+            validation_relative_rms=(0.0,) * 4,
+        ),
+    )  # fmt: skip
+    paths = ResultPaths(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    write_bridge_calibration(paths.bridge_calibration, bridge)
+    write_gravity_parameters(paths.gravity_parameters, gravity)

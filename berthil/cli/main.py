@@ -19,6 +19,7 @@ from berthil.cli import (
     monitor_cmd,
     record_cmd,
     report_cmd,
+    run_cmd,
 )
 
 
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         "MuJoCo drive emulator, adaptive compliance controller.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    run_cmd.register(sub)
     model_cmd.register(sub)
     config_cmd.register(sub)
     bus_cmd.register(sub)

@@ -1,0 +1,54 @@
+"""``berthil run``: the controller against the in-process emulator from the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from loop_helpers import write_truth_results
+
+from berthil.cli.main import main
+from berthil.config import load_config
+
+
+def test_run_finishes_the_default_experiment_and_prints_its_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    results = tmp_path / "results"
+    write_truth_results(load_config(), results)
+    args = [
+        "run",
+        "--duration-s", "6",
+        "--set", f"calibration.results_dir={results}",
+        "--set", f"log.folder={tmp_path / 'sessions'}",
+        "--set", "telemetry.zenoh.enabled=false",
+    ]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "stopped: finished (controlled stop)" in out
+    assert "state idle" in out
+    rms_mm = float(out.split("RMS ")[1].split(" mm")[0])
+    assert rms_mm < 2.0
+    logs = list((tmp_path / "sessions").glob("*.mcap"))
+    assert len(logs) == 1 and logs[0].stat().st_size > 10_000
+    assert f"session log: {logs[0]}" in out
+
+
+def test_run_without_calibration_results_says_which_command_to_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--set", f"calibration.results_dir={tmp_path / 'none'}"]
+    assert main(args) == 2
+    assert "berthil calibrate" in capsys.readouterr().err
+
+
+def test_run_refuses_a_path_outside_the_margin_before_enabling(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    results = tmp_path / "results"
+    write_truth_results(load_config(), results)
+    centred_on_neutral = "controller.trajectory.center_in_base_m=[0.275, 0.3885, -0.3636]"
+    args = ["run", "--set", f"calibration.results_dir={results}", "--set", centred_on_neutral]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "elbow_flexion at t = " in err
