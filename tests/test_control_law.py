@@ -300,3 +300,23 @@ def test_model_start_estimates_hold_the_arm_from_the_first_cycle(
     tp = posture_torque(q, np.zeros(4), arm.gravity(q), arm.gravity_derivative(q), posture)
     expected = jac.T @ jbar.T @ arm.gravity(q) + n_t @ tp
     np.testing.assert_allclose(ctl.torque_n_m, expected, atol=1e-9)
+
+
+def test_observe_shares_the_model_terms_with_the_next_step_only(
+    arm: ArmModel, drives: DriveSet, controller_config: ControllerConfig
+) -> None:
+    a = ComplianceController(arm, drives, controller_config, PERIOD_S)
+    b = ComplianceController(arm, drives, controller_config, PERIOD_S)
+    q = arm.neutral_pose_rad
+    for ctl in (a, b):
+        ctl.reset(q)
+    x = arm.position_ee_in_base(q).tolist()
+    buf = q.copy()  # one array refilled in place every cycle, as a caller may do
+    for k in range(5):
+        buf[:] = q + 0.01 * k
+        terms = a.observe(buf)
+        np.testing.assert_allclose(terms.jac, arm.jacobian_position(buf), atol=1e-14)
+        out_a = a.step(buf, np.zeros(4), x, [0.0] * 3, [0.0] * 3, [0.0] * 3)
+        out_b = b.step(buf, np.zeros(4), x, [0.0] * 3, [0.0] * 3, [0.0] * 3)  # no observe
+        assert out_a == out_b
+    np.testing.assert_allclose(b.terms.x, arm.position_ee_in_base(buf), atol=1e-14)

@@ -123,6 +123,7 @@ class ComplianceController:
         self.period_s = float(period_s)
         self._model = model
         self._terms = CycleTerms(model)
+        self._observed: FloatArray | None = None
         self.reference = ReferenceModel.from_config(config.reference, period_s)
         g = config.gains
         t = self.period_s
@@ -211,6 +212,19 @@ class ComplianceController:
 
     # ------------------------------------------------------------------ the cycle
 
+    @property
+    def terms(self) -> CycleTerms:
+        """The model terms of the last :meth:`observe` or :meth:`step` (read only)."""
+        return self._terms
+
+    def observe(self, q_rad: FloatArray) -> CycleTerms:
+        """Evaluate the model at ``q_rad`` (4,) [rad] ahead of :meth:`step`, for the state
+        estimate of the same cycle (J, M, G); the next :meth:`step`, given the same array
+        object, does not evaluate them again (any other call does)."""
+        self._terms.update(q_rad)
+        self._observed = q_rad
+        return self._terms
+
     def step(
         self,
         q_rad: FloatArray,
@@ -237,7 +251,9 @@ class ComplianceController:
                 cycle is returned or kept as ``current_ma``.
         """
         terms = self._terms
-        terms.update(q_rad)
+        if self._observed is not q_rad:  # observe(q_rad) evaluated them for this cycle
+            terms.update(q_rad)
+        self._observed = None
         (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23) = terms.jac
         q0, q1, q2, q3 = q_rad.tolist()
         v0, v1, v2, v3 = (

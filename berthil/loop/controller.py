@@ -224,7 +224,7 @@ class ControllerLoop:
             reason = safety.check_feedback(fb)
             if reason is not None:
                 break
-            estimator.update(fb)
+            estimator.update(fb, ctl.observe(fb.q_rad))
             reason = safety.check_state(fb, estimator.f_ext_n)
             if reason is not None:
                 break

@@ -40,7 +40,7 @@ import numpy.typing as npt
 
 from berthil.calibration.external import ExternalForceEstimator
 from berthil.driver.types import FeedbackSet
-from berthil.model import ArmModel
+from berthil.model import ArmModel, CycleTerms
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -85,6 +85,7 @@ class StateEstimator:
         self.compensate_link_dynamics = compensate_link_dynamics
         self._beta = 1.0 - math.exp(-2.0 * math.pi * acceleration_cutoff_hz * period_s)
         self._armature = np.diag(np.array(model.pinocchio_model.armature, dtype=np.float64))
+        self._terms = CycleTerms(model)
         self._v_prev: FloatArray | None = None
         self.qdd_rad_s2: FloatArray = np.zeros(4)
         """The low-passed joint acceleration [rad/s²], (4,)."""
@@ -110,10 +111,18 @@ class StateEstimator:
         self.qdd_rad_s2 = np.zeros(4)
         self._v_prev = None
 
-    def update(self, fb: FeedbackSet) -> None:
-        """Estimate from this cycle's feedback (``fb.ok`` or held values alike)."""
+    def update(self, fb: FeedbackSet, terms: CycleTerms | None = None) -> None:
+        """Estimate from this cycle's feedback (``fb.ok`` or held values alike).
+
+        Args:
+            fb: the cycle's feedback.
+            terms: the model terms already evaluated at ``fb.q_rad`` this cycle
+                (:meth:`ComplianceController.observe`); None: evaluated here.
+        """
         q, v = fb.q_rad, fb.v_rad_s
-        model = self.model
+        if terms is None or terms.q is not q:
+            terms = self._terms
+            terms.update(q)  # always: a caller may refill one array in place each cycle
         known = None
         if self.compensate_link_dynamics:
             if self._v_prev is not None:
@@ -121,12 +130,10 @@ class StateEstimator:
                     (v - self._v_prev) / self.period_s - self.qdd_rad_s2
                 )
             self._v_prev = v
-            link_inertia = model.mass_matrix(q) - self._armature
-            self.torque_dynamics_n_m = link_inertia @ self.qdd_rad_s2 + model.coriolis(q, v)
+            link_inertia = np.array(terms.mass) - self._armature
+            self.torque_dynamics_n_m = link_inertia @ self.qdd_rad_s2 + np.array(terms.coriolis(v))
             known = self.torque_dynamics_n_m.tolist()
-        est = self.force.estimate(
-            q, fb.bridge_counts, model.jacobian_position(q), known_torque_n_m=known
-        )
+        est = self.force.estimate(q, fb.bridge_counts, terms.jac, known_torque_n_m=known)
         raw = est.f_ext_n.tolist()
         a = self._alpha
         f = self.f_ext_n

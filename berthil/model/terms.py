@@ -43,7 +43,7 @@ class CycleTerms:
     Owns one pinocchio ``Data``: one instance per thread.
     """
 
-    __slots__ = ("_data", "_fid", "_model", "_one_pass", "dg", "g", "jac", "mass", "x")
+    __slots__ = ("_data", "_fid", "_model", "_one_pass", "dg", "g", "jac", "mass", "q", "x")
 
     def __init__(self, arm: ArmModel) -> None:
         self._model = arm.pinocchio_model
@@ -55,6 +55,8 @@ class CycleTerms:
         self.g: list[float] = [0.0] * 4
         self.dg: list[list[float]] = [[0.0] * 4 for _ in range(4)]
         self.mass: list[list[float]] = [[0.0] * 4 for _ in range(4)]
+        self.q: FloatArray | None = None
+        """The configuration the terms were last evaluated at (the array given)."""
 
     def update(self, q_rad: FloatArray) -> None:
         """Evaluate every term at ``q_rad``: float64 array of shape (4,) [rad], joint order.
@@ -66,6 +68,7 @@ class CycleTerms:
         joint Jacobians and G are computed by their own algorithms after it.
         """
         model, data, fid = self._model, self._data, self._fid
+        self.q = q_rad
         self.dg = pin.computeGeneralizedGravityDerivatives(model, data, q_rad).tolist()
         if self._one_pass:
             self.g = data.g.tolist()
@@ -84,6 +87,14 @@ class CycleTerms:
             [m02, m12, m22, m23],
             [m03, m13, m23, m33],
         ]
+
+    def coriolis(self, v_rad_s: FloatArray) -> list[float]:
+        """V(q, q̇) q̇ at the last :meth:`update`'s q [N·m], 4 floats (joint damping not in)."""
+        if self.q is None:
+            raise ValueError("CycleTerms.coriolis needs update(q) first")
+        nle = pin.nonLinearEffects(self._model, self._data, self.q, v_rad_s).tolist()
+        g = self.g
+        return [nle[0] - g[0], nle[1] - g[1], nle[2] - g[2], nle[3] - g[3]]
 
 
 def gravity_derivative_pass_fills_kinematics(model: pin.Model) -> bool:
