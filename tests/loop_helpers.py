@@ -39,7 +39,7 @@ def truth_estimator(
     cfg: BerthilConfig, session: LockstepSession, model: ArmModel, n_poses: int = 200
 ) -> ExternalForceEstimator:
     """The external-force estimator a perfect calibration and identification would give."""
-    em = session.arm.emulator
+    em = session.arm.simulation
     plant = em.plant
     data = mujoco.MjData(plant.mj_model)
     rng = np.random.default_rng(1)
@@ -197,7 +197,7 @@ def write_truth_results(cfg: BerthilConfig, directory: Path) -> None:
     model = ArmModel.from_mjcf()
     with LockstepSession.from_config(cfg) as session:
         est = truth_estimator(cfg, session, model)
-        cal = session.arm.emulator.calibration
+        cal = session.arm.simulation.calibration
     joints = {
         name: JointBridgeFit(
             scale_counts_per_n_m=float(s),

@@ -22,7 +22,7 @@ from berthil.calibration.external import force_from_torque_reference
 from berthil.config import load_config
 from berthil.control.hold import HoldGains, JointHold
 from berthil.drives import DriveSet
-from berthil.emulator.emulator import ArmEmulator
+from berthil.emulator.simulation import ArmSimulation
 from berthil.model import ArmModel
 
 SIGMA_MIN = 0.01
@@ -181,7 +181,7 @@ def test_sign_convention_matches_the_emulator_truth(arm: ArmModel, model_phi: np
     """A push on the emulated hand, held by the hold law: the estimate from the raw bridge
     counts (true calibration, the model's φ) equals the world's force with the stated sign."""
     cfg = load_config()
-    emu = ArmEmulator.from_config(cfg)
+    emu = ArmSimulation.from_config(cfg)
     drives = DriveSet.load()
     hold = JointHold(arm, drives, HoldGains.from_config(cfg.calibration.hold))
     target = np.deg2rad([30.0, 20.0, 40.0, -40.0])

@@ -7,11 +7,13 @@ import math
 import numpy as np
 
 from berthil.config import load_config
-from berthil.emulator import ArmEmulator
+from berthil.emulator import ArmSimulation
 
 
-def _run(overrides: list[str], enabled: bool, duration_s: float = 1.5) -> tuple[float, ArmEmulator]:
-    em = ArmEmulator.from_config(load_config(overrides=overrides))
+def _run(
+    overrides: list[str], enabled: bool, duration_s: float = 1.5
+) -> tuple[float, ArmSimulation]:
+    em = ArmSimulation.from_config(load_config(overrides=overrides))
     q0 = em.plant.q_rad
     on = np.full(4, enabled)
     for _ in range(round(duration_s / em.control_period_s)):

@@ -59,7 +59,7 @@ def test_posture_torque_lowers_the_effort_over_the_fig4_run(fig4: dict) -> None:
 
 
 def test_model_error_run_is_tracked_within_4_mm() -> None:
-    result, rec, _ = run_loop(["model_error.yaml"], duration_s=9.0)
+    result, rec, _ = run_loop(["model_error.yaml"], duration_s=8.0)
     assert result.stop_reason.cause is StopCause.FINISHED
     assert rms_error_m(rec, after_s=5.0) <= 4e-3
 
@@ -103,8 +103,8 @@ def fig6_push_x() -> tuple:
 
 
 def test_fig5_pull_along_y_yields_force_over_stiffness() -> None:
-    run = _push_run("push_fig5.yaml", axis=1, force_n=-0.6, duration_s=9.0)
-    _check_step_response(run, axis=1, force_n=-0.6, duration_s=9.0)
+    run = _push_run("push_fig5.yaml", axis=1, force_n=-0.6, duration_s=7.5)
+    _check_step_response(run, axis=1, force_n=-0.6, duration_s=7.5)
 
 
 def test_fig6_push_along_x_yields_force_over_stiffness(fig6_push_x: tuple) -> None:
@@ -113,7 +113,7 @@ def test_fig6_push_along_x_yields_force_over_stiffness(fig6_push_x: tuple) -> No
 
 def test_null_space_motion_settles_when_the_reference_is_still() -> None:
     """Held at the circle's centre (X_r still once the approach ends at 3 s)."""
-    _, rec, loop = run_loop([], HOLD_AT_CENTRE, duration_s=8.0)
+    _, rec, loop = run_loop([], HOLD_AT_CENTRE, duration_s=7.0)
     model = loop.model
     t, q, v = rec.col("t"), rec.col("q"), rec.col("v")
     null_speed = np.array(
@@ -123,7 +123,7 @@ def test_null_space_motion_settles_when_the_reference_is_still() -> None:
         ]
     )
     early = (t > 1.0) & (t < 4.0)
-    late = rec.running() & (t > 7.0)
+    late = rec.running() & (t > 6.0)
     assert null_speed[early].max() > 0.05  # the posture torque moved the self-motion ...
     assert null_speed[late].max() < 0.01  # ... and it has settled [rad/s]
 

@@ -14,7 +14,7 @@ Variants:
   ``ArmModel`` call per term and ``numpy.linalg`` (``tests/control_reference.py``);
 * ``CycleTerms.update``: the fast step's model evaluation alone;
 * ``ArmModel.evaluate``, ``3 ArmModel calls`` (X, J, M): the model API, for reference;
-* ``plant alone``: ``ArmEmulator.step_period`` at a 1 kHz period, world idle
+* ``plant alone``: ``ArmSimulation.step_period`` at a 1 kHz period, world idle
   (``tools/bench_plant.py``'s first scenario), the yardstick the target is set against.
 
     python tools/bench_control.py               # print the Markdown section
@@ -38,7 +38,7 @@ from berthil.control.law import ComplianceController
 from berthil.control.path import check_path
 from berthil.control.posture import PostureParams
 from berthil.control.trajectory import trajectory_from_config
-from berthil.emulator import ArmEmulator
+from berthil.emulator import ArmSimulation
 from berthil.model import ArmModel, CycleTerms
 from berthil.paths import REPO_ROOT
 
@@ -103,7 +103,7 @@ def make_variants(cycles: list[Cycle]) -> dict[str, Callable[[], Callable[[int],
     cfg = load_config()
     period = 1.0 / cfg.bus.control_rate_hz
     model = ArmModel.from_mjcf()
-    em = ArmEmulator.from_config(cfg, 0.001)
+    em = ArmSimulation.from_config(cfg, 0.001)
     drives = em.drives
     q_start = cycles[0][0]
     traj = trajectory_from_config(
@@ -175,7 +175,7 @@ def make_variants(cycles: list[Cycle]) -> dict[str, Callable[[], Callable[[int],
         "CycleTerms.update (model terms alone)": terms,
         "ArmModel.evaluate()": evaluate,
         "3 ArmModel calls (X, J, M)": three_calls,
-        "plant alone (ArmEmulator.step_period, 1 kHz)": plant,
+        "plant alone (ArmSimulation.step_period, 1 kHz)": plant,
     }
 
 
@@ -199,7 +199,7 @@ def run(iterations: int, repeats: int) -> str:
         stats[name] = (statistics.median(values), p99, min(medians[name]), max(medians[name]))
     fast_median = stats["fast step"][0]
     ref_median = stats["numpy reference step"][0]
-    plant_median = stats["plant alone (ArmEmulator.step_period, 1 kHz)"][0]
+    plant_median = stats["plant alone (ArmSimulation.step_period, 1 kHz)"][0]
     lines = [
         "One control step = all the math of one cycle: model terms (X, J, G, ∂G/∂q, M), "
         "reference model (8), adaptive law (3)-(7)/(12)-(16), anti-windup (10), (11), (17), "

@@ -5,7 +5,7 @@
   drives, MuJoCo, state estimate, control law, safety) on the default experiment, at a
   1 kHz control period: cycles per second of wall-clock time, measured between the 200th
   and the last cycle of each repeat;
-* ``plant alone``: ``ArmEmulator.step_period`` at the same period (as
+* ``plant alone``: ``ArmSimulation.step_period`` at the same period (as
   ``tools/bench_plant.py``), interleaved with the loop repeats;
 * ``real time`` (``--realtime-s S``): the loop on a
   :class:`~berthil.session.RealtimeSession` at 500 Hz with the emulator in a thread for S
@@ -31,7 +31,7 @@ import numpy as np
 from benchlib import machine_line, write_section
 
 from berthil.config import load_config
-from berthil.emulator import ArmEmulator
+from berthil.emulator import ArmSimulation
 from berthil.loop.controller import ControllerLoop
 from berthil.model import ArmModel
 from berthil.paths import REPO_ROOT
@@ -95,7 +95,7 @@ def session_rate(cycles: int) -> float:
 
 def plant_rate(cycles: int) -> float:
     cfg = load_config(overrides=FAST)
-    em = ArmEmulator.from_config(cfg, 0.001)
+    em = ArmSimulation.from_config(cfg, 0.001)
     em.reset()
     hold = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
     commands = list(hold + np.zeros((cycles, 4)))
@@ -141,7 +141,7 @@ def run(cycles: int, repeats: int, realtime_s: float) -> str:
         "The whole controller loop: drive client, python-can virtual bus, emulated drives and "
         "MuJoCo, state estimate, control law, safety (`ControllerLoop` on `LockstepSession`, "
         "default experiment, 1 kHz period), against the same session with fixed commands and "
-        "`ArmEmulator.step_period` alone at the same period; "
+        "`ArmSimulation.step_period` alone at the same period; "
         f"{repeats} repeats x {cycles} cycles, interleaved; median and min-max.",
         "",
         "| variant | median [cycles/s] | min-max [cycles/s] | median [us/cycle] |",
