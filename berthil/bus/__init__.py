@@ -10,6 +10,8 @@
 * the object-dictionary addresses both ends use (``od.py``).
 * :func:`frame_age_s` (``timestamps.py``): how old a received frame is by python-can's
   receive time stamp.
+* the bus across processes on one host without vcan (``tcp.py``, ``tcp_hub.py``, pure
+  wire format in ``tcp_wire.py``): the python-can interface ``berthil-tcp`` and its hub.
 
 Nothing here knows which end it serves: :mod:`berthil.driver` (master) and
 :mod:`berthil.emulator` (device) import it, never each other.
