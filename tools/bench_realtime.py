@@ -45,7 +45,7 @@ import numpy as np
 import numpy.typing as npt
 from benchlib import bench_main, machine_line
 
-from berthil.bus import open_bus
+from berthil.bus import BusError, open_bus
 from berthil.config import BerthilConfig, load_config
 from berthil.driver import DriverError
 from berthil.emulator.simulation import ArmSimulation
@@ -107,14 +107,21 @@ def spawned_emulator(args: argparse.Namespace, duration_s: float) -> Iterator[No
 
 
 def wait_for_drives(cfg: BerthilConfig, timeout_s: float) -> None:
-    """Until a heartbeat of a drive is on the bus (a spawned emulator takes a while)."""
+    """Until a heartbeat of a drive is on the bus (a spawned emulator takes a while, and
+    on a cross-process bus its hub may not listen yet)."""
     heartbeats = {0x700 + n for n in cfg.bus.node_ids}
-    with open_bus(cfg.bus, filters=False) as bus:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            msg = bus.recv(0.1)
-            if msg is not None and msg.arbitration_id in heartbeats:
-                return
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            bus = open_bus(cfg.bus, filters=False)
+        except BusError:
+            time.sleep(0.2)
+            continue
+        with bus:
+            while time.monotonic() < deadline:
+                msg = bus.recv(0.1)
+                if msg is not None and msg.arbitration_id in heartbeats:
+                    return
     raise TimeoutError(f"no drive heartbeat on {cfg.bus.interface}:{cfg.bus.channel}")
 
 
