@@ -38,3 +38,14 @@ class PlantDivergedError(EmulatorError):
     def __init__(self, time_s: float, detail: str) -> None:
         self.time_s = time_s
         super().__init__(f"the emulated plant diverged at t = {time_s:.6f} s: {detail}")
+
+
+class EmulatorStoppedError(EmulatorError):
+    """The emulator's thread died: every later call on the emulated arm raises this.
+
+    The error that ended the thread is the ``__cause__`` (and :attr:`error`).
+    """
+
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+        super().__init__(f"the emulator thread stopped: {type(error).__name__}: {error}")

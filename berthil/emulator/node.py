@@ -17,7 +17,12 @@ Time base (``time_s``, given by the runner):
   clock; a SYNC is answered at once with the latest readings.
 
 SDO: one canopen ``LocalNode`` per drive on ``emulator.eds_path`` answers SDO requests
-(in PRE-OPERATIONAL and OPERATIONAL). Live objects are read from the drive (statusword
+(in PRE-OPERATIONAL and OPERATIONAL), through :class:`GuardedSdoServer`: a request that
+is not 8 bytes long is ignored and counted (``malformed_frames``), as a CANopen stack
+drops it; a segment request with no transfer open, a block download and an unknown
+command specifier are answered with an SDO abort and counted; nothing a frame carries can
+raise out of the server (canopen's own server reads the first byte, and builds its abort
+frame, outside its ``try``). Live objects are read from the drive (statusword
 0x6041, error register 0x1001, the PDO objects 0x2030, 0x2100-0x2106, 0x2110); writes
 to 0x1017, 0x1801:02, 0x2201, 0x2202 and 0x1016:01 take effect at once (range checked
 against the EDS limits, abort 0x06090031/32/30). The RPDO1 objects (0x2030,
@@ -34,6 +39,16 @@ from pathlib import Path
 from typing import Any
 
 import canopen
+from canopen.sdo import SdoServer
+from canopen.sdo.constants import (
+    REQUEST_BLOCK_DOWNLOAD,
+    REQUEST_BLOCK_UPLOAD,
+    REQUEST_DOWNLOAD,
+    REQUEST_SEGMENT_DOWNLOAD,
+    REQUEST_SEGMENT_UPLOAD,
+    REQUEST_UPLOAD,
+    RESPONSE_ABORTED,
+)
 from canopen.sdo.exceptions import SdoAbortedError
 
 from berthil.bus.od import (
@@ -77,6 +92,7 @@ from berthil.protocol.ids import (
     COB_ID_NMT,
     COB_ID_RPDO1_BASE,
     COB_ID_SDO_REQUEST_BASE,
+    COB_ID_SDO_RESPONSE_BASE,
     COB_ID_SYNC,
     NODE_ID_MAX,
 )
@@ -88,6 +104,14 @@ ABORT_VALUE_TOO_HIGH = 0x06090031
 ABORT_VALUE_TOO_LOW = 0x06090032
 ABORT_DEVICE_STATE = 0x08000022
 ABORT_GENERAL = 0x08000000
+ABORT_COMMAND_SPECIFIER = 0x05040001
+"""SDO abort: client/server command specifier not valid or unknown (CiA 301)."""
+DLC_SDO = 8
+"""Every SDO frame carries 8 data bytes (CiA 301)."""
+_SDO_INITIATE = frozenset({REQUEST_DOWNLOAD, REQUEST_UPLOAD, REQUEST_BLOCK_UPLOAD})
+_SDO_SEGMENT = frozenset({REQUEST_SEGMENT_DOWNLOAD, REQUEST_SEGMENT_UPLOAD})
+_S_SDO_ADDRESS = struct.Struct("<HB")
+_S_SDO_ABORT = struct.Struct("<BHBL")
 
 _SDO_STATES = (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
 
@@ -122,6 +146,49 @@ class _SdoLink(canopen.Network):
 
     def send_periodic(self, *args: object, **kwargs: object) -> Any:
         return _NoTask()
+
+
+class GuardedSdoServer(SdoServer):
+    """canopen's SDO server behind the checks a drive makes first (see the module docstring).
+
+    ``on_refused`` is called for every request ignored or aborted here; the object
+    dictionary's own aborts (value range, read-only, unknown object) are canopen's.
+    """
+
+    def __init__(
+        self, node: canopen.LocalNode, node_id: int, on_refused: Callable[[], None]
+    ) -> None:
+        super().__init__(
+            COB_ID_SDO_REQUEST_BASE + node_id, COB_ID_SDO_RESPONSE_BASE + node_id, node
+        )
+        self._on_refused = on_refused
+
+    def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) != DLC_SDO:
+            self._on_refused()  # ignored: no reply to a frame that is no SDO request
+            return
+        ccs = data[0] & 0xE0
+        if ccs in _SDO_SEGMENT:
+            if self._buffer is None:  # no transfer open: canopen would fail on None
+                self._refuse(ABORT_COMMAND_SPECIFIER)
+                return
+        elif ccs in _SDO_INITIATE:
+            self._index, self._subindex = _S_SDO_ADDRESS.unpack_from(data, 1)
+        elif ccs == REQUEST_BLOCK_DOWNLOAD or ccs > 0xC0:  # not supported / no such ccs
+            self._index, self._subindex = _S_SDO_ADDRESS.unpack_from(data, 1)
+            self._refuse(ABORT_COMMAND_SPECIFIER)
+            return
+        super().on_request(can_id, data, timestamp)
+
+    def _refuse(self, abort_code: int) -> None:
+        self._on_refused()
+        self.abort(abort_code)
+
+    def abort(self, abort_code: int = ABORT_GENERAL) -> None:
+        """Send an SDO abort for the transfer's object (0x0000:00 before any transfer)."""
+        index = self._index if self._index is not None else 0
+        subindex = self._subindex if self._subindex is not None else 0
+        self.send_response(_S_SDO_ABORT.pack(RESPONSE_ABORTED, index, subindex, abort_code))
 
 
 def load_drive_defaults(eds_path: Path, node_id: int) -> tuple[Any, DriveSdoParams]:
@@ -214,6 +281,7 @@ class BusNode:
                 auto_operational=auto_operational,
             )
             local = canopen.LocalNode(node_id, od)
+            local.sdo = GuardedSdoServer(local, node_id, self._count_malformed)
             local.sdo.network = link
             local.nmt.network = link
             local.add_read_callback(self._reader(i))
@@ -253,6 +321,9 @@ class BusNode:
     def readings(self) -> SensorReadings:
         """The readings the drives report now (last physics period)."""
         return self.simulation.last_readings
+
+    def _count_malformed(self) -> None:
+        self.malformed_frames += 1
 
     # ------------------------------------------------------------------ sending
 
@@ -304,6 +375,9 @@ class BusNode:
             if frames:
                 self._send_all(frames)
         elif kind == _K_SYNC:
+            if len(data):  # this bus has no SYNC counter: a SYNC with data is not acted on
+                self.malformed_frames += 1
+                return
             self._on_sync()
         elif kind == _K_NMT:
             self._on_nmt(data)
@@ -512,4 +586,4 @@ class BusNode:
                 raise SdoAbortedError(ABORT_DEVICE_STATE)
 
 
-__all__ = ["BusNode", "load_drive_defaults"]
+__all__ = ["BusNode", "GuardedSdoServer", "load_drive_defaults"]

@@ -130,14 +130,22 @@ class BerthilBus(can.BusABC):
         super().__init__(channel=name, can_filters=can_filters, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self._inner is None:
-            raise can.CanOperationError("berthil bus is shut down")
-        self._inner.send(msg, timeout)
+        self._usable().send(msg, timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self._inner is None:
+        return self._usable().recv(timeout), False
+
+    def _usable(self) -> can.BusABC:
+        """The inner bus; raises if shut down or if the emulated arm's thread died."""
+        inner = self._inner
+        if inner is None:
             raise can.CanOperationError("berthil bus is shut down")
-        return self._inner.recv(timeout), False
+        arm = self.arm
+        if arm is not None and arm.error is not None:
+            raise can.CanOperationError(
+                f"berthil: the emulated arm stopped: {type(arm.error).__name__}: {arm.error}"
+            ) from arm.error
+        return inner
 
     def shutdown(self) -> None:
         """Stop the emulator thread, close both ends; safe to call twice.

@@ -39,7 +39,7 @@ from berthil.bus.factory import FrameSender, frame_sender, open_bus
 from berthil.bus.filters import master_to_drive_filters
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveSdoParams, DriveStats
-from berthil.emulator.errors import EmulatorError
+from berthil.emulator.errors import EmulatorError, EmulatorStoppedError
 from berthil.emulator.faults import FaultInjector, FaultStats
 from berthil.emulator.node import BusNode
 from berthil.emulator.publish import TruthPublisher, TruthSink
@@ -194,7 +194,9 @@ class EmulatedArm:
         self._max_catch_up = ecfg.realtime_max_catch_up_periods
         self.overruns = 0
         self.error: BaseException | None = None
-        """What stopped the thread, if anything did (raised again by stop()/close())."""
+        """What stopped the thread, if anything did. From then on every call that needs the
+        emulator (pump, readings, truth, status, start, stop) raises
+        :class:`~berthil.emulator.errors.EmulatorStoppedError`; close() raises it once."""
 
     # ------------------------------------------------------------------ time
 
@@ -289,9 +291,10 @@ class EmulatedArm:
         self.close()
 
     def _raise_error(self) -> None:
-        error, self.error = self.error, None
+        """Raise at once if the thread died (the arm stays dead)."""
+        error = self.error
         if error is not None:
-            raise error
+            raise EmulatorStoppedError(error) from error
 
     # ------------------------------------------------------------------ pumping
 
@@ -306,6 +309,7 @@ class EmulatedArm:
         Raises:
             EmulatorError: the thread is running (stop() it first), or the arm is closed.
         """
+        self._raise_error()
         if self._thread is not None and self._thread.is_alive():
             raise EmulatorError("pump() while the emulator thread runs: stop() it first")
         if not self._powered or self._closed:
@@ -408,16 +412,19 @@ class EmulatedArm:
     @contextlib.contextmanager
     def locked(self) -> Iterator[ArmSimulation]:
         """Hold the emulator still and use it (world events, reset): ``with arm.locked() as em``."""
+        self._raise_error()
         with self._lock:
             yield self.simulation
 
     def readings(self) -> SensorReadings:
         """What the drives report now (the last physics period's readings)."""
+        self._raise_error()
         with self._lock:
             return self.node.readings
 
     def truth_now(self) -> GroundTruth:
         """A ground-truth snapshot now (bypasses the rate limit; for tests and tools)."""
+        self._raise_error()
         with self._lock:
             return self.simulation.truth()
 
@@ -428,6 +435,7 @@ class EmulatedArm:
 
     def status(self, node_id: int) -> DriveStatus:
         """A snapshot of the drive with node id ``node_id``."""
+        self._raise_error()
         with self._lock:
             d = self.node.drive(node_id)
             return DriveStatus(
