@@ -29,6 +29,7 @@ from berthil.protocol.codec import ControlBit, CounterStatus, EmcyCode, NmtComma
 from berthil.protocol.crc import e2e_crc8
 
 ENABLE = int(ControlBit.ENABLE_OPERATION)
+RUN = ENABLE  # the control bits of every command while ENABLED
 ZERO_OFF = (0, 0)
 ALL = (1, 2, 3, 4)
 
@@ -73,6 +74,63 @@ def test_wrong_shape_raises_and_commands_zero() -> None:
         assert rig.commands_since(mark) == {n: [(0, ENABLE)] for n in ALL}
 
 
+class _Amps:
+    """An object with ``__float__``: numpy would turn it into a number."""
+
+    def __float__(self) -> float:
+        return 1200.0
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        pytest.param(["1500", 0.0, 0.0, 0.0], id="numeric-string"),
+        pytest.param(np.array(["1500", "0", "0", "0"]), id="numeric-string-array"),
+        pytest.param(["abc", 0.0, 0.0, 0.0], id="string"),
+        pytest.param("1500", id="bare-string"),
+        pytest.param([1 + 2j, 0.0, 0.0, 0.0], id="complex"),
+        pytest.param(np.array([1200j, 0, 0, 0]), id="complex-array"),
+        pytest.param({0: 1200.0, 1: 0.0, 2: 0.0, 3: 0.0}, id="dict"),
+        pytest.param([[1200.0, 0.0], 0.0, 0.0, 0.0], id="ragged"),
+        pytest.param([True, False, False, False], id="bools"),
+        pytest.param(np.ones(4, dtype=bool), id="bool-array"),
+        pytest.param([_Amps(), 0.0, 0.0, 0.0], id="object"),
+        pytest.param(np.array([1200.0, 0, 0, 0], dtype=object), id="object-array"),
+        pytest.param([10**400, 0, 0, 0], id="huge-int"),
+        pytest.param(None, id="none"),
+        pytest.param(np.zeros((4, 1)), id="column"),
+        pytest.param([1200.0, 0.0, 0.0], id="short-list"),
+    ],
+)
+def test_anything_but_a_finite_real_array_is_a_command_error_and_0_ma(bad: object) -> None:
+    with make_rig() as rig:
+        rig.cycle(np.full(4, 1200.0))
+        rig.begin()
+        mark = rig.mark()
+        with pytest.raises(CommandError, match="0 mA sent to every drive"):
+            rig.client.send_commands(bad)  # type: ignore[arg-type]
+        assert rig.commands_since(mark) == {n: [(0, RUN)] for n in ALL}
+        assert rig.client.health().refused_commands == 1
+        assert rig.client.state is DriverState.ENABLED
+
+
+@pytest.mark.parametrize(
+    "good",
+    [
+        pytest.param([100, 200.0, np.int16(300), np.float32(400.0)], id="mixed-list"),
+        pytest.param((100, 200, 300, 400), id="int-tuple"),
+        pytest.param(np.array([100, 200, 300, 400], dtype=np.uint16), id="uint16-array"),
+    ],
+)
+def test_real_numbers_in_lists_tuples_and_integer_arrays_are_commands(good: object) -> None:
+    with make_rig() as rig:
+        rig.begin()
+        mark = rig.mark()
+        report = rig.client.send_commands(good)  # type: ignore[arg-type]
+        assert report.applied and report.current_ma.tolist() == [100, 200, 300, 400]
+        assert rig.commands_since(mark) == {n: [(100 * n, RUN)] for n in ALL}
+
+
 def limited_params(tmp_path: Path, joint_index: int, limit_ma: int) -> Path:
     text = (DRIVERS_DIR / "drive_params.yaml").read_text()
     parts = text.split("current_limit_ma: 3000")
@@ -108,6 +166,24 @@ def test_out_of_range_commands_are_clamped_to_each_drive_limit_and_flagged(
         assert rig.client.health().clamped_commands == 2
         every_current = [c.current_ma for n in ALL for c in rig.fake.commands(n)]
         assert max(abs(c) for c in every_current) <= 3000
+
+
+def test_a_drive_parameter_above_the_3000_ma_cap_is_written_and_commanded_as_3000(
+    tmp_path: Path,
+) -> None:
+    params = limited_params(tmp_path, joint_index=2, limit_ma=5000)
+    with make_rig(f"drives.params_path={params}") as rig:
+        assert rig.fake.node(3).writes[(0x2202, 0)] == 3000  # the paper's ±3000 mA cap
+        np.testing.assert_array_equal(rig.client.current_limit_ma, [3000, 3000, 3000, 3000])
+        mark = rig.mark()
+        _, report = rig.cycle(np.array([100.0, 200.0, 4000.0, -300.0]))
+        np.testing.assert_array_equal(report.current_ma, [100, 200, 3000, -300])
+        np.testing.assert_array_equal(report.clamped, [False, False, True, False])
+        _, report = rig.cycle(np.array([0.0, 0.0, -5000.0, 0.0]))
+        np.testing.assert_array_equal(report.current_ma, [0, 0, -3000, 0])
+        assert report.clamped.tolist() == [False, False, True, False]
+        assert [c for c, _ in rig.commands_since(mark)[3]] == [3000, -3000]
+        assert rig.client.health().clamped_commands == 2
 
 
 # ------------------------------------------------------------------ received frames

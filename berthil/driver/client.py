@@ -155,6 +155,8 @@ _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
 _ENABLE = int(ControlBit.ENABLE_OPERATION)
+_RUN = _ENABLE
+"""Control bits of every command while ENABLED."""
 _STATUS_BITS = np.array([[_ST_ENABLED], [_ST_FAULT], [_ST_LIMIT], [_ST_WATCHDOG]], dtype=np.int64)
 
 
@@ -731,6 +733,8 @@ class DriveClient:
     def send_commands(self, current_ma: npt.ArrayLike) -> CommandReport:
         """Send this cycle's current setpoints, shape (n,) in joint order [mA].
 
+        ``current_ma`` must be a numpy array of a real dtype (integer or floating) or a
+        list or tuple of ``int`` / ``float`` (numpy's included), finite, of length n.
         In ENABLED, values are rounded to whole mA and clamped to each drive's
         current limit (flagged in the report and counted in health). In any other
         cycling state 0 mA is sent with the enable bit off. If the client already
@@ -739,8 +743,10 @@ class DriveClient:
         call of a cycle puts frames on the bus.
 
         Raises:
-            CommandError: NaN, inf or the wrong shape; 0 mA was sent to every
-                drive instead (enable bit unchanged).
+            CommandError: anything else (NaN, inf, the wrong shape, strings, numeric
+                strings included, booleans, complex numbers, mappings, ragged or nested
+                sequences, other objects); 0 mA was sent to every drive instead (enable
+                bit unchanged) and the refusal is counted in health.
             StateError: not a cycling state.
             BusError: a frame could not be sent (the arm is stopped, state FAULT).
         """
@@ -748,12 +754,12 @@ class DriveClient:
         if self._commands_cycle == self._rx.cycle:
             return self._last_report
         enabled = self._state is DriverState.ENABLED
-        control = _ENABLE if enabled else 0
-        values = np.asarray(current_ma, dtype=np.float64)
-        if values.shape != (self._n,):
+        control = _RUN if enabled else 0
+        currents = _real_values(current_ma, self._n)
+        if isinstance(currents, str):
+            self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
-            raise CommandError((), (), f"expected shape ({self._n},), got {values.shape}")
-        currents: list[float] = values.tolist()
+            raise CommandError((), (), currents)
         if not all(map(math.isfinite, currents)):
             self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
@@ -959,6 +965,46 @@ class DriveClient:
     ) -> None:
         if self._state not in allowed:
             raise StateError(op, self._state.name, hint)
+
+
+_REAL_DTYPE_KINDS = frozenset("fiu")
+"""numpy dtype kinds of a current command: floating, signed and unsigned integer."""
+
+
+def _real_values(current_ma: object, n: int) -> list[float] | str:
+    """``current_ma`` as ``n`` Python numbers [mA], or why it is no real command of shape (n,).
+
+    Finiteness is the caller's check (it names the drives). Nothing is converted from
+    text: ``"1500"`` is refused like ``"abc"``; ``True`` is no current either.
+    """
+    if isinstance(current_ma, np.ndarray):
+        if current_ma.dtype.kind not in _REAL_DTYPE_KINDS:
+            return f"expected real numbers, got an array of dtype {current_ma.dtype}"
+        if current_ma.shape != (n,):
+            return f"expected shape ({n},), got {current_ma.shape}"
+        values: list[float] = current_ma.tolist()
+        return values
+    if not isinstance(current_ma, (list, tuple)):
+        return (
+            f"expected a numpy array or a list/tuple of {n} real numbers,"
+            f" got {type(current_ma).__name__}"
+        )
+    if len(current_ma) != n:
+        return f"expected shape ({n},), got a {type(current_ma).__name__} of {len(current_ma)}"
+    out: list[float] = []
+    for k, value in enumerate(current_ma):
+        kind = type(value)
+        if not (
+            kind is float
+            or kind is int
+            or (isinstance(value, np.generic) and value.dtype.kind in _REAL_DTYPE_KINDS)
+        ):
+            return f"entry {k} is {kind.__name__} {value!r}, not a real number"
+        try:
+            out.append(float(value))
+        except OverflowError:
+            return f"entry {k} = {value!r} is too large"
+    return out
 
 
 def _ints(values: list[int]) -> IntArray:

@@ -113,13 +113,14 @@ class EnableTimeout(DriverError):
 
 
 class CommandError(DriverError):
-    """A current command cannot be sent as given (NaN, inf or the wrong shape).
+    """A current command cannot be sent as given (not a finite real array of shape (n,)).
 
     The client has commanded 0 mA to every drive for the cycle instead.
 
     Attributes:
         node_ids: the drives whose entries were bad (empty for a shape error).
-        values: the offending values, in the order of ``node_ids``.
+        values: the offending values, in the order of ``node_ids`` (empty when the command
+            as a whole is refused: shape, type).
         reason: what was wrong.
     """
 

@@ -116,7 +116,7 @@ class BusHealth:
     clamped_commands: int = 0
     """Command entries clamped to the current limit."""
     refused_commands: int = 0
-    """send_commands calls refused for NaN/inf (0 mA sent instead)."""
+    """send_commands calls refused (not a finite real array of shape (n,)); 0 mA sent instead."""
     late_frames: int = 0
     """Valid TPDO1 that arrived after their cycle's collect had given up (taken next cycle)."""
 
