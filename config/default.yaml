@@ -28,6 +28,7 @@ driver:                       # the master-side drive client (berthil/driver)
   enable_timeout_s: 0.5       # all drives must report operation enabled within this
   command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables; 2-25 control periods
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
+  position_jump_margin_rad: 0.01  # a TPDO1 whose position moved more than max|v| x dt + this since the last one is rejected (stale or forged feedback)
 
 controller:                   # the adaptive compliance controller (berthil/control), README "The controller"
   duration_s: 20.0            # berthil run: how long the law runs (then a controlled stop); --duration-s overrides

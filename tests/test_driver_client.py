@@ -100,13 +100,13 @@ def test_feedback_set_converts_units_in_joint_order_and_stamps_clock_times() -> 
         drives = rig.client
         for k, node_id in enumerate((1, 2, 3, 4)):
             node = rig.fake.node(node_id)
-            node.position_counts = 1000 * (k + 1) - 2500
+            node.position_counts = 40 * (k + 1) - 100  # within the jump margin from 0
             node.velocity_mrad_s = -250 * k
             node.bridge_counts = 321 * (k - 2)
         cycle0 = rig.cycle(np.full(4, 400.0))[0].cycle
         for _ in range(5):  # TPDO2 due every 5 SYNCs: one shows up in these 5
             fb, _ = rig.cycle(np.full(4, 400.0))
-        counts = np.array([-1500, -500, 500, 1500])
+        counts = np.array([-60, -20, 20, 60])
         np.testing.assert_allclose(fb.q_rad, counts * 2 * math.pi / 131072)
         np.testing.assert_allclose(fb.v_rad_s, [0.0, -0.25, -0.5, -0.75])
         np.testing.assert_array_equal(fb.bridge_counts, [-642, -321, 0, 321])

@@ -195,7 +195,7 @@ def test_a_drive_parameter_above_the_3000_ma_cap_is_written_and_commanded_as_300
         ("crc", RejectReason.BAD_CRC, 1),
         ("length", RejectReason.WRONG_LENGTH, 1),
         ("repeat", RejectReason.REPEATED_COUNTER, 0),
-        ("skip", RejectReason.SKIPPED_COUNTER, 0),
+        ("skip", RejectReason.SKIPPED_COUNTER, 0),  # the next frame continues it: a re-sync
     ],
 )
 def test_bad_tpdo1_is_rejected_counted_and_held(
@@ -205,7 +205,7 @@ def test_bad_tpdo1_is_rejected_counted_and_held(
         rig.fake.set(2, position_counts=100)
         fb, _ = rig.cycle()
         q_before = fb.q_rad[1]
-        rig.fake.set(2, position_counts=9999, tamper=deque([tamper]))
+        rig.fake.set(2, position_counts=150, tamper=deque([tamper]))
         fb, _ = rig.cycle()
         assert fb.degraded and not fb.fresh[1] and fb.fresh[[0, 2, 3]].all()
         assert fb.q_rad[1] == q_before  # held, the bad frame never reached the state
@@ -213,9 +213,10 @@ def test_bad_tpdo1_is_rejected_counted_and_held(
         assert rig.client.state is DriverState.ENABLED
         fb, _ = rig.cycle()
         assert fb.fresh.all()
-        assert fb.q_rad[1] == pytest.approx(9999 * 2 * math.pi / 131072)
+        assert fb.q_rad[1] == pytest.approx(150 * 2 * math.pi / 131072)
         health = rig.client.health()
         assert health.drives[1].accepted_after_loss == after_loss
+        assert health.drives[1].resyncs == (tamper == "skip")
         assert_only_rejects(rig, 2, **{reason.value: 1})
         for node_id in (1, 3, 4):
             assert_only_rejects(rig, node_id)

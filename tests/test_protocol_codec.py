@@ -433,35 +433,53 @@ def test_alive_counter_verdicts() -> None:
         CounterStatus.REPEATED,
         11,
     )
-    assert check.check(11).accepted  # re-synced to the repeated value
+    assert check.expected == 11  # a rejected frame does not move the expectation
+    assert check.check(11).reason == CounterStatus.OK
     skipped = check.check(14)
     assert (skipped.accepted, skipped.reason, skipped.missing) == (False, CounterStatus.SKIPPED, 2)
-    assert check.check(15).accepted
-    assert check.check(0).accepted  # wraps modulo 16
-    assert check.check(0).reason == CounterStatus.REPEATED
+    assert check.check(12).reason == CounterStatus.OK  # the sender's real next frame
+    assert check.check(3).reason == CounterStatus.SKIPPED
+    assert check.check(7).reason == CounterStatus.SKIPPED  # no chain: 7 does not follow 3
+    resync = check.check(8)  # 7, 8: the sender's sequence really moved on
+    assert (resync.accepted, resync.reason, resync.expected) == (True, CounterStatus.RESYNC, 13)
+    assert check.check(9).reason == CounterStatus.OK
+    assert check.check(10).accepted and check.check(10).reason == CounterStatus.REPEATED
+    assert check.check(10).reason == CounterStatus.REPEATED  # a stuck sender never re-syncs
+    assert check.check(11).accepted
     check.reset()
     assert check.check(5).reason == CounterStatus.FIRST
     with pytest.raises(ProtocolError):
         check.check(16)
 
 
-@given(st.lists(alive, min_size=1, max_size=60))
-def test_alive_counter_accepts_exactly_successors(counters: list[int]) -> None:
+@given(st.lists(alive, min_size=1, max_size=60), st.integers(0, 3))
+def test_alive_counter_moves_only_on_accepted_frames_and_two_in_a_row(
+    counters: list[int], max_lost: int
+) -> None:
     check = AliveCounterCheck()
-    previous: int | None = None
+    expected: int | None = None  # the next counter of the accepted sequence
+    rejected: int | None = None  # the counter rejected just before
     for counter in counters:
-        verdict = check.check(counter)
-        if previous is None:
+        verdict = check.check(counter, max_lost)
+        assert verdict.received == counter
+        if expected is None:
             assert verdict.accepted and verdict.reason == CounterStatus.FIRST
-        elif counter == (previous + 1) % 16:
+        elif counter == expected:
             assert verdict.accepted and verdict.reason == CounterStatus.OK
-        elif counter == previous:
+        elif counter != (expected - 1) % 16 and (counter - expected) % 16 <= max_lost:
+            assert verdict.accepted and verdict.reason == CounterStatus.OK_SOME_LOST
+        elif rejected is not None and counter == (rejected + 1) % 16:
+            assert verdict.accepted and verdict.reason == CounterStatus.RESYNC
+        elif counter == (expected - 1) % 16:
             assert not verdict.accepted and verdict.reason == CounterStatus.REPEATED
         else:
             assert not verdict.accepted and verdict.reason == CounterStatus.SKIPPED
-            assert verdict.missing == (counter - previous - 1) % 16
-        assert verdict.received == counter
-        previous = counter
+            assert verdict.missing == (counter - expected) % 16
+        if verdict.accepted:
+            expected, rejected = (counter + 1) % 16, None
+        else:
+            rejected = counter
+        assert check.expected == expected
 
 
 def test_alive_counter_sender_wraps() -> None:
@@ -689,5 +707,7 @@ def test_a_skip_of_at_most_max_lost_frames_is_accepted_as_some_lost() -> None:
     assert verdict.reject is None
     too_far = check.check(10, max_lost=2)  # 7, 8, 9 lost: more than known
     assert (too_far.accepted, too_far.reject) == (False, RejectReason.SKIPPED_COUNTER)
+    later = check.check(10, max_lost=3)  # one cycle later the receiver knows of one more
+    assert (later.reason, later.missing) == (CounterStatus.OK_SOME_LOST, 3)
     repeated = check.check(10, max_lost=15)  # a repeat is never "some lost"
     assert (repeated.accepted, repeated.reject) == (False, RejectReason.REPEATED_COUNTER)

@@ -49,6 +49,14 @@ class DriverConfig:
     stop_cycles: int = field(
         metadata=bounds(ge=1, le=10_000, doc="cycles of 0 mA, enable off, sent by stop()")
     )
+    position_jump_margin_rad: float = field(
+        metadata=bounds(
+            gt=0.0, le=1.0, doc="a TPDO1 position may differ from max|v| x dt by this much"
+        )
+    )
+    """Margin of the feedback plausibility check [rad]: a TPDO1 whose position moved further
+    from the last accepted one than its velocities times the time between them plus this is
+    rejected (acceleration within a cycle, the drive's velocity filter, quantisation)."""
 
     def feedback_timeout_for(self, control_period_s: float) -> float:
         """The feedback wait at this control period [s] (``feedback_timeout_s`` or its default)."""

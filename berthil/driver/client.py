@@ -250,6 +250,9 @@ class DriveClient:
             rx_timestamps=(
                 isinstance(self._clock, MonotonicClock) if rx_timestamps is None else rx_timestamps
             ),
+            rad_per_count=drives.rad_per_count.tolist(),
+            period_s=self.cycle_period_s,
+            position_jump_margin_rad=driver_cfg.position_jump_margin_rad,
         )
         self._rx.idle = idle
         self._rx.bus = bus
@@ -602,8 +605,8 @@ class DriveClient:
                 rx.drain()
             except BusError as exc:
                 self._rx_failure = exc  # raised by collect, after the cycle is judged
-        rx.begin_cycle()
         self._t_sync_s = self._clock.now_s()
+        rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
         self._send(COB_ID_SYNC, encode_sync())
 

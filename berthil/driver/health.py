@@ -34,6 +34,9 @@ class DriveHealth:
     """Valid TPDO2 frames taken into the state."""
     accepted_after_loss: int = 0
     """Valid TPDO1 whose counter skipped exactly the frames known to be lost."""
+    resyncs: int = 0
+    """Valid TPDO1 accepted by an alive-counter re-sync (two consecutive counters after a
+    rejected one: the drive's sequence moved on, e.g. after a reboot)."""
     missed_cycles: int = 0
     """Cycles that ended without a valid TPDO1 from this drive (value held)."""
     missed_streak: int = 0
@@ -60,6 +63,7 @@ class DriveHealth:
             accepted_fast=self.accepted_fast,
             accepted_slow=self.accepted_slow,
             accepted_after_loss=self.accepted_after_loss,
+            resyncs=self.resyncs,
             missed_cycles=self.missed_cycles,
             missed_streak=self.missed_streak,
             missed_slow=self.missed_slow,
@@ -82,6 +86,7 @@ class DriveHealthSnapshot:
     accepted_fast: int
     accepted_slow: int
     accepted_after_loss: int
+    resyncs: int
     missed_cycles: int
     missed_streak: int
     missed_slow: int

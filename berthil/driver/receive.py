@@ -33,6 +33,18 @@ in whose collect it is read; frames still queued when the next SYNC is about to
 go out are read first (:meth:`Receiver.drain` in ``sync``): a valid TPDO1 among
 them is taken into the state but counted late, not fresh.
 
+One TPDO1 per drive and cycle: once a drive's TPDO1 of this cycle is accepted, a
+second one is only checked (length, CRC), never decoded into the state. A byte-exact
+copy is a duplicate (counted as a repeated counter, harmless); any other valid frame is a
+*conflict* (:attr:`RejectReason.CONFLICT`): one of the two is not the drive's (a forged
+frame, a stale one released late), so the drive's values go back to those before this
+cycle and the drive is not fresh in it.
+
+Plausibility (the codec's checks, :meth:`CycleCodec.decode_feedback_fast_into`): a TPDO1
+position outside the encoder's range (half a revolution each way), or further from the
+last accepted one than ``max(|v|, |v_prev|) * (t + period) + position_jump_margin_rad``
+(t: clock time between the SYNCs of the two frames), is rejected as IMPLAUSIBLE.
+
 Not thread-safe: one thread (the caller's) uses it.
 """
 
@@ -51,6 +63,7 @@ from berthil.driver.errors import DriveFault, DriverError, FaultReason
 from berthil.driver.health import HealthMonitor, RejectReason
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
+    CounterStatus,
     CycleCodec,
     NmtState,
     decode_emcy,
@@ -73,9 +86,13 @@ FrameTap = Callable[[float, int, bytes, bool], None]
 SdoNotify = Callable[[int, bytearray, float], None]
 """Hands an SDO response to canopen (``canopen.Network.notify``)."""
 
+DLC_SDO = 8
+"""Every SDO frame carries 8 data bytes (CiA 301)."""
 IDLE_CALL_LIMIT = 100_000
 """Most productive idle-hook calls in one wait: a device side that never goes quiet."""
 
+_RESYNC = CounterStatus.RESYNC
+_SOME_LOST = CounterStatus.OK_SOME_LOST
 _KIND_FAST = 0
 _KIND_SLOW = 1
 _KIND_EMCY = 2
@@ -97,6 +114,9 @@ class Receiver:
         clock: the client's clock (frame times, ages).
         sdo_notify: where SDO responses go (canopen's network).
         rx_timestamps: place frames on the clock by their python-can receive stamps.
+        rad_per_count: each joint's encoder resolution [rad/count], shape (n,).
+        period_s: the control period [s].
+        position_jump_margin_rad: the margin of the position jump check [rad].
     """
 
     def __init__(
@@ -108,6 +128,9 @@ class Receiver:
         clock: Clock,
         sdo_notify: SdoNotify,
         rx_timestamps: bool,
+        rad_per_count: Sequence[float],
+        period_s: float,
+        position_jump_margin_rad: float,
     ) -> None:
         n = len(node_ids)
         self.node_ids = tuple(node_ids)
@@ -133,6 +156,13 @@ class Receiver:
         # The master's view of each drive: the last accepted values, decoded by the
         # protocol's cycle codec straight into its buffers (lists in joint order).
         self.codec = CycleCodec(self.node_ids)
+        self.codec.set_position_plausibility(
+            [round(math.pi / r) for r in rad_per_count],
+            [position_jump_margin_rad / r for r in rad_per_count],
+        )
+        self._period_s = period_s
+        self._jump_per_mrad_s_s = [1e-3 / r for r in rad_per_count]
+        """[counts per (mrad/s) per s]: how far a velocity moves the position."""
         fast, slow = self.codec.feedback_fast, self.codec.feedback_slow
         self.pos = fast.position_counts
         self.vel = fast.velocity_mrad_s
@@ -141,11 +171,23 @@ class Receiver:
         self.slow_current = slow.current_ma
         self.statusword = slow.statusword
         self.fast_rx_s = [math.nan] * n
+        self.fast_sync_s = [math.nan] * n
+        """SYNC time of the cycle each drive's last accepted TPDO1 was read in [s]."""
+        self._fast_data: list[bytes | bytearray] = [b""] * n
+        """Each drive's TPDO1 accepted in this cycle (to tell a duplicate from a conflict)."""
+        self._held: tuple[list[int], ...] = ([0] * n, [0] * n, [0] * n, [0] * n, [0] * n)
+        """The TPDO1 values before this cycle (position, velocity, bridge, status, alive)."""
+        self._held_rx_s = [math.nan] * n
+        self._held_sync_s = [math.nan] * n
         # Cycle bookkeeping.
         self.cycle = 0
+        self.t_sync_s = math.nan
+        """Clock time of this cycle's SYNC [s]."""
         self.collecting = False
         """Between a SYNC and its collect: frames read now belong to ``cycle``."""
         self.fast_cycle = [-1] * n
+        self.conflict_cycle = [-1] * n
+        """The cycle in which each drive last sent two different valid TPDO1."""
         self.slow_cycle = [-1] * n
         self.slow_due: list[int | None] = [None] * n
         self.lost_budget = [0] * n
@@ -166,20 +208,32 @@ class Receiver:
         n = len(self.node_ids)
         self.codec.reset_alive()
         self.fast_cycle = [-1] * n
+        self.conflict_cycle = [-1] * n
         self.slow_cycle = [-1] * n
         self.slow_due = [None] * n
         self.lost_budget = [0] * n
+        self.fast_sync_s = [math.nan] * n
         self._hb_operational = [False] * n
         self.cycle = 0
         self.collecting = False
         self.events = []
         self.nmt_started = True
 
-    def begin_cycle(self) -> int:
-        """A SYNC is about to go out: frames read from now on belong to the new cycle."""
+    def begin_cycle(self, t_sync_s: float) -> int:
+        """A SYNC is about to go out at clock time ``t_sync_s`` [s]: frames read from now on
+        belong to the new cycle."""
         self.cycle += 1
         cycle = self.cycle
+        self.t_sync_s = t_sync_s
         self.collecting = True
+        held, fast = self._held, self.codec.feedback_fast
+        held[0][:] = fast.position_counts
+        held[1][:] = fast.velocity_mrad_s
+        held[2][:] = fast.bridge_counts
+        held[3][:] = fast.status
+        held[4][:] = fast.alive
+        self._held_rx_s[:] = self.fast_rx_s
+        self._held_sync_s[:] = self.fast_sync_s
         self.pending_fast = len(self.node_ids)
         self.pending_slow = sum(1 for due in self.slow_due if due == cycle)
         return cycle
@@ -299,31 +353,74 @@ class Receiver:
             self._rx_heartbeat(i, msg.data, t)
         elif kind == _KIND_EMCY:
             self._rx_emcy(i, msg.data, t)
-        else:
+        elif len(msg.data) == DLC_SDO:
             self.sdo_notify(msg.arbitration_id, msg.data, t)
+        else:  # canopen's SDO client would fail on it, or take it as an answer later
+            self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
 
     def _rx_fast(self, i: int, data: bytearray, t: float) -> None:
         h = self.health.drives[i]
+        cycle = self.cycle
+        collecting = self.collecting
+        if collecting and (self.fast_cycle[i] == cycle or self.conflict_cycle[i] == cycle):
+            self._rx_fast_again(i, data)
+            return
         lost = self.lost_budget[i]
         try:
-            verdict = self.codec.decode_feedback_fast_into(i, data, lost)
+            verdict = self.codec.decode_feedback_fast_into(
+                i,
+                data,
+                lost,
+                (self.t_sync_s - self.fast_sync_s[i] + self._period_s) * self._jump_per_mrad_s_s[i],
+            )
         except ProtocolError as exc:
             h.reject(exc.reason or RejectReason.MALFORMED)
             return
         if not verdict.accepted:
             h.reject(verdict.reject or RejectReason.MALFORMED)
             return
-        if verdict.missing:
+        if verdict.reason is _SOME_LOST:
             h.accepted_after_loss += 1
+        elif verdict.reason is _RESYNC:
+            h.resyncs += 1
         self.lost_budget[i] = 0
         self.fast_rx_s[i] = t
+        self.fast_sync_s[i] = self.t_sync_s
         h.accepted_fast += 1
         h.last_valid_rx_s = t
-        if not self.collecting:
+        if not collecting:
             self.health.bus.late_frames += 1
-        elif self.fast_cycle[i] != self.cycle:
-            self.fast_cycle[i] = self.cycle
+        else:
+            self.fast_cycle[i] = cycle
+            self._fast_data[i] = data
             self.pending_fast -= 1
+
+    def _rx_fast_again(self, i: int, data: bytearray) -> None:
+        """A second TPDO1 of drive ``i`` in this cycle: a duplicate, a conflict or junk."""
+        h = self.health.drives[i]
+        try:
+            self.codec.verify_feedback_fast(i, data)
+        except ProtocolError as exc:
+            h.reject(exc.reason or RejectReason.MALFORMED)
+            return
+        if self.fast_cycle[i] == self.cycle and data == self._fast_data[i]:
+            h.reject(RejectReason.REPEATED_COUNTER)  # the same frame twice (CAN re-reception)
+            return
+        h.reject(RejectReason.CONFLICT)
+        if self.conflict_cycle[i] == self.cycle:
+            return
+        # Two different valid frames: neither is trusted; back to the values before this
+        # cycle. The drive is not fresh, the counter expectation stays where it is.
+        self.conflict_cycle[i] = self.cycle
+        self.fast_cycle[i] = -1
+        fast, held = self.codec.feedback_fast, self._held
+        fast.position_counts[i] = held[0][i]
+        fast.velocity_mrad_s[i] = held[1][i]
+        fast.bridge_counts[i] = held[2][i]
+        fast.status[i] = held[3][i]
+        fast.alive[i] = held[4][i]
+        self.fast_rx_s[i] = self._held_rx_s[i]
+        self.fast_sync_s[i] = self._held_sync_s[i]
 
     def _rx_slow(self, i: int, data: bytearray, t: float) -> None:
         h = self.health.drives[i]

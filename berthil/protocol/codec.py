@@ -244,6 +244,12 @@ class RejectReason(Enum):
     """An identifier that is no frame of this bus for this receiver (or extended / remote)."""
     NOT_OPERATIONAL = "not_operational"
     """A drive outside OPERATIONAL ignores RPDOs (CiA 301)."""
+    IMPLAUSIBLE = "implausible"
+    """A feedback value no real drive can report: a position outside the encoder's range,
+    or a position jump larger than the velocities allow since the last accepted frame."""
+    CONFLICT = "conflict"
+    """A second valid frame of one sender in one cycle, different from the first: one of
+    them is not the sender's (the receiver takes neither)."""
 
 
 # --------------------------------------------------------------------------- layouts
@@ -926,6 +932,10 @@ class CounterStatus(Enum):
     """Equal to the previous counter: a stale or duplicated frame, rejected."""
     SKIPPED = "skipped"
     """Any other jump: rejected."""
+    RESYNC = "resync"
+    """Rejected as SKIPPED or REPEATED, but the frame continues the sequence of the frame
+    rejected just before it (two consecutive counters): the sender's sequence really moved
+    on (a reboot, frames lost in a burst), accepted, and the expectation follows it."""
 
 
 class Verdict(NamedTuple):
@@ -963,26 +973,37 @@ _VERDICTS: tuple[tuple[Verdict, ...], ...] = tuple(
     tuple(_verdict(expected, received) for received in range(ALIVE_MODULO))
     for expected in range(ALIVE_MODULO)
 )
+_SOME_LOST: tuple[tuple[Verdict, ...], ...] = tuple(
+    tuple(
+        v._replace(accepted=True, reason=CounterStatus.OK_SOME_LOST)
+        if v.reason is CounterStatus.SKIPPED
+        else v
+        for v in row
+    )
+    for row in _VERDICTS
+)
+_RESYNCED: tuple[tuple[Verdict, ...], ...] = tuple(
+    tuple(v._replace(accepted=True, reason=CounterStatus.RESYNC) for v in row) for row in _VERDICTS
+)
 _FIRST: tuple[Verdict, ...] = tuple(
     Verdict(True, CounterStatus.FIRST, received, None, 0) for received in range(ALIVE_MODULO)
 )
+_SKIPPED = CounterStatus.SKIPPED
 
 
-def _judge(expected: int, received: int, max_lost: int) -> Verdict:
-    """The verdict on ``received`` when ``expected`` was due (-1: nothing seen yet)."""
+def _judge(expected: int, candidate: int, received: int, max_lost: int) -> Verdict:
+    """The verdict on ``received`` when ``expected`` was due (-1: nothing seen yet) and
+    ``candidate`` continues the frame rejected last (-1: none). Changes nothing."""
     if expected < 0:
         return _FIRST[received]
     verdict = _VERDICTS[expected][received]
-    if verdict.reason is CounterStatus.SKIPPED and verdict.missing <= max_lost:
-        return verdict._replace(accepted=True, reason=CounterStatus.OK_SOME_LOST)
+    if verdict.accepted:
+        return verdict
+    if verdict.reason is _SKIPPED and verdict.missing <= max_lost:
+        return _SOME_LOST[expected][received]
+    if received == candidate:
+        return _RESYNCED[expected][received]
     return verdict
-
-
-def _count(expected_next: list[int], index: int, received: int, max_lost: int) -> Verdict:
-    """Judge ``received`` against ``expected_next[index]`` and re-sync that entry to it."""
-    expected = expected_next[index]
-    expected_next[index] = (received + 1) & 0xF
-    return _judge(expected, received, max_lost)
 
 
 class AliveCounterCheck:
@@ -991,19 +1012,24 @@ class AliveCounterCheck:
     Accepts the previous counter + 1 (mod 16), and a counter that skips at most
     ``max_lost`` frames (the receiver knows that many are lost, as AUTOSAR E2E
     profile 11's "OK, some lost"). A repeated counter or any other value is
-    rejected, and the expectation re-syncs to the received value, so the frame
-    after a rejected one is accepted again. The first frame after construction or
-    :meth:`reset` is always accepted.
+    rejected and does **not** move the expectation: a forged or stale frame cannot make
+    the sender's next frame look wrong. Only a frame that continues the sequence of the
+    frame rejected just before it (two consecutive counters, :attr:`CounterStatus.RESYNC`)
+    moves the expectation to the new sequence, so a sender whose counter really jumped
+    (a reboot, a burst of lost frames) is followed after one rejected frame. The first
+    frame after construction or :meth:`reset` is always accepted.
     """
 
-    __slots__ = ("_expected",)
+    __slots__ = ("_candidate", "_expected")
 
     def __init__(self) -> None:
         self._expected = -1
+        self._candidate = -1
 
     def reset(self) -> None:
         """Forget the history: the next frame is accepted as the first."""
         self._expected = -1
+        self._candidate = -1
 
     @property
     def expected(self) -> int | None:
@@ -1011,12 +1037,39 @@ class AliveCounterCheck:
         return None if self._expected < 0 else self._expected
 
     def check(self, counter: int, max_lost: int = 0) -> Verdict:
-        """Judge a received alive counter [0..15] and re-sync to it."""
+        """Judge a received alive counter [0..15]; an accepted one moves the expectation."""
         if type(counter) is not int or not 0 <= counter <= 15:
             raise ProtocolError(f"alive counter must be an int in 0..15, got {counter!r}")
-        expected = self._expected
-        self._expected = (counter + 1) & 0xF
-        return _judge(expected, counter, max_lost)
+        verdict = _judge(self._expected, self._candidate, counter, max_lost)
+        if verdict.accepted:
+            self._expected = (counter + 1) & 0xF
+            self._candidate = -1
+        else:
+            self._candidate = (counter + 1) & 0xF
+        return verdict
+
+
+def _count(
+    expected_next: list[int], candidate: list[int], index: int, received: int, max_lost: int
+) -> Verdict:
+    """Judge ``received`` for node ``index``; an accepted counter moves the expectation,
+    a rejected one only becomes the resync candidate (see :class:`AliveCounterCheck`)."""
+    verdict = _judge(expected_next[index], candidate[index], received, max_lost)
+    if verdict.accepted:
+        expected_next[index] = (received + 1) & 0xF
+        candidate[index] = -1
+    else:
+        candidate[index] = (received + 1) & 0xF
+    return verdict
+
+
+def _implausible(detail: str, cob_id: int, node_id: int) -> ProtocolError:
+    return ProtocolError(
+        f"TPDO1 feedback: {detail}",
+        frame_id=cob_id,
+        node_id=node_id,
+        reason=RejectReason.IMPLAUSIBLE,
+    )
 
 
 class AliveCounter:
@@ -1091,13 +1144,25 @@ class CycleCodec:
     path: ``_pack_*`` / ``_unpack_*``). A frame that fails its length, CRC or
     reserved-bit check raises :class:`ProtocolError` (with its
     :class:`RejectReason`) and leaves the buffers and the alive-counter history
-    untouched. A frame whose alive counter is rejected (repeated or skipped)
-    re-syncs the expected counter but is never written into the buffers: they
-    hold the last accepted frame only.
+    untouched. A frame whose alive counter is rejected (repeated or skipped) is
+    never written into the buffers and does not move the expectation (only a
+    :attr:`CounterStatus.RESYNC` does, as in :class:`AliveCounterCheck`): the
+    buffers hold the last accepted frame only.
+
+    Feedback plausibility (master side, :meth:`set_position_plausibility` and the
+    ``jump_counts_per_mrad_s`` argument of :meth:`decode_feedback_fast_into`): a TPDO1
+    whose position lies outside the encoder's range, or jumped further since the last
+    accepted frame than its velocities allow, raises ``ProtocolError`` with
+    :attr:`RejectReason.IMPLAUSIBLE` and changes nothing.
     """
 
     __slots__ = (
+        "_cand_command",
+        "_cand_fast",
+        "_cand_slow",
+        "_jump_margin_counts",
         "_lookup",
+        "_position_limit_counts",
         "_rx_command",
         "_rx_fast",
         "_rx_slow",
@@ -1134,6 +1199,12 @@ class CycleCodec:
         self._rx_command = [-1] * n
         self._rx_fast = [-1] * n
         self._rx_slow = [-1] * n
+        # Counter that would continue the frame rejected last (-1: none): see RESYNC.
+        self._cand_command = [-1] * n
+        self._cand_fast = [-1] * n
+        self._cand_slow = [-1] * n
+        self._position_limit_counts: list[int] = [-POSITION_COUNTS_MIN] * n  # the field: no check
+        self._jump_margin_counts: list[float] = [0.0] * n
         lookup: dict[int, tuple[FrameKind, int]] = {}
         for index in range(n):
             lookup[self.cob_ids_command[index]] = (FrameKind.COMMAND, index)
@@ -1154,6 +1225,25 @@ class CycleCodec:
         self._rx_command = [-1] * n
         self._rx_fast = [-1] * n
         self._rx_slow = [-1] * n
+        self._cand_command = [-1] * n
+        self._cand_fast = [-1] * n
+        self._cand_slow = [-1] * n
+
+    def reset_receive(self, index: int) -> None:
+        """Forget node ``index``'s receive histories: its next frames are accepted as first."""
+        self._rx_command[index] = self._rx_fast[index] = self._rx_slow[index] = -1
+        self._cand_command[index] = self._cand_fast[index] = self._cand_slow[index] = -1
+
+    def set_position_plausibility(
+        self, limit_counts: Sequence[int], jump_margin_counts: Sequence[float]
+    ) -> None:
+        """Per node index: the largest |position| a TPDO1 may carry [counts] and the margin of
+        the jump check [counts] (see :meth:`decode_feedback_fast_into`)."""
+        n = len(self.node_ids)
+        if len(limit_counts) != n or len(jump_margin_counts) != n:
+            raise ProtocolError(f"plausibility needs {n} limits and {n} margins")
+        self._position_limit_counts = [int(v) for v in limit_counts]
+        self._jump_margin_counts = [float(v) for v in jump_margin_counts]
 
     # master -> drive ------------------------------------------------------------------------
 
@@ -1176,7 +1266,7 @@ class CycleCodec:
         current_ma, control, alive = _unpack_command(
             self.cob_ids_command[index], self.node_ids[index], data
         )
-        verdict = _count(self._rx_command, index, alive, max_lost)
+        verdict = _count(self._rx_command, self._cand_command, index, alive, max_lost)
         if verdict.accepted:
             buffer = self.command
             buffer.current_ma[index] = current_ma
@@ -1228,24 +1318,81 @@ class CycleCodec:
         return data
 
     def decode_feedback_fast_into(
-        self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
+        self,
+        index: int,
+        data: bytes | bytearray | memoryview,
+        max_lost: int = 0,
+        jump_counts_per_mrad_s: float = -1.0,
     ) -> Verdict:
         """Decode node ``index``'s TPDO1 into :attr:`feedback_fast`; judge its alive counter.
 
         ``max_lost``: a counter skipping at most this many frames is accepted.
+
+        ``jump_counts_per_mrad_s`` (>= 0: check; the receiver's time since the last
+        accepted frame, in counts per mrad/s of velocity): once a frame was accepted, the
+        next may move the position by at most ``margin + jump_counts_per_mrad_s *
+        max(|velocity|, |previous velocity|)`` counts. The position must always lie
+        within the limit of :meth:`set_position_plausibility`.
+
+        Raises:
+            ProtocolError: length, CRC (and their reasons), or ``IMPLAUSIBLE``.
         """
         position, velocity, bridge, status, alive = _unpack_feedback_fast(
             self.cob_ids_feedback_fast[index], self.node_ids[index], data
         )
-        verdict = _count(self._rx_fast, index, alive, max_lost)
-        if verdict.accepted:
-            buffer = self.feedback_fast
-            buffer.position_counts[index] = position
-            buffer.velocity_mrad_s[index] = velocity
-            buffer.bridge_counts[index] = bridge
-            buffer.status[index] = status
-            buffer.alive[index] = alive
+        limit = self._position_limit_counts[index]
+        if position > limit or position < -limit:
+            raise _implausible(
+                f"position {position} counts is outside the encoder's ±{limit}",
+                self.cob_ids_feedback_fast[index],
+                self.node_ids[index],
+            )
+        rx = self._rx_fast
+        expected = rx[index]
+        verdict = _judge(expected, self._cand_fast[index], alive, max_lost)
+        if not verdict.accepted:
+            self._cand_fast[index] = (alive + 1) & 0xF
+            return verdict
+        buffer = self.feedback_fast
+        if jump_counts_per_mrad_s >= 0.0 and expected >= 0:
+            previous = buffer.velocity_mrad_s[index]
+            speed = velocity if velocity >= 0 else -velocity
+            if previous > speed or -previous > speed:
+                speed = previous if previous >= 0 else -previous
+            bound = self._jump_margin_counts[index] + jump_counts_per_mrad_s * speed
+            jump = position - buffer.position_counts[index]
+            if jump > bound or -jump > bound:
+                raise _implausible(
+                    f"position jumped {jump} counts, more than the {bound:.0f} counts its"
+                    f" velocities (<= {speed} mrad/s) and the margin allow",
+                    self.cob_ids_feedback_fast[index],
+                    self.node_ids[index],
+                )
+        rx[index] = (alive + 1) & 0xF
+        self._cand_fast[index] = -1
+        buffer.position_counts[index] = position
+        buffer.velocity_mrad_s[index] = velocity
+        buffer.bridge_counts[index] = bridge
+        buffer.status[index] = status
+        buffer.alive[index] = alive
         return verdict
+
+    def verify_feedback_fast(self, index: int, data: bytes | bytearray | memoryview) -> None:
+        """Check node ``index``'s TPDO1 (length, CRC, encoder range) and change nothing.
+
+        Raises:
+            ProtocolError: as :meth:`decode_feedback_fast_into` (no counter, no jump check).
+        """
+        position = _unpack_feedback_fast(
+            self.cob_ids_feedback_fast[index], self.node_ids[index], data
+        )[0]
+        limit = self._position_limit_counts[index]
+        if position > limit or position < -limit:
+            raise _implausible(
+                f"position {position} counts is outside the encoder's ±{limit}",
+                self.cob_ids_feedback_fast[index],
+                self.node_ids[index],
+            )
 
     def decode_feedback_slow_into(
         self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
@@ -1257,7 +1404,7 @@ class CycleCodec:
         current_ma, statusword, alive = _unpack_feedback_slow(
             self.cob_ids_feedback_slow[index], self.node_ids[index], data
         )
-        verdict = _count(self._rx_slow, index, alive, max_lost)
+        verdict = _count(self._rx_slow, self._cand_slow, index, alive, max_lost)
         if verdict.accepted:
             buffer = self.feedback_slow
             buffer.current_ma[index] = current_ma
