@@ -23,11 +23,14 @@ driver:                       # the master-side drive client (berthil/driver)
   eds_path: drivers/bert2_drive.eds  # CANopen object dictionary of the drives (SDO phase)
   feedback_timeout_s: null    # real-time wait after SYNC for the cycle's TPDOs [s], below 1/bus.control_rate_hz; null = 0.75 of the period (1.5 ms at 500 Hz); lock-step ignores it
   max_missed_cycles: 3        # consecutive cycles without valid TPDO1 before a fault (Franka tolerates ~3 lost packets at 1 kHz)
+  max_missed_slow: 2          # consecutive TPDO2 (due every bus.tpdo2_every_n_syncs) missing before a fault (a drive reset to other settings)
   boot_timeout_s: 2.0         # wait for every boot-up heartbeat after NMT reset communication
   sdo_timeout_s: 0.1          # one SDO response during bring-up
   enable_timeout_s: 0.5       # all drives must report operation enabled within this
   command_watchdog_time_ms: 20  # object 0x2201: a drive without a valid command this long disables; 2-25 control periods
   stop_cycles: 10             # stop(): cycles of 0 mA with enable off (20 ms at 500 Hz)
+  applied_current_tolerance_ma: 100.0  # a TPDO2 applied current outside the range commanded in the window below, widened by this, is a fault (a forged command)
+  applied_current_window_cycles: 3     # the last commands an applied current may reflect (the latched one, the current-loop lag); raise it for a slow current loop
   position_jump_margin_rad: 0.01  # a TPDO1 whose position moved more than max|v| x dt + this since the last one is rejected (stale or forged feedback)
 
 controller:                   # the adaptive compliance controller (berthil/control), README "The controller"
@@ -160,6 +163,8 @@ emulator:                     # the MuJoCo drive emulator (berthil/emulator); mo
     bridges: []
     # {node_id, error_code, start_s}: the drive latches a fault and sends EMCY error_code
     drive_faults: []
+    # {node_id, start_s}: the drive resets by itself (boot-up heartbeat, EDS defaults, switch on disabled)
+    power_cycles: []
     # {node_id, start_s, duration_s}: the drive stops producing heartbeats
     heartbeat_loss: []
     # {cob_id, rate_hz, start_s, duration_s, max_frames}: a babbling node floods one identifier

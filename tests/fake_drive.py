@@ -11,7 +11,8 @@ plays every configured drive:
   run (so a :class:`~berthil.clock.ManualClock` run is deterministic).
 * SYNC: TPDO1 from every operational drive, TPDO2 every N-th SYNC since NMT
   start, all built by :mod:`berthil.protocol.codec`.
-* RPDO1: decoded and recorded; enable, fault reset (rising edge), current limit,
+* RPDO1: decoded and recorded; the enable sequence (shutdown, switch on, enable
+  operation, as drivers/README.md), fault reset (rising edge), current limit,
   command watchdog by the clock.
 
 No thread: the drives run when :meth:`FakeDrives.pump` is called. The rig hands
@@ -100,6 +101,8 @@ class FakeNode:
     bridge_counts: int = 0
     nmt_state: int = NmtState.PRE_OPERATIONAL
     enabled: bool = False
+    power: int = 0
+    """CiA 402-like: 0 switch on disabled, 1 ready to switch on, 2 switched on, 3 enabled."""
     fault: bool = False
     watchdog_expired: bool = False
     current_limit_active: bool = False
@@ -323,6 +326,7 @@ class FakeDrives:
             if frame.node_id not in (0, node.node_id):
                 continue
             node.nmt_log.append(frame.command)
+            node.power = 0 if frame.command != NmtCommand.START else node.power
             if frame.command in (NmtCommand.RESET_COMMUNICATION, NmtCommand.RESET_NODE):
                 node.enabled = False
                 node.nmt_state = NmtState.BOOT_UP
@@ -355,6 +359,7 @@ class FakeDrives:
             watchdog_s = node.param(0x2201, 0, 20) / 1000.0
             if self.watchdog and node.enabled and now - node.last_command_s > watchdog_s:
                 node.enabled = False
+                node.power = 0
                 node.watchdog_expired = True
                 node.applied_current_ma = 0
             if node.silent:
@@ -416,10 +421,19 @@ class FakeDrives:
         node.last_command_s = now
         if node.nmt_state != NmtState.OPERATIONAL:
             return
-        if cmd.fault_reset and not node.prev_fault_reset:
+        reset = cmd.fault_reset and not node.prev_fault_reset
+        if reset:
             node.fault = False
         node.prev_fault_reset = cmd.fault_reset
-        enable = cmd.enable_operation and not cmd.quick_stop
+        if reset or node.fault or cmd.quick_stop:
+            node.power = 0
+        elif not cmd.switch_on:  # shutdown
+            node.power = 1
+        elif not cmd.enable_operation:  # switch on
+            node.power = 2 if node.power >= 1 else 0
+        elif node.power >= 2:  # enable operation
+            node.power = 3
+        enable = node.power == 3
         if enable and not node.fault and not node.ignore_enable:
             node.enabled = True
             node.watchdog_expired = False

@@ -19,9 +19,9 @@ from berthil.driver import (
     EnableTimeout,
     StateError,
 )
+from berthil.driver.client import ENABLE_SEQUENCE
 from berthil.errors import ConfigError
 from berthil.protocol.codec import (
-    ControlBit,
     CounterStatus,
     NmtCommand,
     NmtState,
@@ -47,7 +47,9 @@ def test_bring_up_configures_every_drive_by_sdo_then_starts_and_enables() -> Non
             commands = rig.fake.commands(node_id)
             assert commands, "the enable sequence sends commands"
             assert all(c.current_ma == 0 for c in commands)
-            assert commands[-1].control == ControlBit.ENABLE_OPERATION
+            # shutdown, switch on, enable operation: a transition, not a level
+            assert [c.control for c in commands] == [0, 8, 9]
+            assert [c.control for c in commands] == list(ENABLE_SEQUENCE[:3])
             # the master's alive counter runs 0, 1, 2, ... from NMT start
             assert [c.alive for c in commands] == [k % 16 for k in range(len(commands))]
             assert set(node.command_verdicts) <= {CounterStatus.FIRST, CounterStatus.OK}
@@ -106,16 +108,18 @@ def test_feedback_set_converts_units_in_joint_order_and_stamps_clock_times() -> 
         cycle0 = rig.cycle(np.full(4, 400.0))[0].cycle
         for _ in range(5):  # TPDO2 due every 5 SYNCs: one shows up in these 5
             fb, _ = rig.cycle(np.full(4, 400.0))
+            if fb.slow_fresh.any():
+                slow = fb
         counts = np.array([-60, -20, 20, 60])
         np.testing.assert_allclose(fb.q_rad, counts * 2 * math.pi / 131072)
         np.testing.assert_allclose(fb.v_rad_s, [0.0, -0.25, -0.5, -0.75])
         np.testing.assert_array_equal(fb.bridge_counts, [-642, -321, 0, 321])
         assert fb.bridge_counts.dtype == np.int64
-        np.testing.assert_array_equal(fb.applied_current_ma, [400] * 4)
-        assert np.all(fb.statusword & Statusword.OPERATION_ENABLED)
+        np.testing.assert_array_equal(slow.applied_current_ma, [400] * 4)
+        assert np.all(slow.statusword & Statusword.OPERATION_ENABLED)
         assert np.all(fb.status & StatusBit.OPERATION_ENABLED)
         assert fb.fresh.all() and not fb.degraded and fb.ok
-        assert not fb.slow_fresh.any()
+        assert slow.cycle > cycle0
         assert fb.cycle == cycle0 + 5
         # ManualClock: the set is collected at the SYNC's time, ages are exactly 0
         assert fb.t_s == fb.t_sync_s == rig.clock.now_s()

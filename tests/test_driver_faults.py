@@ -24,12 +24,19 @@ from berthil.driver import (
     RejectReason,
     open_bus,
 )
+from berthil.driver.client import ENABLE_SEQUENCE
 from berthil.paths import DRIVERS_DIR
-from berthil.protocol.codec import ControlBit, CounterStatus, EmcyCode, NmtCommand
+from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    ControlBit,
+    CounterStatus,
+    EmcyCode,
+    NmtCommand,
+)
 from berthil.protocol.crc import e2e_crc8
 
-ENABLE = int(ControlBit.ENABLE_OPERATION)
-RUN = ENABLE  # the control bits of every command while ENABLED
+ENABLE = CONTROL_ENABLE_OPERATION  # the control bits of every command while ENABLED
+RUN = ENABLE
 ZERO_OFF = (0, 0)
 ALL = (1, 2, 3, 4)
 
@@ -330,9 +337,9 @@ def test_feedback_lost_beyond_max_missed_cycles_stops_the_arm_until_reenabled() 
         rig.client.reenable()
         assert rig.client.state is DriverState.ENABLED and not rig.client.faults
         wire = rig.commands_since(mark)
-        for n in ALL:
+        for n in ALL:  # fault reset, then the enable sequence
             assert wire[n][0] == (0, int(ControlBit.FAULT_RESET))
-            assert wire[n][1:] and all(c == (0, ENABLE) for c in wire[n][1:])
+            assert wire[n][1:] == [(0, c) for c in ENABLE_SEQUENCE[:3]]
         mark = rig.mark()
         _, report = rig.cycle(np.full(4, 500.0))
         assert report.applied

@@ -15,7 +15,12 @@ from fake_drive import make_rig
 from berthil.config import BerthilConfig, load_config
 from berthil.driver import DriverState, FaultReason, RejectReason
 from berthil.driver.types import FeedbackSet
-from berthil.protocol.codec import decode_feedback_fast, encode_feedback_fast
+from berthil.protocol.codec import (
+    decode_command,
+    decode_feedback_fast,
+    encode_command,
+    encode_feedback_fast,
+)
 from berthil.session import LockstepSession
 
 NODE = 2
@@ -175,3 +180,57 @@ def test_a_position_jump_beyond_the_velocity_and_beyond_the_encoder_is_rejected(
         drive = rig.client.health().drives[NODE - 1]
         assert drive.rejected[RejectReason.IMPLAUSIBLE.value] == 2
         assert fb.q_rad[NODE - 1] == pytest.approx(400 * 2 * np.pi / 131072)
+
+
+# ------------------------------------------------------------------ applied vs commanded current
+
+
+def test_a_forged_command_the_drive_applies_is_caught_by_its_applied_current() -> None:
+    """A forger sends each RPDO1 of node 2 just before the master, with the master's own
+    counter and 2900 mA: the drive takes it (the master's is then a repeat) while the master
+    commands 100 mA. The TPDO2 of the drive says what it applies: a fault."""
+    cfg = config("bus.tpdo2_every_n_syncs=5")
+    with (
+        can.Bus(interface="virtual", channel=cfg.bus.channel) as forger,
+        LockstepSession.from_config(cfg) as session,
+    ):
+        session.start()
+
+        def forge_command(t: float, cob_id: int, data: bytes, rx: bool) -> None:
+            if not rx and cob_id == 0x200 + NODE:
+                cmd = decode_command(NODE, data)
+                frame = encode_command(NODE, 2900, cmd.control, cmd.alive)
+                forger.send(can.Message(arbitration_id=cob_id, data=frame, is_extended_id=False))
+
+        session.add_frame_tap(forge_command)
+        applied = []
+        for _ in range(12):
+            fb = session.step(np.full(4, 100.0))
+            applied.append(session.truth().applied_current_ma[NODE - 1])
+            if fb.state is DriverState.FAULT:
+                break
+        assert 2900.0 in applied  # the attack worked on the drive ...
+        (fault,) = fb.faults
+        assert fault.reason is FaultReason.CURRENT_MISMATCH  # type: ignore[union-attr]
+        assert fault.node_id == NODE and "2900 mA" in str(fault)  # type: ignore[union-attr]
+        assert len(applied) <= 5 + 1  # ... for at most one TPDO2 period
+        for _ in range(3):  # stopped: shutdown to every drive; the forger copies it
+            session.step(np.full(4, 100.0))
+        assert session.truth().applied_current_ma[NODE - 1] == 0.0
+
+
+def test_applied_current_within_the_window_and_the_lag_is_no_fault() -> None:
+    """Steps of ±2500 mA every cycle through a 2 ms current loop, commands beyond the limit,
+    a TPDO2 every SYNC: the applied current always lies in the commanded range."""
+    cfg = config(
+        "bus.tpdo2_every_n_syncs=1",
+        "bus.accept_overload=true",
+        "emulator.drive.current_loop_time_constant_s=0.002",
+        "driver.applied_current_window_cycles=6",
+    )
+    rng = np.random.default_rng(5)
+    with LockstepSession.from_config(cfg) as session:
+        session.start()
+        for _ in range(150):
+            fb = session.step(rng.choice([-4000.0, -2500.0, 0.0, 2500.0, 4000.0], size=4))
+            assert fb.slow_fresh.all() and not fb.faults

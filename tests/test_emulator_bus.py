@@ -24,6 +24,7 @@ from berthil.emulator.runner import EmulatedArm, Mode
 from berthil.errors import ConfigError
 from berthil.paths import resolve
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
     ControlBit,
     EmcyCode,
     NmtCommand,
@@ -36,7 +37,7 @@ from berthil.protocol.ids import FrameKind
 from berthil.session import LockstepSession
 
 NODES = (1, 2, 3, 4)
-ENABLE = int(ControlBit.ENABLE_OPERATION)
+ENABLE = CONTROL_ENABLE_OPERATION  # keeps an enabled drive enabled (enable_all() enables)
 RESET = int(ControlBit.FAULT_RESET)
 KHZ = ("bus.control_rate_hz=1000", "bus.accept_overload=true")
 
@@ -76,9 +77,11 @@ def cycle(arm: EmulatedArm, master: RawMaster) -> list[WireFrame]:
     return master.frames()
 
 
-def start_all(arm: EmulatedArm, master: RawMaster) -> None:
+def start_all(arm: EmulatedArm, master: RawMaster, *, enable: bool = False) -> None:
     master.frames()  # boot-ups
     master.nmt(NmtCommand.START)
+    if enable:  # shutdown, switch on, enable operation, at 0 mA
+        master.enable_all()
     arm.pump()
 
 
@@ -113,7 +116,7 @@ def run_script(ch: str) -> list[tuple[int, bytes]]:
     arm = EmulatedArm(config(*KHZ, ch=ch))
     try:
         arm.open()
-        start_all(arm, master)
+        start_all(arm, master, enable=True)
         out: list[tuple[int, bytes]] = []
         for k in range(60):
             out += [(f.cob_id, f.data) for f in cycle(arm, master)]
@@ -133,7 +136,7 @@ def test_lockstep_is_deterministic() -> None:
 def test_commands_latched_at_sync_are_applied_over_the_next_period() -> None:
     drives = DriveSet.load(resolve(load_config().drives.params_path))
     with rig(*KHZ) as (arm, master):
-        start_all(arm, master)
+        start_all(arm, master, enable=True)
         cycle(arm, master)
         currents = [500, -300, 200, 100]
         master.command_all(currents, ENABLE)
@@ -180,7 +183,7 @@ def test_watchdog_trips_within_one_watchdog_time_plus_one_period_and_recovers() 
     drives = DriveSet.load(resolve(load_config().drives.params_path))
     period = 0.001
     with rig(*KHZ) as (arm, master):
-        start_all(arm, master)
+        start_all(arm, master, enable=True)
         cycle(arm, master)
         for _ in range(10):
             master.command_all([400] * 4, ENABLE)
@@ -211,13 +214,16 @@ def test_watchdog_trips_within_one_watchdog_time_plus_one_period_and_recovers() 
             e = decode_emcy(f.node_id, f.data)
             assert (e.error_code, e.error_register) == (EmcyCode.RPDO_TIMEOUT, 0x11)
         assert np.all(arm.truth_now().motor_torque_n_m == 0.0)
-        # fault reset, then enable: powered again
+        # fault reset, then the enable sequence: powered again
         master.command_all([0] * 4, RESET)
         arm.pump()
         resets = [decode_emcy(f.node_id, f.data).error_code for f in master.frames()]
         assert resets == [EmcyCode.NO_ERROR] * 4
         cycle(arm, master)
-        master.command_all([400] * 4, ENABLE)
+        master.command_all([400] * 4, ENABLE)  # enable operation alone: switch on disabled
+        arm.pump()
+        assert not any(arm.status(n).operation_enabled for n in NODES)
+        master.enable_all([400] * 4)
         arm.pump()
         frames = cycle(arm, master)
         assert [decode_feedback_fast(f.node_id, f.data).status for f in frames] == [

@@ -23,16 +23,16 @@ from berthil.driver.rawmaster import RawMaster
 from berthil.emulator.runner import EmulatedArm
 from berthil.paths import DRIVERS_DIR
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
     POSITION_COUNTS_MIN,
     VELOCITY_MRAD_S_MIN,
-    ControlBit,
     NmtState,
     StatusBit,
 )
 
 EDS = str(DRIVERS_DIR / "bert2_drive.eds")
 NODES = (1, 2, 3, 4)
-ENABLE = int(ControlBit.ENABLE_OPERATION)
+ENABLE = CONTROL_ENABLE_OPERATION  # keeps an enabled drive enabled (enable_all() enables)
 # TPDO1 mapped objects -> emulator reading (drivers/bert2_drive.eds, 0x1A00)
 FAST_OBJECTS = {0x2100: "position_counts", 0x2101: "velocity_mrad_s", 0x2102: "bridge_counts"}
 NARROW_MIN = {0x2100: (POSITION_COUNTS_MIN, 18), 0x2101: (VELOCITY_MRAD_S_MIN, 14)}
@@ -164,7 +164,9 @@ def test_canopen_master_boots_identifies_starts_and_decodes_the_pdos_by_the_eds(
         slow = {cob_id: values for cob_id, values in rig.pdos if cob_id >= 0x280}
         assert sorted(slow) == [0x281, 0x282, 0x283, 0x284]
         for n in NODES:
-            assert slow[0x280 + n][0x6041] == rig.arm.status(n).statusword == 0x0001
+            assert (
+                slow[0x280 + n][0x6041] == rig.arm.status(n).statusword == 0x0040
+            )  # switch on disabled
             assert slow[0x280 + n][0x2106] == 0
 
 
@@ -208,7 +210,7 @@ def test_sdo_writes_take_effect_and_bad_writes_are_aborted() -> None:
             assert set(rig.heartbeats[1]) == {NmtState.OPERATIONAL}
             assert len(rig.heartbeats[2]) == 1
             # current limit: 2000 mA asked, 1000 mA applied, limit bit set
-            master.command_all([2000, 0, 0, 0], ENABLE)
+            master.enable_all([2000, 0, 0, 0])
             rig.arm_settle()
             pdos = rig.syncs(1)
             assert rig.arm.truth_now().applied_current_ma[0] == 1000.0

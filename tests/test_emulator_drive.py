@@ -16,6 +16,9 @@ from hypothesis import strategies as st
 from berthil.emulator.drive import DriveSdoParams, EmulatedDrive
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
     ControlBit,
     EmcyCode,
     NmtCommand,
@@ -29,9 +32,12 @@ from berthil.protocol.codec import (
     encode_command,
     encode_feedback_fast,
 )
+from berthil.protocol.crc import e2e_crc8
 
 NODE = 3
-ENABLE = int(ControlBit.ENABLE_OPERATION)
+ENABLE = CONTROL_ENABLE_OPERATION  # switch on + enable operation: keeps a drive enabled
+SWITCH_ON = CONTROL_SWITCH_ON
+SHUTDOWN = CONTROL_SHUTDOWN
 QUICK = int(ControlBit.QUICK_STOP)
 RESET = int(ControlBit.FAULT_RESET)
 PERIOD_S = 0.001
@@ -69,10 +75,16 @@ def started(**changes: int) -> tuple[EmulatedDrive, Master]:
     return drive, Master()
 
 
+def enable(drive: EmulatedDrive, master: Master, now_s: float = 0.0) -> None:
+    """The enable sequence: shutdown, switch on, enable operation (0 mA)."""
+    for control in (SHUTDOWN, SWITCH_ON, ENABLE):
+        assert drive.on_command(master.cmd(0, control), now_s) == []
+    assert drive.operation_enabled
+
+
 def enabled(**changes: int) -> tuple[EmulatedDrive, Master]:
     drive, master = started(**changes)
-    assert drive.on_command(master.cmd(0, ENABLE), 0.0) == []
-    assert drive.operation_enabled
+    enable(drive, master)
     return drive, master
 
 
@@ -91,8 +103,13 @@ def test_byte_script_boot_start_sync_enable() -> None:
     assert drive.on_nmt(NmtCommand.START, 0.0) == []
     # first SYNC: TPDO1, alive counter 0, status 0
     assert drive.on_sync(*READING) == [(0x183, encode_feedback_fast(3, 1234, -56, 789, 0, 0))]
-    # enable with 1500 mA: worked example bytes of drivers/README.md, node 3 flavour
-    cmd = encode_command(3, 1500, ENABLE, 0)
+    # shutdown, switch on, then enable operation with 1500 mA
+    assert drive.on_command(encode_command(3, 0, SHUTDOWN, 0), 0.001) == []
+    assert drive.statusword == Statusword.READY_TO_SWITCH_ON
+    assert drive.on_command(encode_command(3, 0, SWITCH_ON, 1), 0.001) == []
+    assert drive.statusword == Statusword.READY_TO_SWITCH_ON | Statusword.SWITCHED_ON
+    assert drive.power() == (0, False)
+    cmd = encode_command(3, 1500, ENABLE, 2)
     assert drive.on_command(cmd, 0.001) == []
     assert drive.power() == (1500, True)
     frames = drive.on_sync(1235, -56, 789, 1500, False)
@@ -105,8 +122,11 @@ def test_worked_example_of_the_readme_is_accepted() -> None:
     drive = EmulatedDrive(1, defaults())
     drive.power_on(0.0)
     drive.on_nmt(NmtCommand.START, 0.0)
-    # drivers/README.md: node 1, 1500 mA, enable operation, alive 3 -> 201 [4] DC 05 31 D9
-    assert drive.on_command(bytes.fromhex("DC0531D9"), 0.0) == []
+    master = Master(1)
+    for control in (SHUTDOWN, SWITCH_ON, SWITCH_ON):  # alive 0, 1, 2
+        drive.on_command(master.cmd(0, control), 0.0)
+    # drivers/README.md: node 1, 1500 mA, enable operation, alive 3 -> 201 [4] DC 05 39 31
+    assert drive.on_command(bytes.fromhex("DC053931"), 0.0) == []
     assert drive.power() == (1500, True)
 
 
@@ -265,18 +285,22 @@ def test_watchdog_trip_latches_fault_sends_emcy_and_fault_reset_recovers() -> No
     # enable alone does not clear a latched fault
     assert drive.on_command(master.cmd(1000, ENABLE), 0.1) == []
     assert drive.power() == (0, False)
-    # fault reset edge: EMCY "no error"; that frame does not enable ...
-    out = drive.on_command(master.cmd(0, RESET | ENABLE), 0.101)
+    # fault reset edge: EMCY "no error"; the drive is switch on disabled ...
+    out = drive.on_command(master.cmd(0, RESET), 0.101)
     assert emcy_codes(out) == [EmcyCode.NO_ERROR]
     assert decode_emcy(NODE, out[0][1]).error_register == 0
     assert drive.status == 0 and not drive.fault
-    # ... the next enable does
-    drive.on_command(master.cmd(700, RESET | ENABLE), 0.102)  # no edge: enables
+    assert drive.statusword == Statusword.SWITCH_ON_DISABLED
+    # ... so enable operation alone does nothing: it takes the sequence again
+    drive.on_command(master.cmd(700, ENABLE), 0.102)
+    assert drive.power() == (0, False)
+    for control in (SHUTDOWN, SWITCH_ON, ENABLE):
+        drive.on_command(master.cmd(700, control), 0.103)
     assert drive.power() == (700, True)
     assert drive.status == StatusBit.OPERATION_ENABLED
 
 
-@pytest.mark.parametrize("defect", ["crc", "repeat", "reserved", "length", "skip3"])
+@pytest.mark.parametrize("defect", ["crc", "repeat", "enable-alone", "length", "skip3"])
 def test_invalid_commands_neither_apply_nor_feed_the_watchdog(defect: str) -> None:
     drive, master = enabled()
     drive.on_command(master.cmd(100, ENABLE), 0.0)
@@ -285,8 +309,9 @@ def test_invalid_commands_neither_apply_nor_feed_the_watchdog(defect: str) -> No
         bad = good[:3] + bytes([good[3] ^ 0x01])
     elif defect == "repeat":  # the counter of the last valid command again
         bad = encode_command(NODE, 900, ENABLE, (master.alive - 2) & 0xF)
-    elif defect == "reserved":
-        bad = bytes(good[:2]) + bytes([good[2] | 0x08]) + good[3:]
+    elif defect == "enable-alone":  # enable operation without switch on, valid CRC
+        payload = bytes(good[:2]) + bytes([good[2] & ~int(ControlBit.SWITCH_ON)])
+        bad = payload + bytes([e2e_crc8(0x200 + NODE, payload)])
     elif defect == "length":
         bad = good + b"\x00"
     else:
@@ -347,10 +372,17 @@ def test_quick_stop_and_enable_bit_off_cut_the_current() -> None:
     drive, master = enabled()
     drive.on_command(master.cmd(500, ENABLE | QUICK), 0.0)
     assert drive.power() == (0, False)
-    assert drive.status == 0
-    drive.on_command(master.cmd(500, 0), 0.0)
+    assert drive.status == 0 and drive.statusword == Statusword.SWITCH_ON_DISABLED
+    drive.on_command(master.cmd(500, ENABLE), 0.0)  # quick stop released: still off
+    assert drive.power() == (0, False)
+    drive.on_command(master.cmd(500, SHUTDOWN), 0.0)
+    drive.on_command(master.cmd(500, SWITCH_ON), 0.0)
     assert drive.power() == (0, False)
     drive.on_command(master.cmd(500, ENABLE), 0.0)
+    assert drive.power() == (500, True)
+    drive.on_command(master.cmd(500, SWITCH_ON), 0.0)  # disable operation
+    assert drive.power() == (0, False)
+    drive.on_command(master.cmd(500, ENABLE), 0.0)  # from switched on: enabled again
     assert drive.power() == (500, True)
 
 
@@ -381,9 +413,14 @@ def test_heartbeat_consumer_times_out_with_emcy_8130() -> None:
 
 # --------------------------------------------------------------------------- properties
 
+CONTROLS = st.integers(0, 15).filter(lambda c: c & 9 != 1)  # enable operation needs switch on
 EVENTS = st.lists(
     st.one_of(
-        st.tuples(st.just("cmd"), st.integers(-5000, 5000), st.integers(0, 7)),
+        st.tuples(
+            st.just("cmd"),
+            st.integers(-5000, 5000),
+            st.integers(0, 15).filter(lambda c: c & 9 != 1),
+        ),
         st.tuples(st.just("nmt"), st.sampled_from(list(NmtCommand)), st.just(0)),
         st.tuples(st.just("tick"), st.integers(1, 30), st.just(0)),
         st.tuples(st.just("limit"), st.integers(0, 3000), st.just(0)),

@@ -18,6 +18,7 @@ from berthil.emulator.errors import EmulatorError
 from berthil.emulator.runner import EmulatedArm
 from berthil.errors import ConfigError, ProtocolError
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
     ControlBit,
     EmcyCode,
     NmtCommand,
@@ -33,20 +34,22 @@ from berthil.protocol.codec import (
 from berthil.protocol.ids import FrameKind
 
 NODES = (1, 2, 3, 4)
-ENABLE = int(ControlBit.ENABLE_OPERATION)
+ENABLE = CONTROL_ENABLE_OPERATION  # keeps an enabled drive enabled (enable_all() enables)
 RESET = int(ControlBit.FAULT_RESET)
 KHZ = ("bus.control_rate_hz=1000", "bus.accept_overload=true")
 
 
 @contextlib.contextmanager
 def rig(*overrides: str) -> Iterator[tuple[EmulatedArm, RawMaster]]:
-    """Emulated arm at 1 kHz, lock-step, drives OPERATIONAL, boot frames drained."""
+    """Emulated arm at 1 kHz, lock-step, drives OPERATIONAL and enabled (0 mA), boot frames
+    drained."""
     ch = f"emuf{uuid.uuid4().hex[:12]}"
     master = RawMaster(channel=ch)
     arm = EmulatedArm(load_config(overrides=[f"bus.channel={ch}", *KHZ, *overrides]))
     try:
         arm.open()
         master.nmt(NmtCommand.START)
+        master.enable_all()
         arm.pump()
         master.frames()
         yield arm, master
@@ -167,7 +170,7 @@ def test_corrupt_keeping_the_crc_passes_the_check_with_wrong_content() -> None:
                 int(r.position_counts[0]),
                 int(r.velocity_mrad_s[0]),
                 int(r.bridge_counts[0]),
-                0,
+                StatusBit.OPERATION_ENABLED,
                 k,
                 saturate=True,
             )

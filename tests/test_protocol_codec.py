@@ -64,7 +64,7 @@ int16 = st.integers(-0x8000, 0x7FFF)
 alive = st.integers(0, 15)
 positions = st.integers(codec.POSITION_COUNTS_MIN, codec.POSITION_COUNTS_MAX)
 velocities = st.integers(codec.VELOCITY_MRAD_S_MIN, codec.VELOCITY_MRAD_S_MAX)
-controls = st.integers(0, 7)
+controls = st.integers(0, 15).filter(lambda c: c & 0x9 != 0x1)  # enable needs switch on
 nibbles = st.integers(0, 15)
 words = st.integers(0, 0xFFFF)
 
@@ -182,10 +182,11 @@ def test_sync_is_empty() -> None:
 
 
 def test_known_command_bytes() -> None:
-    # 1500 mA = 0x05DC, enable, alive 3 -> byte 2 = 0x31; CRC over 01 02 DC 05 31.
-    data = codec.encode_command(1, 1500, codec.ControlBit.ENABLE_OPERATION, 3)
-    assert data[:3] == bytes((0xDC, 0x05, 0x31))
-    assert data[3] == crc8_bitwise(bytes((0x01, 0x02, 0xDC, 0x05, 0x31)))
+    # 1500 mA = 0x05DC, switch on + enable operation, alive 3 -> byte 2 = 0x39;
+    # CRC over 01 02 DC 05 39 (drivers/README.md's worked example: 201 [4] DC 05 39 31).
+    data = codec.encode_command(1, 1500, codec.CONTROL_ENABLE_OPERATION, 3)
+    assert data[:3] == bytes((0xDC, 0x05, 0x39))
+    assert data[3] == crc8_bitwise(bytes((0x01, 0x02, 0xDC, 0x05, 0x39))) == 0x31
 
 
 def test_position_sign_extension_extremes() -> None:
@@ -228,9 +229,11 @@ def test_out_of_range_field_is_named(call: object, field: str) -> None:
     assert info.value.frame_id is not None
 
 
-def test_reserved_control_bit_refused() -> None:
-    with pytest.raises(ProtocolError, match="reserved"):
-        codec.encode_command(2, 0, 8, 0)
+def test_enable_operation_without_switch_on_refused() -> None:
+    for control in (1, 3, 5, 7):  # CiA 402-like: enable operation needs switch on
+        with pytest.raises(ProtocolError, match="needs switch on"):
+            codec.encode_command(2, 0, control, 0)
+    assert codec.decode_command(2, codec.encode_command(2, 0, 9, 0)).switch_on
 
 
 @pytest.mark.parametrize("bad", [1.0, math.nan, math.inf, -math.inf, "1", None, 2**70, [1]])
@@ -245,7 +248,7 @@ ENCODER_FIELDS = {
     "command": (
         lambda v: codec.encode_command(1, *v),
         ["current_ma", "control", "alive"],
-        [100, 1, 2],
+        [100, 9, 2],
     ),
     "feedback_fast": (
         lambda v: codec.encode_feedback_fast(1, *v),
@@ -285,9 +288,9 @@ def test_float_refused_in_every_field(kind: str, position: int, bad: float) -> N
 
 
 def test_bool_and_intflag_count_as_integers() -> None:
-    assert codec.encode_command(1, 0, True, 0) == codec.encode_command(1, 0, 1, 0)
-    flags = codec.ControlBit.ENABLE_OPERATION | codec.ControlBit.FAULT_RESET
-    assert codec.encode_command(1, 0, flags, 0) == codec.encode_command(1, 0, 5, 0)
+    assert codec.encode_command(1, 0, 0, True) == codec.encode_command(1, 0, 0, 1)  # alive
+    flags = codec.ControlBit.SWITCH_ON | codec.ControlBit.FAULT_RESET
+    assert codec.encode_command(1, 0, flags, 0) == codec.encode_command(1, 0, 12, 0)
 
 
 @pytest.mark.parametrize("bad", [1.5, math.nan, math.inf])
@@ -301,7 +304,7 @@ def test_index_like_integers_accepted() -> None:
         def __index__(self) -> int:
             return 1000
 
-    assert codec.encode_command(1, Index(), 1, 0) == codec.encode_command(1, 1000, 1, 0)  # type: ignore[arg-type]
+    assert codec.encode_command(1, Index(), 9, 0) == codec.encode_command(1, 1000, 9, 0)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("node", [0, 128, -1, 1.0, True])
@@ -376,7 +379,7 @@ def test_wrong_length_raises_with_ids(kind: str, node: int, data: bytes) -> None
 
 def _valid_frames(node: int) -> list[tuple[str, bytes]]:
     return [
-        ("command", codec.encode_command(node, -1234, 5, 7)),
+        ("command", codec.encode_command(node, -1234, 13, 7)),
         ("feedback_fast", codec.encode_feedback_fast(node, 4321, -17, 99, 3, 12)),
         ("feedback_slow", codec.encode_feedback_slow(node, 2999, 0x4807, 1)),
     ]
@@ -408,10 +411,11 @@ def test_frame_under_another_node_id_fails_crc(node: int, other: int) -> None:
 
 
 def test_reserved_bits_with_valid_crc_refused() -> None:
-    payload = bytes((0, 0, 0x08))
+    payload = bytes((0, 0, 0x01))  # enable operation without switch on
     frame = payload + bytes((e2e_bitwise(0x201, payload),))
-    with pytest.raises(ProtocolError, match="reserved"):
+    with pytest.raises(ProtocolError, match="without switch on") as info:
         codec.decode_command(1, frame)
+    assert info.value.reason is RejectReason.MALFORMED
     payload = bytes((0, 0, 0, 0, 0x10))
     frame = payload + bytes((e2e_bitwise(0x281, payload),))
     with pytest.raises(ProtocolError, match="reserved"):
@@ -647,7 +651,7 @@ def test_cycle_codec_never_writes_a_rejected_frame_into_its_buffers() -> None:
     master = CycleCodec((1,))
     fast = [codec.encode_feedback_fast(1, 100 + k, 0, 10 * k, 1, alive=k) for k in range(4)]
     slow = [codec.encode_feedback_slow(1, 50 + k, 0x0007, alive=k) for k in range(4)]
-    cmd = [codec.encode_command(1, 200 + k, 1, alive=k) for k in range(4)]
+    cmd = [codec.encode_command(1, 200 + k, 9, alive=k) for k in range(4)]
     assert master.decode_feedback_fast_into(0, fast[0]).accepted
     assert master.decode_feedback_slow_into(0, slow[0]).accepted
     assert master.decode_command_into(0, cmd[0]).accepted

@@ -40,7 +40,7 @@ NODES = (1, 2, 3, 4)
 DBC_SIGNALS: dict[str, dict[str, list[str]]] = {
     "command": {
         "current_ma": ["CurrentSetpoint"],
-        "control": ["EnableOperation", "QuickStop", "FaultReset", "ControlReserved"],
+        "control": ["EnableOperation", "QuickStop", "FaultReset", "SwitchOn"],
         "alive": ["AliveCounter"],
         "crc": ["CRC"],
     },
@@ -243,7 +243,7 @@ def frames(draw: st.DrawFn) -> tuple[str, int, dict[str, int], bytes]:
     if kind == "command":
         fields = {
             "current_ma": draw(int16),
-            "control": draw(st.integers(0, 7)),
+            "control": draw(st.integers(0, 15).filter(lambda c: c & 9 != 1)),
             "alive": draw(alive),
         }
         data = codec.encode_command(node, fields["current_ma"], fields["control"], fields["alive"])
@@ -315,7 +315,7 @@ def test_cantools_scaled_decoding_gives_si_units() -> None:
 def _candump_lines(log_format: bool) -> str:
     frames_ = [
         (0x080, codec.encode_sync()),
-        (0x201, codec.encode_command(1, 1500, 1, 3)),
+        (0x201, codec.encode_command(1, 1500, 9, 3)),
         (0x181, codec.encode_feedback_fast(1, 1 << 16, -1234, -300, 5, 7)),
         (0x282, codec.encode_feedback_slow(2, -2000, 0x0807, 9)),
         (0x083, codec.encode_emcy(3, codec.EmcyCode.RPDO_TIMEOUT, 0x11)),

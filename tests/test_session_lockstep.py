@@ -142,7 +142,7 @@ def test_feedback_lost_faults_and_sends_zero_with_enable_off_on_the_wire() -> No
         commands = [(c, d) for c, d in sent if COB_ID_RPDO1_BASE < c <= COB_ID_RPDO1_BASE + 4]
         wire = [decode_command(c - COB_ID_RPDO1_BASE, d) for c, d in commands]
         assert [(c.current_ma, c.control) for c in wire[-4:]] == [(0, 0)] * 4
-        assert [(c.current_ma, c.control) for c in wire[-8:-4]] == [(600, 1)] * 4
+        assert [(c.current_ma, c.control) for c in wire[-8:-4]] == [(600, 9)] * 4  # enabled
         session.step(np.full(4, 600.0))
         wire = [decode_command(c - COB_ID_RPDO1_BASE, d) for c, d in sent if 0x200 < c <= 0x204]
         assert [(c.current_ma, c.control) for c in wire[-4:]] == [(0, 0)] * 4

@@ -163,7 +163,7 @@ def test_a_plain_canopen_master_starts_identifies_and_decodes_the_arm_of_another
         assert all(a == list(range(rounds)) for a in alive.values()), alive
         for cob_id, values, _ in pdos:
             if cob_id >= 0x280:
-                assert values[0x6041] & 0x004F == 0x0001  # statusword: ready to switch on
+                assert values[0x6041] & 0x004F == 0x0040  # statusword: switch on disabled
                 assert values[0x2106] == 0  # applied current [mA]
     finally:
         network.disconnect()

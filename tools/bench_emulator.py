@@ -40,7 +40,14 @@ from berthil.emulator.node import BusNode
 from berthil.emulator.runner import EmulatedArm
 from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
-from berthil.protocol.codec import ControlBit, CycleCodec, NmtCommand, encode_nmt
+from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
+    CycleCodec,
+    NmtCommand,
+    encode_nmt,
+)
 
 RATE_HZ = 1000.0
 OVERRIDES = (
@@ -48,7 +55,8 @@ OVERRIDES = (
     "bus.accept_overload=true",  # 1 kHz exceeds the bus-load limit; a virtual bus has none
     "emulator.mode=lockstep",
 )
-ENABLE = int(ControlBit.ENABLE_OPERATION)
+ENABLE = CONTROL_ENABLE_OPERATION  # keeps an enabled drive enabled (enable_all() enables)
+ENABLE_SEQUENCE = (CONTROL_SHUTDOWN, CONTROL_SWITCH_ON, CONTROL_ENABLE_OPERATION)
 IntArray = npt.NDArray[np.int64]
 
 
@@ -114,6 +122,9 @@ class NoBus(Variant):
         self.node.power_on()
         self.node.handle(0x000, encode_nmt(NmtCommand.START, 0))
         self.codec = CycleCodec(arm.node_ids)
+        for control in ENABLE_SEQUENCE:  # the drives apply current only once enabled
+            for i, cob_id in enumerate(self.codec.cob_ids_command):
+                self.node.handle(cob_id, self.codec.encode_command(i, 0, control))
 
     def cycle_fn(self) -> Callable[[list[int]], None]:
         handle = self.node.handle
@@ -143,6 +154,7 @@ class Alone(Variant):
         else:
             self.arm.start()
         self.master.nmt(NmtCommand.START)
+        self.master.enable_all()  # the drives apply current only once enabled
         if pumped:
             self.arm.pump()
         self.master.wait_for(lambda fs: len(fs) >= 4)  # boot-ups

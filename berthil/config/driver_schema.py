@@ -36,6 +36,9 @@ class DriverConfig:
     max_missed_cycles: int = field(
         metadata=bounds(ge=0, le=1000, doc="consecutive cycles without feedback before a fault")
     )
+    max_missed_slow: int = field(
+        metadata=bounds(ge=0, le=100, doc="consecutive TPDO2 due but missing before a fault")
+    )
     boot_timeout_s: float = field(
         metadata=bounds(gt=0.0, le=60.0, doc="wait for the boot-up after reset communication")
     )
@@ -49,6 +52,18 @@ class DriverConfig:
     stop_cycles: int = field(
         metadata=bounds(ge=1, le=10_000, doc="cycles of 0 mA, enable off, sent by stop()")
     )
+    applied_current_tolerance_ma: float = field(
+        metadata=bounds(
+            ge=0.0, le=3000.0, doc="TPDO2 applied current may leave the commanded range by this"
+        )
+    )
+    """A drive's applied current (TPDO2) outside [min, max] of the currents commanded to it
+    in the last ``applied_current_window_cycles`` cycles, widened by this, is a fault [mA]."""
+    applied_current_window_cycles: int = field(
+        metadata=bounds(ge=1, le=100, doc="commands a TPDO2's applied current may reflect")
+    )
+    """How many of the last commands the applied current may reflect: the one latched at the
+    SYNC plus the drive's current-loop lag and, in real time, the emulator's phase."""
     position_jump_margin_rad: float = field(
         metadata=bounds(
             gt=0.0, le=1.0, doc="a TPDO1 position may differ from max|v| x dt by this much"

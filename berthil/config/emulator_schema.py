@@ -303,6 +303,15 @@ class DriveFaultEventConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class PowerCycleEventConfig:
+    """A drive resets by itself (a brown-out): boot-up heartbeat, EDS defaults back, switch
+    on disabled; self-starting (``auto_operational``) drives go straight to OPERATIONAL."""
+
+    node_id: int = field(metadata=bounds(ge=1, le=MAX_NODE_ID))
+    start_s: float = field(metadata=bounds(ge=0.0))
+
+
+@dataclass(frozen=True, slots=True)
 class HeartbeatLossEventConfig:
     """A drive stops producing heartbeats (everything else keeps working)."""
 
@@ -333,6 +342,7 @@ class FaultsConfig:
     corrupt: tuple[FrameCorruptConfig, ...]
     bridges: tuple[BridgeFaultEventConfig, ...]
     drive_faults: tuple[DriveFaultEventConfig, ...]
+    power_cycles: tuple[PowerCycleEventConfig, ...]
     heartbeat_loss: tuple[HeartbeatLossEventConfig, ...]
     babble: tuple[BabbleEventConfig, ...]
 

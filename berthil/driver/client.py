@@ -81,6 +81,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -135,6 +136,9 @@ from berthil.drives import DriveSet
 from berthil.errors import ConfigError
 from berthil.paths import resolve
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
     CURRENT_MA_VALID,
     ControlBit,
     NmtCommand,
@@ -154,9 +158,18 @@ _ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
 _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
-_ENABLE = int(ControlBit.ENABLE_OPERATION)
-_RUN = _ENABLE
+_RUN = CONTROL_ENABLE_OPERATION
 """Control bits of every command while ENABLED."""
+ENABLE_SEQUENCE: tuple[int, ...] = (
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_ENABLE_OPERATION,
+)
+"""What :meth:`DriveClient.enable` sends, one command per cycle, until every drive reports
+operation enabled: shutdown, switch on, enable operation (CiA 402-like); repeated from the
+start if a drive is not enabled after three cycles of enable operation (a lost frame)."""
 _STATUS_BITS = np.array([[_ST_ENABLED], [_ST_FAULT], [_ST_LIMIT], [_ST_WATCHDOG]], dtype=np.int64)
 
 
@@ -268,6 +281,11 @@ class DriveClient:
         self._t_sync_s = math.nan
         self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
+        self._sent_history: deque[list[int]] = deque(
+            maxlen=driver_cfg.applied_current_window_cycles
+        )
+        """The currents put on the wire in the last cycles [mA], oldest first (for the
+        applied-current check)."""
         self._zero_list = [0] * n
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
@@ -496,13 +514,17 @@ class DriveClient:
             h.missed_streak = 0
         self._tx_alive = [0] * self._n
         self._commands_cycle = -1
+        self._sent_history.clear()
         self._faults = []
+        for h in self._health.drives:
+            h.missed_slow_streak = 0
         for node_id in self.node_ids:
             self._send(COB_ID_NMT, encode_nmt(NmtCommand.START, node_id))
         self._state = DriverState.OPERATIONAL
 
     def enable(self) -> FeedbackSet:
-        """Run cycles with the enable bit and 0 mA until every drive reports operation enabled.
+        """Run cycles of 0 mA through :data:`ENABLE_SEQUENCE` (shutdown, switch on, enable
+        operation) until every drive reports operation enabled.
 
         Paced at the control rate by the clock. On success the state is ENABLED and the
         returned cycle's commands are the caller's to send (:meth:`send_commands`).
@@ -520,6 +542,7 @@ class DriveClient:
         clock = self._clock
         deadline = clock.now_s() + self._cfg.enable_timeout_s
         t_next = clock.now_s()
+        step = 0
         while True:
             t_next += self.cycle_period_s
             fb = self._paced_collect(t_next)
@@ -539,7 +562,8 @@ class DriveClient:
                     if n in stuck
                 )
                 raise EnableTimeout(stuck, self._cfg.enable_timeout_s, detail)
-            self._send_once(self._zero_list, _ENABLE)
+            self._send_once(self._zero_list, ENABLE_SEQUENCE[step % len(ENABLE_SEQUENCE)])
+            step += 1
 
     def bring_up(self) -> FeedbackSet:
         """connect (if needed), configure, start and enable: DISCONNECTED to ENABLED.
@@ -556,8 +580,10 @@ class DriveClient:
         """Clear latched faults and enable again: fault reset, then the enable sequence.
 
         When a drive lost its heartbeat, left the operational state or the bus
-        failed, the drives are brought up again from NMT reset communication
-        (SDO configuration included) before the fault reset.
+        failed, or when any drive no longer holds a value the bring-up wrote (read back
+        by SDO: a drive that reset silently has its defaults back, e.g. a higher current
+        limit and a longer watchdog), the drives are brought up again from NMT reset
+        communication (SDO configuration included) before the fault reset.
 
         Raises:
             the errors of :meth:`configure` and :meth:`enable`.
@@ -571,6 +597,9 @@ class DriveClient:
             )
             for f in self._faults
         )
+        if not full and not self._configuration_intact():
+            full = True
+            _log.warning("a drive lost its bring-up configuration: bringing the drives up again")
         if full:
             self.configure()
             self.start()
@@ -579,11 +608,23 @@ class DriveClient:
         self._rx.events = []
         for h in self._health.drives:
             h.missed_streak = 0
+            h.missed_slow_streak = 0
         fb = self._paced_collect(self._clock.now_s() + self.cycle_period_s)
         self._send_once(self._zero_list, int(ControlBit.FAULT_RESET))
         if fb.faults:
             raise fb.faults[0]
         return self.enable()
+
+    def _configuration_intact(self) -> bool:
+        """Every drive still holds what :meth:`configure` wrote (read back by SDO)."""
+        for i, node_id in enumerate(self.node_ids):
+            for (index, sub), value, _ in self._bring_up_writes(int(self._limit_ma[i])):
+                try:
+                    if self._sdo_read(node_id, index, sub) != value:
+                        return False
+                except SdoError:
+                    return False
+        return True
 
     # ------------------------------------------------------------------ the cycle
 
@@ -658,6 +699,7 @@ class DriveClient:
             streaks.append(h.missed_streak)
             if rx.slow_due[i] == cycle and not slow_fresh[i]:
                 h.missed_slow += 1
+                h.missed_slow_streak += 1
                 rx.slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
         bus_health = self._health.bus
         bus_health.cycles += 1
@@ -667,6 +709,13 @@ class DriveClient:
         if events:
             rx.events = []
         status = rx.status
+        applied: list[int | None] = []
+        ranges: list[tuple[float, float]] = []
+        history = self._sent_history
+        if True in slow_fresh and len(history) == history.maxlen:
+            currents = rx.slow_current
+            applied = [currents[i] if slow_fresh[i] else None for i in range(self._n)]
+            ranges = [(min(col), max(col)) for col in zip(*history, strict=True)]
         new: list[Fault] = []
         new += judge_cycle(
             node_ids=self.node_ids,
@@ -679,6 +728,11 @@ class DriveClient:
             fresh=fresh,
             status=status,
             events=events,
+            missed_slow_streak=[h.missed_slow_streak for h in self._health.drives],
+            max_missed_slow=self._cfg.max_missed_slow,
+            applied_current_ma=applied,
+            commanded_range_ma=ranges,
+            current_tolerance_ma=self._cfg.applied_current_tolerance_ma,
         )
         if rx_failure is not None:
             new.append(rx_failure)
@@ -853,6 +907,7 @@ class DriveClient:
         """One RPDO1 per drive (``current_ma`` [mA] in joint order); the cycle's report."""
         cycle = self._rx.cycle
         self._commands_cycle = cycle
+        self._sent_history.append(current_ma)
         report = CommandReport(
             cycle=cycle,
             current_ma=self._zero_ma if current_ma is self._zero_list else _ints(current_ma),
@@ -932,6 +987,7 @@ class DriveClient:
         if self._bus is None:
             return
         self._commands_cycle = self._rx.cycle
+        self._sent_history.append(self._zero_list)
         self._last_report = CommandReport(
             self._rx.cycle, self._zero_ma, 0, self._no_clamp, applied=False
         )
@@ -1021,4 +1077,4 @@ def _fault_key(fault: Fault) -> tuple[object, ...]:
     return ("bus", fault.operation)
 
 
-__all__ = ["DriveClient"]
+__all__ = ["ENABLE_SEQUENCE", "DriveClient"]

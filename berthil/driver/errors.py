@@ -147,7 +147,14 @@ class FaultReason(Enum):
     DRIVE_FAULT = "drive_fault"
     """TPDO1 reports the drive's fault bit."""
     DISABLED = "disabled"
-    """The drive dropped "operation enabled" while the arm was enabled (e.g. its watchdog)."""
+    """The drive reported "operation enabled" off while the arm was enabled (its watchdog,
+    or a drive that reset: it comes back switch-on disabled and stays off)."""
+    SLOW_FEEDBACK_LOST = "slow_feedback_lost"
+    """More than ``driver.max_missed_slow`` consecutive TPDO2 due did not arrive (e.g. a
+    drive reset to its default TPDO2 rate)."""
+    CURRENT_MISMATCH = "current_mismatch"
+    """The applied current (TPDO2) is not what the master commanded (e.g. a forged command
+    the drive took instead of the master's)."""
 
 
 class DriveFault(DriverError):

@@ -43,6 +43,8 @@ class DriveHealth:
     """Consecutive cycles without a valid TPDO1, up to the last collect."""
     missed_slow: int = 0
     """Due TPDO2 frames that did not arrive in their cycle."""
+    missed_slow_streak: int = 0
+    """Consecutive due TPDO2 frames that did not arrive."""
     heartbeats: int = 0
     emergencies: int = 0
     last_emcy_code: int | None = None
@@ -67,6 +69,7 @@ class DriveHealth:
             missed_cycles=self.missed_cycles,
             missed_streak=self.missed_streak,
             missed_slow=self.missed_slow,
+            missed_slow_streak=self.missed_slow_streak,
             heartbeats=self.heartbeats,
             emergencies=self.emergencies,
             last_emcy_code=self.last_emcy_code,
@@ -90,6 +93,7 @@ class DriveHealthSnapshot:
     missed_cycles: int
     missed_streak: int
     missed_slow: int
+    missed_slow_streak: int
     heartbeats: int
     emergencies: int
     last_emcy_code: int | None

@@ -1,10 +1,11 @@
 """Fault judging of one cycle: a pure function of what the cycle saw.
 
 :func:`judge_cycle` takes the numbers a collect ends with (ages, streaks of lost
-feedback, status bits, the events the receive path queued) and returns the
-faults the client must latch, in a fixed order: per drive (joint order)
-heartbeat lost, feedback lost, then fault bit or "operation enabled" dropped;
-the queued events first. No bus, no clock, no state: a test can feed it numbers.
+feedback, status bits, applied and commanded currents, the events the receive path
+queued) and returns the faults the client must latch, in a fixed order: per drive
+(joint order) heartbeat lost, feedback lost, slow feedback lost, then fault bit or
+"operation enabled" dropped, then applied current outside the commanded range; the
+queued events first. No bus, no clock, no state: a test can feed it numbers.
 """
 
 from __future__ import annotations
@@ -31,6 +32,11 @@ def judge_cycle(
     fresh: Sequence[bool],
     status: Sequence[int],
     events: Sequence[DriveFault] = (),
+    missed_slow_streak: Sequence[int] = (),
+    max_missed_slow: int = 0,
+    applied_current_ma: Sequence[int | None] = (),
+    commanded_range_ma: Sequence[tuple[float, float]] = (),
+    current_tolerance_ma: float = 0.0,
 ) -> list[DriveFault]:
     """The faults of one cycle.
 
@@ -46,6 +52,13 @@ def judge_cycle(
         fresh: a valid TPDO1 of the drive arrived in this cycle.
         status: TPDO1 status bits (:class:`~berthil.protocol.codec.StatusBit`).
         events: faults the receive path saw in frames (EMCY, NMT state), oldest first.
+        missed_slow_streak: consecutive due TPDO2 missing (empty: not judged).
+        max_missed_slow: a streak above this is slow feedback lost.
+        applied_current_ma: each drive's applied current from a TPDO2 of this cycle
+            [mA] (``None``: none arrived); empty: not judged.
+        commanded_range_ma: (min, max) of the currents commanded to each drive that the
+            applied current may reflect [mA].
+        current_tolerance_ma: how far the applied current may leave that range [mA].
 
     Returns:
         New faults, ``events`` first; empty when the cycle was healthy.
@@ -74,6 +87,16 @@ def judge_cycle(
                     t_s=now_s,
                 )
             )
+        if missed_slow_streak and missed_slow_streak[i] > max_missed_slow:
+            faults.append(
+                DriveFault(
+                    node_id,
+                    FaultReason.SLOW_FEEDBACK_LOST,
+                    f"{missed_slow_streak[i]} consecutive TPDO2 due did not arrive"
+                    f" (max_missed_slow {max_missed_slow})",
+                    t_s=now_s,
+                )
+            )
         if enabled and fresh[i]:
             bits = status[i]
             if bits & _ST_FAULT:
@@ -87,6 +110,19 @@ def judge_cycle(
                         node_id,
                         FaultReason.DISABLED,
                         f"operation enabled dropped while the arm was enabled{wd}",
+                        t_s=now_s,
+                    )
+                )
+        applied = applied_current_ma[i] if applied_current_ma else None
+        if applied is not None:
+            low, high = commanded_range_ma[i]
+            if not low - current_tolerance_ma <= applied <= high + current_tolerance_ma:
+                faults.append(
+                    DriveFault(
+                        node_id,
+                        FaultReason.CURRENT_MISMATCH,
+                        f"the drive applies {applied} mA, the master commanded"
+                        f" {low:g}..{high:g} mA (tolerance {current_tolerance_ma:g} mA)",
                         t_s=now_s,
                     )
                 )

@@ -16,7 +16,14 @@ from typing import NamedTuple
 import can
 
 from berthil.bus.virtual import FastVirtualBus
-from berthil.protocol.codec import CycleCodec, NmtCommand, encode_nmt
+from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
+    CycleCodec,
+    NmtCommand,
+    encode_nmt,
+)
 from berthil.protocol.ids import COB_ID_NMT, COB_ID_SYNC, FrameKind, classify
 
 
@@ -87,6 +94,15 @@ class RawMaster:
         codec = self.codec
         for i, c in enumerate(current_ma):
             self.send(codec.cob_ids_command[i], codec.encode_command(i, int(c), control))
+
+    def enable_all(self, current_ma: Sequence[int] | None = None) -> None:
+        """The enable sequence to every drive, one command each: shutdown, switch on, enable
+        operation (``current_ma`` [mA] with the last; default 0). The drives take them in
+        order on reception, so one pump (or one SYNC period) later they are enabled."""
+        zeros = [0] * len(self.codec.node_ids)
+        self.command_all(zeros, CONTROL_SHUTDOWN)
+        self.command_all(zeros, CONTROL_SWITCH_ON)
+        self.command_all(zeros if current_ma is None else current_ma, CONTROL_ENABLE_OPERATION)
 
     def frames(self) -> list[WireFrame]:
         """Every frame already received, oldest first (does not wait)."""

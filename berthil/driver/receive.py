@@ -210,7 +210,7 @@ class Receiver:
         self.fast_cycle = [-1] * n
         self.conflict_cycle = [-1] * n
         self.slow_cycle = [-1] * n
-        self.slow_due = [None] * n
+        self.slow_due = [self._tpdo2_n] * n  # a drive counts SYNCs from NMT start
         self.lost_budget = [0] * n
         self.fast_sync_s = [math.nan] * n
         self._hb_operational = [False] * n
@@ -433,6 +433,7 @@ class Receiver:
             h.reject(verdict.reject or RejectReason.MALFORMED)
             return
         h.accepted_slow += 1
+        h.missed_slow_streak = 0
         h.last_valid_rx_s = t
         if not self.collecting:
             return

@@ -16,10 +16,16 @@ Behaviour (``drivers/README.md``, CiA 301 / CiA 402 where they apply):
   alive counters; RESET NODE also restores the application parameters (0x2201, 0x2202)
   and clears every error.
 * **Heartbeat** every 0x1017 ms (0: none) after boot-up, carrying the NMT state.
-* **Enable**: the setpoint is applied while the last valid command has *enable
-  operation* and not *quick stop*, the drive is OPERATIONAL and no fault is latched.
-  A rising edge of *fault reset* clears the latched errors (EMCY 0x0000 follows, as
-  CiA 301 does when the last error goes); that frame itself does not enable.
+* **Enable** (CiA 402-like power state machine, :class:`PowerState`): power-on, NMT
+  reset, leaving OPERATIONAL, quick stop, a latched fault and a fault reset all put the
+  drive in SWITCH ON DISABLED. From there it takes three valid commands in order:
+  *shutdown* (switch on 0, enable 0) -> READY TO SWITCH ON, *switch on* (switch on 1,
+  enable 0) -> SWITCHED ON, *enable operation* (both 1) -> OPERATION ENABLED, where the
+  setpoint is applied. A command that does not fit the state changes nothing, so a drive
+  that was reset while its master kept sending *enable operation* stays off. *Shutdown*
+  from any enabled state goes back to READY TO SWITCH ON, *switch on* from OPERATION
+  ENABLED to SWITCHED ON (disable operation). A rising edge of *fault reset* clears the
+  latched errors (EMCY 0x0000 follows, as CiA 301 does when the last error goes).
 * **Command watchdog** (0x2201 ms): armed by the first valid RPDO1 after NMT START.
   No valid command (right DLC, good CRC, no reserved bit, alive counter accepted)
   for longer than the watchdog time: current 0, *watchdog expired*, fault latched,
@@ -40,6 +46,7 @@ at most one period after its deadline.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from enum import IntEnum
 
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
@@ -78,12 +85,15 @@ Frame = tuple[int, bytes]
 _ENABLE = int(ControlBit.ENABLE_OPERATION)
 _QUICK_STOP = int(ControlBit.QUICK_STOP)
 _FAULT_RESET = int(ControlBit.FAULT_RESET)
+_SWITCH_ON = int(ControlBit.SWITCH_ON)
 _ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
 _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
 _SW_READY = int(Statusword.READY_TO_SWITCH_ON)
+_SW_SWITCHED_ON = int(Statusword.READY_TO_SWITCH_ON | Statusword.SWITCHED_ON)
 _SW_ENABLED = int(Statusword.SWITCHED_ON | Statusword.OPERATION_ENABLED)
+_SW_DISABLED = int(Statusword.SWITCH_ON_DISABLED)
 _SW_FAULT = int(Statusword.FAULT)
 _SW_WARNING = int(Statusword.WARNING)
 _SW_LIMIT = int(Statusword.INTERNAL_LIMIT_ACTIVE)
@@ -99,6 +109,21 @@ TPDO2_TRANSMISSION_TYPE_MAX = 240
 """Largest synchronous transmission type (CiA 301: every 240th SYNC)."""
 
 _START_STATES = (NmtState.PRE_OPERATIONAL, NmtState.STOPPED, NmtState.OPERATIONAL)
+
+
+class PowerState(IntEnum):
+    """The drive's power state (CiA 402 names; FAULT is the latched-fault flag)."""
+
+    SWITCH_ON_DISABLED = 0
+    READY_TO_SWITCH_ON = 1
+    SWITCHED_ON = 2
+    OPERATION_ENABLED = 3
+
+
+_SOD = PowerState.SWITCH_ON_DISABLED
+_READY = PowerState.READY_TO_SWITCH_ON
+_SWITCHED_ON = PowerState.SWITCHED_ON
+_OPERATION_ENABLED = PowerState.OPERATION_ENABLED
 
 
 @dataclass(slots=True)
@@ -192,8 +217,7 @@ class EmulatedDrive:
         self._errors: dict[int, bool] = {}  # active EMCY code -> latches a fault
         self._fault = False
         self._watchdog_expired = False
-        self._enable_bit = False
-        self._quick_stop = False
+        self._power = _SOD
         self._setpoint_ma = 0
         self._applied_setpoint_ma = 0
         self._limit_active = False
@@ -218,12 +242,12 @@ class EmulatedDrive:
     @property
     def operation_enabled(self) -> bool:
         """Power stage on: the (clipped) setpoint is applied."""
-        return (
-            self.nmt_state is _OPERATIONAL
-            and self._enable_bit
-            and not self._quick_stop
-            and not self._fault
-        )
+        return self.nmt_state is _OPERATIONAL and self._power is _OPERATION_ENABLED
+
+    @property
+    def power_state(self) -> PowerState:
+        """Where the drive is in its power state machine (see the module docstring)."""
+        return self._power
 
     @property
     def fault(self) -> bool:
@@ -271,14 +295,19 @@ class EmulatedDrive:
     @property
     def statusword(self) -> int:
         """CiA 402 statusword (object 0x6041, TPDO2)."""
+        power = self._power
         if self._fault:
             word = _SW_FAULT
-        else:
+        elif power is _SOD:
+            word = _SW_DISABLED
+        elif power is _READY:
             word = _SW_READY
-            if self.operation_enabled:
-                word |= _SW_ENABLED
-                if self._limit_active:
-                    word |= _SW_LIMIT
+        elif power is _SWITCHED_ON:
+            word = _SW_SWITCHED_ON
+        else:
+            word = _SW_READY | _SW_ENABLED
+            if self._limit_active:
+                word |= _SW_LIMIT
         if self._bridge_warning or any(not latch for latch in self._errors.values()):
             word |= _SW_WARNING
         if self._watchdog_expired:
@@ -346,8 +375,7 @@ class EmulatedDrive:
 
     def _leave_operational(self, state: NmtState) -> None:
         self.nmt_state = state
-        self._enable_bit = False
-        self._quick_stop = False
+        self._power = _SOD
         self._setpoint_ma = 0
         self._applied_setpoint_ma = 0
         self._limit_active = False
@@ -383,20 +411,29 @@ class EmulatedDrive:
         fault_reset = (control & _FAULT_RESET) != 0
         reset_edge = fault_reset and not self._prev_fault_reset
         self._prev_fault_reset = fault_reset
+        power = self._power
         if reset_edge:
             stats.fault_resets += 1
             self._watchdog_expired = False
             self._fault = False
             out += self._clear_errors(tuple(self._errors))
-            self._enable_bit = False  # the reset frame itself does not enable
-        else:
-            self._enable_bit = (control & _ENABLE) != 0
-        quick_stop = (control & _QUICK_STOP) != 0
-        self._quick_stop = quick_stop
+            power = _SOD  # CiA 402: fault reset -> switch on disabled
+        elif self._fault:
+            power = _SOD  # a latched fault ignores every command but the reset
+        elif control & _QUICK_STOP:
+            power = _SOD
+        elif not control & _SWITCH_ON:  # shutdown
+            power = _READY
+        elif not control & _ENABLE:  # switch on (or disable operation)
+            if power is not _SOD:
+                power = _SWITCHED_ON
+        elif power is _SWITCHED_ON:  # enable operation
+            power = _OPERATION_ENABLED
+        self._power = power
         setpoint = cmd.current_ma
         self._setpoint_ma = setpoint
         # operation enabled (OPERATIONAL is given here): the limited setpoint applies
-        if self._enable_bit and not quick_stop and not self._fault:
+        if power is _OPERATION_ENABLED:
             limit = self.params.current_limit_ma
             if setpoint > limit:
                 self._applied_setpoint_ma, self._limit_active = limit, True
@@ -450,6 +487,7 @@ class EmulatedDrive:
     def _trip_watchdog(self) -> list[Frame]:
         self.stats.watchdog_trips += 1
         self._watchdog_expired = True
+        self._power = _SOD
         self._setpoint_ma = 0
         self._applied_setpoint_ma = 0
         self._limit_active = False
@@ -516,6 +554,7 @@ class EmulatedDrive:
     def _raise_error(self, code: int, *, latch: bool) -> list[Frame]:
         if latch:
             self._fault = True
+            self._power = _SOD
             self._applied_setpoint_ma = 0
             self._limit_active = False
         if code in self._errors:
@@ -594,4 +633,5 @@ __all__ = [
     "DriveStats",
     "EmulatedDrive",
     "Frame",
+    "PowerState",
 ]

@@ -21,7 +21,8 @@ their way out, frames they receive (NMT, SYNC, RPDO1, SDO request) on their way 
 Rules are tried in the order they were added; the first one that fires decides.
 
 Timed events (:meth:`FaultInjector.poll` hands them to the runner when due): a bridge
-fault (stuck or saturated, silent), a drive fault (EMCY + fault bit), a heartbeat loss;
+fault (stuck or saturated, silent), a drive fault (EMCY + fault bit), a drive that resets
+by itself (power cycle), a heartbeat loss;
 and a babbling node (:meth:`FaultInjector.babble_frames`) flooding one identifier at a
 rate, bounded in time and count. Its frames go out when the runner services its timers:
 at every SYNC in lock-step (one burst per cycle, the rate held over simulated time),
@@ -165,6 +166,12 @@ class DriveFaultAction(NamedTuple):
     error_code: int
 
 
+class PowerCycleAction(NamedTuple):
+    """Due event: ``node_id`` resets by itself (as at power-on)."""
+
+    node_id: int
+
+
 class HeartbeatAction(NamedTuple):
     """Due event: mute (or unmute) the heartbeat producer of ``node_id``."""
 
@@ -172,7 +179,7 @@ class HeartbeatAction(NamedTuple):
     muted: bool
 
 
-FaultAction = BridgeFaultAction | DriveFaultAction | HeartbeatAction
+FaultAction = BridgeFaultAction | DriveFaultAction | HeartbeatAction | PowerCycleAction
 
 
 @dataclass(eq=False)
@@ -290,6 +297,8 @@ class FaultInjector:
             inj.bridge_fault(b.node_id, b.mode, start_s=b.start_s, duration_s=b.duration_s)
         for f in cfg.drive_faults:
             inj.drive_fault(f.node_id, f.error_code, start_s=f.start_s)
+        for r in cfg.power_cycles:
+            inj.power_cycle(r.node_id, start_s=r.start_s)
         for h in cfg.heartbeat_loss:
             inj.heartbeat_loss(h.node_id, start_s=h.start_s, duration_s=h.duration_s)
         for z in cfg.babble:
@@ -484,6 +493,14 @@ class FaultInjector:
             raise EmulatorError(f"EMCY error code must be 0x0001..0xFFFF, got {error_code!r}")
         start = self._now() if start_s is None else float(start_s)
         self._schedule(start, DriveFaultAction(node, error_code))
+
+    def power_cycle(self, node_id: int, *, start_s: float | None = None) -> None:
+        """``node_id`` resets by itself at ``start_s`` (boot-up heartbeat, EDS defaults back,
+        switch on disabled), as after a brown-out; combine with a heartbeat ``drop`` to lose
+        its boot-up frame."""
+        (node,) = self._nodes((node_id,))
+        start = self._now() if start_s is None else float(start_s)
+        self._schedule(start, PowerCycleAction(node))
 
     def heartbeat_loss(
         self, node_id: int, *, start_s: float | None = None, duration_s: float | None = None

@@ -81,6 +81,7 @@ from berthil.emulator.faults import (
     FaultAction,
     FaultInjector,
     HeartbeatAction,
+    PowerCycleAction,
 )
 from berthil.emulator.publish import TruthPublisher
 from berthil.emulator.sensors import SensorReadings
@@ -494,6 +495,9 @@ class BusNode:
             self._send_all(self.drive(action.node_id).inject_fault(action.error_code))
         elif isinstance(action, HeartbeatAction):
             self.drive(action.node_id).heartbeat_muted = action.muted
+        elif isinstance(action, PowerCycleAction):
+            self._send_all(self.drive(action.node_id).power_on(now_s))
+            self._sync_limits()
 
     def _sync_limits(self) -> None:
         """The plant's current limits follow the drives' 0x2202 (they reset on NMT reset)."""

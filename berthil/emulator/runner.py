@@ -491,6 +491,7 @@ def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
         "corrupt": faults.corrupt,
         "bridges": faults.bridges,
         "drive_faults": faults.drive_faults,
+        "power_cycles": faults.power_cycles,
         "heartbeat_loss": faults.heartbeat_loss,
     }
     for name, entries in groups.items():

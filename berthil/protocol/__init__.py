@@ -19,6 +19,9 @@ from berthil.protocol.busload import (
     stuff_bits_worst,
 )
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
     EMCY_ERROR_REGISTER,
     LAYOUTS,
     AliveCounter,
@@ -81,6 +84,9 @@ from berthil.protocol.ids import (
 __all__ = [
     "COB_ID_NMT",
     "COB_ID_SYNC",
+    "CONTROL_ENABLE_OPERATION",
+    "CONTROL_SHUTDOWN",
+    "CONTROL_SWITCH_ON",
     "DEFAULT_NODE_IDS",
     "EMCY_ERROR_REGISTER",
     "LAYOUTS",

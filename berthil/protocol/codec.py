@@ -111,18 +111,34 @@ CURRENT_LIMIT_MA_DEFAULT: int = 3000
 
 
 class ControlBit(IntFlag):
-    """Bits 0..3 of RPDO1 byte 2 (bit 3 is reserved and must be 0)."""
+    """Bits 0..3 of RPDO1 byte 2: the drive's CiA 402-like state machine commands.
+
+    Enabling takes a sequence, never a level (``drivers/README.md``): a drive that
+    powered up or was reset is SWITCH ON DISABLED and needs *shutdown* (both 0) ->
+    *switch on* -> *enable operation* before it applies current.
+    """
 
     ENABLE_OPERATION = 0x1
-    """1: apply the current setpoint; 0: disable the power stage."""
+    """With SWITCH_ON: SWITCHED ON -> OPERATION ENABLED (apply the setpoint); 0: back to
+    SWITCHED ON. A command with it set and SWITCH_ON clear is refused (malformed)."""
     QUICK_STOP = 0x2
-    """1: current to zero at once and stay disabled until the bit is cleared."""
+    """1: current to zero at once; the drive goes to SWITCH ON DISABLED."""
     FAULT_RESET = 0x4
-    """1: clear a latched fault (acts on the 0 -> 1 edge)."""
+    """1: clear a latched fault (acts on the 0 -> 1 edge); the drive goes to SWITCH ON
+    DISABLED."""
+    SWITCH_ON = 0x8
+    """1: READY TO SWITCH ON -> SWITCHED ON (power stage ready, no current); 0: shutdown,
+    to READY TO SWITCH ON."""
 
 
-CONTROL_RESERVED_MASK: int = 0x8
-"""Reserved control bit; a command with it set is refused."""
+CONTROL_SHUTDOWN: int = 0
+"""Command *shutdown*: SWITCH ON DISABLED (or any enabled state) -> READY TO SWITCH ON."""
+CONTROL_SWITCH_ON: int = int(ControlBit.SWITCH_ON)
+"""Command *switch on*: READY TO SWITCH ON -> SWITCHED ON."""
+CONTROL_ENABLE_OPERATION: int = int(ControlBit.SWITCH_ON | ControlBit.ENABLE_OPERATION)
+"""Command *enable operation*: SWITCHED ON -> OPERATION ENABLED; kept while running."""
+_ENABLE_WITHOUT_SWITCH_ON = 0x9
+"""Mask of the two bits whose combination 0b0001 (enable, no switch on) is refused."""
 
 
 class StatusBit(IntFlag):
@@ -141,6 +157,8 @@ class Statusword(IntFlag):
     SWITCHED_ON = 1 << 1
     OPERATION_ENABLED = 1 << 2
     FAULT = 1 << 3
+    SWITCH_ON_DISABLED = 1 << 6
+    """After power-on, reset, quick stop or fault reset: needs shutdown before switch on."""
     WARNING = 1 << 7
     INTERNAL_LIMIT_ACTIVE = 1 << 11
     """Current limit active."""
@@ -364,6 +382,10 @@ class Command(NamedTuple):
     def fault_reset(self) -> bool:
         return bool(self.control & ControlBit.FAULT_RESET)
 
+    @property
+    def switch_on(self) -> bool:
+        return bool(self.control & ControlBit.SWITCH_ON)
+
 
 class FeedbackFast(NamedTuple):
     """A decoded TPDO1 fast feedback frame (raw values)."""
@@ -536,7 +558,12 @@ _ENCODE_ERRORS = (TypeError, ValueError, StructError)
 
 def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
     try:
-        if INT16_MIN <= current_ma <= INT16_MAX and 0 <= control <= 7 and 0 <= alive <= 15:
+        if (
+            INT16_MIN <= current_ma <= INT16_MAX
+            and 0 <= control <= 15
+            and control & _ENABLE_WITHOUT_SWITCH_ON != 1
+            and 0 <= alive <= 15
+        ):
             byte2 = control | (alive << 4)
             t = _T
             crc = t[t[t[_SEED[cob_id] ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
@@ -545,8 +572,12 @@ def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, aliv
         pass
     current_ma = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
     control = _int_field(control, "control", 0, 15, cob_id, node_id)
-    if control & CONTROL_RESERVED_MASK:
-        raise ProtocolError("control: reserved bit 3 must be 0", frame_id=cob_id, node_id=node_id)
+    if control & _ENABLE_WITHOUT_SWITCH_ON == 1:
+        raise ProtocolError(
+            "control: enable operation (bit 0) needs switch on (bit 3)",
+            frame_id=cob_id,
+            node_id=node_id,
+        )
     alive = _int_field(alive, "alive", 0, 15, cob_id, node_id)
     return _pack_command(cob_id, node_id, current_ma, control, alive)
 
@@ -561,14 +592,14 @@ def _unpack_command(
     # The CRC over the whole frame, CRC byte included, leaves a constant residue.
     if t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
         raise _crc_error("RPDO1 command", data, cob_id, node_id)
-    if b2 & CONTROL_RESERVED_MASK:
+    if b2 & _ENABLE_WITHOUT_SWITCH_ON == 1:
         raise ProtocolError(
-            "RPDO1 command: reserved control bit 3 is set",
+            "RPDO1 command: enable operation (bit 16) without switch on (bit 19)",
             frame_id=cob_id,
             node_id=node_id,
             reason=RejectReason.MALFORMED,
         )
-    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0x7, b2 >> 4
+    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0xF, b2 >> 4
 
 
 def _pack_feedback_fast(
@@ -775,7 +806,8 @@ def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> b
     Args:
         node_id: drive node id [1..127].
         current_ma: current setpoint [mA], INT16 (the drives accept ±3000 mA).
-        control: control bits [0..7], see :class:`ControlBit` (bit 3 reserved).
+        control: control bits [0..15], see :class:`ControlBit` (enable operation needs
+            switch on).
         alive: alive counter [0..15].
     """
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
@@ -784,7 +816,7 @@ def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> b
 
 
 def decode_command(node_id: int, data: bytes | bytearray | memoryview) -> Command:
-    """Decode an RPDO1 current command (drive side); checks DLC, CRC and the reserved bit."""
+    """Decode an RPDO1 current command (drive side); checks DLC, CRC and the control bits."""
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise _node_error(node_id, "RPDO1 command")
     return _new(Command, _unpack_command(COB_ID_RPDO1_BASE + node_id, node_id, data))
