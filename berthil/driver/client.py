@@ -53,23 +53,35 @@ alive counter (:mod:`berthil.protocol.codec`); a failing frame is counted per
 skipped alive counter is accepted only when it skips no more frames than the
 client already knows are lost (cycles in which nothing valid arrived from that
 drive), as AUTOSAR E2E profile 11 does with its "OK, some lost" status; any
-other skip, and every repeated counter, is rejected. The client's own RPDO1
-counter advances only when a frame was sent, so a failed send never makes the
-stop command after it look skipped to the drive.
+other skip, and every repeated counter, is rejected, and a rejected frame never
+moves the expectation (only two consecutive counters re-sync it). A second valid
+TPDO1 of one drive in one cycle is a conflict (neither is taken); a position that
+jumped further than its velocities allow is implausible (see
+:mod:`berthil.driver.receive`). The client's own RPDO1 counter advances only when a
+frame was sent, so a failed send never makes the stop command after it look skipped
+to the drive.
 
 Faults
 ------
 At the end of each collect, :func:`~berthil.driver.judge.judge_cycle` (pure)
-turns the cycle's numbers into faults; a new fault is latched, 0 mA with enable
-off goes to every drive for that cycle at once, and the state is FAULT.
+turns the cycle's numbers into faults (feedback or TPDO2 lost, heartbeat lost,
+EMCY, fault bit, "operation enabled" off while enabled, an applied current outside
+the range commanded); a new fault is latched, 0 mA with enable off (shutdown) goes
+to every drive for that cycle at once, and the state is FAULT.
+
+Enabling (:meth:`DriveClient.enable`) is a transition: shutdown, switch on, enable
+operation, one command per cycle (:data:`ENABLE_SEQUENCE`); a drive that reset
+silently comes back switch-on disabled and stays off while the client keeps sending
+enable operation, so the client sees it drop out and faults.
 
 Cycle membership
 ----------------
 The bus has no SYNC counter, so a TPDO1 belongs to the cycle in whose collect
 it is read; one still queued when the next SYNC is about to go out is taken
 into the state (if valid) and counted as late, and its cycle stayed degraded.
-TPDO2 phase is learnt: after a drive's first TPDO2 the client expects the next
-one ``bus.tpdo2_every_n_syncs`` SYNCs later and waits for it in that cycle.
+TPDO2 phase: the first TPDO2 is due at the ``bus.tpdo2_every_n_syncs``-th SYNC
+after NMT start; after each one the client expects the next N SYNCs later and
+waits for it in that cycle (a drive with another phase is followed after its first).
 
 Not thread-safe: one thread runs the client (``health()`` may be called from
 another; it copies counters).
