@@ -234,3 +234,53 @@ def test_command_watchdog_must_fit_the_control_period(
     assert ei.value.key_path == "driver.command_watchdog_time_ms"
     assert ei.value.source == "--set"
     assert f"{rate_hz:g} Hz" in str(ei.value)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key_path", "fragment"),
+    [
+        (  # consumer only 40 ms above a 100 ms producer: one late heartbeat trips it
+            ["bus.heartbeat_consumer_time_ms=140"],
+            "bus.heartbeat_consumer_time_ms",
+            ">= 150 ms",
+        ),
+        (  # at 100 Hz three periods are 30 ms: more than half of a 20 ms producer time
+            [
+                "bus.control_rate_hz=100",
+                "driver.command_watchdog_time_ms=100",
+                "bus.heartbeat_producer_time_ms=20",
+                "bus.heartbeat_consumer_time_ms=45",
+            ],
+            "bus.heartbeat_consumer_time_ms",
+            ">= 50 ms",
+        ),
+        (["driver.max_missed_cycles=25"], "driver.max_missed_cycles", "at most 24"),
+        (["driver.enable_timeout_s=0.01"], "driver.enable_timeout_s", "10 control periods"),
+        (
+            ["emulator.drive.current_loop_time_constant_s=0.002"],
+            "driver.applied_current_window_cycles",
+            "at least 6",
+        ),
+    ],
+)
+def test_values_each_valid_but_unsafe_together_are_refused(
+    overrides: list[str], key_path: str, fragment: str
+) -> None:
+    with pytest.raises(ConfigError) as ei:
+        load_config(overrides=overrides)
+    assert ei.value.key_path == key_path
+    assert fragment in str(ei.value)
+
+
+def test_the_limits_of_the_cross_checks_are_accepted() -> None:
+    cfg = load_config(
+        overrides=[
+            "bus.heartbeat_consumer_time_ms=150",
+            "driver.max_missed_cycles=24",
+            "driver.command_watchdog_time_ms=50",
+            "driver.enable_timeout_s=0.02",
+            "emulator.drive.current_loop_time_constant_s=0.002",
+            "driver.applied_current_window_cycles=6",
+        ]
+    )
+    assert cfg.bus.heartbeat_consumer_time_ms == 150 and cfg.driver.max_missed_cycles == 24

@@ -121,7 +121,10 @@ def test_current_limit_can_be_changed_at_run_time() -> None:
 
 @pytest.mark.parametrize("tau_s", [0.010, 0.0047])
 def test_current_loop_lag_reaches_63_percent_after_one_time_constant(tau_s: float) -> None:
-    em = make(f"emulator.drive.current_loop_time_constant_s={tau_s}")
+    em = make(
+        f"emulator.drive.current_loop_time_constant_s={tau_s}",
+        "driver.applied_current_window_cycles=30",  # the master's check must cover the lag
+    )
     step_ma = 2000.0
     times, currents = [], []
     for _ in range(int(3 * tau_s / 0.001) + 2):

@@ -2,7 +2,7 @@
 
 Runs :class:`~berthil.emulator.runner.EmulatedArm` on ``bus.interface`` /
 ``bus.channel`` (e.g. ``--set bus.interface=socketcan --set bus.channel=vcan0``) until
-``--duration-s`` is over or Ctrl-C, then prints what happened on the bus.
+``--duration-s`` is over, Ctrl-C or SIGTERM, then prints what happened on the bus.
 
 On python-can's ``virtual`` interface (the default) no other process can reach the
 arm, and the command says so. On ``berthil-tcp`` (``-c config/hardware/tcp_loopback.yaml``)
@@ -83,15 +83,15 @@ def run(args: argparse.Namespace) -> int:
         if hub is not None:
             hub.close()
         raise
-    print(
-        f"berthil emulate: {arm.mode} arm, nodes {list(bus.node_ids)}, period"
-        f" {arm.period_s * 1e3:g} ms, on {bus.interface}:{bus.channel}"
-        + (f" for {duration_s:g} s" if duration_s else " (Ctrl-C stops)"),
-        flush=True,
-    )
     interrupted = False
     try:
         arm.start()
+        print(
+            f"berthil emulate: {arm.mode} arm, nodes {list(bus.node_ids)}, period"
+            f" {arm.period_s * 1e3:g} ms, on {bus.interface}:{bus.channel}"
+            + (f" for {duration_s:g} s" if duration_s else " (Ctrl-C or SIGTERM stops)"),
+            flush=True,
+        )
         run_until(clock, duration_s, lambda: arm.running, POLL_S)
     except KeyboardInterrupt:
         interrupted = True

@@ -7,6 +7,7 @@ subcommand imports numpy, pinocchio, MuJoCo, python-can or zenoh when it runs.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -43,15 +44,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one subcommand. A refused config, path or state exits 2 with one line; Ctrl-C
+    or SIGTERM that the command does not handle itself (e.g. during start-up) unwinds it
+    like Ctrl-C and exits 130 / 143 with one line, no traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from berthil.cli.common import Terminated, terminate_like_interrupt
     from berthil.errors import BerthilError
 
     try:
-        code: int = args.func(args)
+        with terminate_like_interrupt():
+            code: int = args.func(args)
     except BerthilError as exc:
         print(f"berthil: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
+        print(f"berthil: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+        return 128 + signum
     return code
 
 

@@ -7,6 +7,7 @@ repository root unless absolute.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -28,6 +29,19 @@ WATCHDOG_MIN_PERIODS = 2
 WATCHDOG_MAX_PERIODS = 25
 """... and at most this many: a silent master leaves current on the arm this long (50 ms at
 500 Hz; the Franka research interface stops after ~3 lost packets at 1 kHz)."""
+HEARTBEAT_MARGIN_FRACTION = 0.5
+"""The heartbeat consumer time must exceed the producer time by at least this fraction of
+it (CiA 301 only asks for "more"; 1.5 x is common practice: a heartbeat late by a jitter
+or a busy cycle is no lost drive) ..."""
+HEARTBEAT_MARGIN_PERIODS = 3
+"""... and by at least this many control periods (heartbeats are produced and their age is
+judged once per cycle, so each end adds up to one period)."""
+ENABLE_MIN_PERIODS = 10
+"""``driver.enable_timeout_s`` must allow this many control periods: the enable sequence is
+three commands one cycle apart, then the drives report; a lost frame restarts it."""
+CURRENT_LOOP_SETTLE_TIME_CONSTANTS = 5.0
+"""``driver.applied_current_window_cycles`` must span the emulated current loop's settling
+(this many time constants, e^-5 < 1 %) besides the cycle the command is latched in."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,11 +77,19 @@ class BusConfig:
             raise make_error("node_ids", "at least one drive node id is required")
         if len(set(self.node_ids)) != len(self.node_ids):
             raise make_error("node_ids", f"node ids must be unique, got {list(self.node_ids)}")
-        if self.heartbeat_consumer_time_ms <= self.heartbeat_producer_time_ms:
+        producer_ms = self.heartbeat_producer_time_ms
+        period_ms = 1000.0 / self.control_rate_hz
+        margin_ms = max(
+            HEARTBEAT_MARGIN_FRACTION * producer_ms, HEARTBEAT_MARGIN_PERIODS * period_ms
+        )
+        if self.heartbeat_consumer_time_ms < producer_ms + margin_ms:
             raise make_error(
                 "heartbeat_consumer_time_ms",
-                f"must exceed heartbeat_producer_time_ms ({self.heartbeat_producer_time_ms} ms),"
-                f" got {self.heartbeat_consumer_time_ms} ms",
+                f"must exceed heartbeat_producer_time_ms ({producer_ms} ms) by at least"
+                f" {margin_ms:g} ms (the larger of {HEARTBEAT_MARGIN_FRACTION:g} x the producer"
+                f" time and {HEARTBEAT_MARGIN_PERIODS} control periods at"
+                f" {self.control_rate_hz:g} Hz): >= {producer_ms + margin_ms:g} ms, got"
+                f" {self.heartbeat_consumer_time_ms} ms",
             )
 
 
@@ -223,4 +245,31 @@ class BerthilConfig:
                 f"{watchdog_ms} ms must be {WATCHDOG_MIN_PERIODS} to {WATCHDOG_MAX_PERIODS}"
                 f" control periods ({lo_ms:g} to {hi_ms:g} ms at {rate}): shorter trips on"
                 " one late cycle, longer keeps current on the arm after the master is gone",
+            )
+        d = self.driver
+        if d.max_missed_cycles + 1 > WATCHDOG_MAX_PERIODS:
+            raise make_error(
+                "driver.max_missed_cycles",
+                f"{d.max_missed_cycles}: the master would go on commanding on held feedback for"
+                f" {(d.max_missed_cycles + 1) * period_ms:g} ms ({rate}); like a silent master"
+                f" (the command watchdog), a blind one may last at most {WATCHDOG_MAX_PERIODS}"
+                f" control periods: at most {WATCHDOG_MAX_PERIODS - 1}",
+            )
+        if d.enable_timeout_s < ENABLE_MIN_PERIODS * period_s:
+            raise make_error(
+                "driver.enable_timeout_s",
+                f"{d.enable_timeout_s:g} s is below {ENABLE_MIN_PERIODS} control periods"
+                f" ({ENABLE_MIN_PERIODS * period_s:g} s at {rate}): the enable sequence takes"
+                " 4 cycles and restarts after a lost frame",
+            )
+        tau_s = self.emulator.drive.current_loop_time_constant_s
+        window_s = (d.applied_current_window_cycles - 1) * period_s
+        if window_s < CURRENT_LOOP_SETTLE_TIME_CONSTANTS * tau_s:
+            need = math.ceil(CURRENT_LOOP_SETTLE_TIME_CONSTANTS * tau_s / period_s - 1e-9) + 1
+            raise make_error(
+                "driver.applied_current_window_cycles",
+                f"{d.applied_current_window_cycles} cycles do not cover the emulated current"
+                f" loop (emulator.drive.current_loop_time_constant_s = {tau_s:g} s settles in"
+                f" {CURRENT_LOOP_SETTLE_TIME_CONSTANTS:g} x that at {rate}): at least {need},"
+                " or the applied-current check faults on a healthy drive",
             )

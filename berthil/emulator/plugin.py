@@ -14,23 +14,36 @@ mode, drives that enter OPERATIONAL by themselves after boot-up (so a SYNC alone
 answered with four TPDO1; a CANopen master can still reset, stop and start them).
 ``channel`` only names the bus: two ``berthil`` buses never share an arm.
 
-Keyword arguments (python-can passes unknown ones through, ``--bus-kwargs`` on its
-command-line tools):
+Keyword arguments (``--bus-kwargs`` on python-can's command-line tools); any other is
+refused with a :class:`can.CanInitializationError` naming it (a typo such as
+``config='x.yaml'`` must not leave you with the defaults):
 
 * ``config_files``: YAML files layered on the defaults (a list, or one string with
   ``;`` between files);
 * ``overrides``: ``key.path=value`` assignments (a list, or one string with ``;``);
 * ``mode``: ``realtime`` (default) or ``lockstep``;
-* ``auto_operational``: default true.
+* ``auto_operational``: default true; booleans are ``true`` / ``false`` only;
+* ``receive_own_messages``: python-can's, default false;
+* ``bitrate``: python-can's generic bit rate (e.g. from ``CAN_BITRATE``): sets
+  ``bus.bitrate_bit_per_s`` (the bus-load model's; the emulated bus has no wire);
+* ``fd``, ``data_bitrate``, ``timing``: accepted only as "classic CAN" (false / none),
+  as python-can's config may pass them; ``single_handle`` (python-can's command-line
+  tools always pass it) means nothing here.
 
 ``bus.arm`` is the emulated arm (fault injection, ground truth). ``shutdown()``
-stops the emulator thread and closes both ends; it is safe to call twice.
+stops the emulator thread and closes both ends; it is safe to call twice, and a bus
+still open when the interpreter exits is shut down then (an :mod:`atexit` hook), so a
+script that forgets it exits cleanly.
 """
 
 from __future__ import annotations
 
+import atexit
+import difflib
 import itertools
 import os
+import sys
+import weakref
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -42,8 +55,19 @@ if TYPE_CHECKING:
     from berthil.emulator.runner import EmulatedArm
 
 _numbers = itertools.count()
-_TRUE = ("1", "true", "yes", "on")
-_FALSE = ("0", "false", "no", "off")
+ACCEPTED_KWARGS = (
+    "config_files",
+    "overrides",
+    "mode",
+    "auto_operational",
+    "receive_own_messages",
+    "bitrate",
+    "fd",
+    "data_bitrate",
+    "timing",
+    "single_handle",
+)
+"""Every keyword argument the plugin takes (besides ``channel`` and ``can_filters``)."""
 
 
 def _strings(value: str | Sequence[str] | None) -> list[str]:
@@ -55,14 +79,49 @@ def _strings(value: str | Sequence[str] | None) -> list[str]:
 
 
 def _flag(value: bool | str, name: str) -> bool:
+    """``True``/``False`` or the words ``true``/``false`` (any case), as berthil's YAML."""
     if isinstance(value, bool):
         return value
-    text = str(value).strip().lower()
-    if text in _TRUE:
+    text = value.strip().lower() if isinstance(value, str) else None
+    if text == "true":
         return True
-    if text in _FALSE:
+    if text == "false":
         return False
     raise can.CanInitializationError(f"berthil: {name} must be true or false, got {value!r}")
+
+
+def _generic_overrides(kwargs: dict[str, Any]) -> list[str]:
+    """Check the keyword arguments besides the plugin's own; python-can's generic ones that
+    mean something here become config overrides.
+
+    Raises:
+        can.CanInitializationError: an unknown keyword, or CAN FD asked for.
+    """
+    unknown = sorted(set(kwargs) - set(ACCEPTED_KWARGS))
+    if unknown:
+        hints = []
+        for name in unknown:
+            close = difflib.get_close_matches(name, ACCEPTED_KWARGS, n=1)
+            hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise can.CanInitializationError(
+            f"berthil: unknown keyword argument(s) {', '.join(hints)}; accepted:"
+            f" {', '.join(ACCEPTED_KWARGS)}"
+        )
+    out: list[str] = []
+    bitrate = kwargs.get("bitrate")
+    if bitrate is not None:
+        if type(bitrate) is not int:
+            raise can.CanInitializationError(
+                f"berthil: bitrate must be an integer [bit/s], got {bitrate!r}"
+            )
+        out.append(f"bus.bitrate_bit_per_s={bitrate}")
+    if kwargs.get("fd") not in (None, False) or kwargs.get("data_bitrate") is not None:
+        raise can.CanInitializationError("berthil: the BERT II bus is classic CAN, not CAN FD")
+    if kwargs.get("timing") is not None:
+        raise can.CanInitializationError(
+            "berthil: bit timing is not configurable on the emulated bus (give bitrate)"
+        )
+    return out
 
 
 class BerthilBus(can.BusABC):
@@ -85,6 +144,7 @@ class BerthilBus(can.BusABC):
         receive_own_messages: bool | str = False,
         **kwargs: Any,
     ) -> None:
+        generic = _generic_overrides(kwargs)
         from berthil.config import load_config
         from berthil.emulator.runner import EmulatedArm
         from berthil.errors import BerthilError
@@ -106,7 +166,7 @@ class BerthilBus(can.BusABC):
                 )
             cfg = load_config(
                 _strings(config_files),
-                [*_strings(overrides), "bus.interface=virtual", f"bus.channel={private}"],
+                [*generic, *_strings(overrides), "bus.interface=virtual", f"bus.channel={private}"],
             )
             arm = EmulatedArm(
                 cfg,
@@ -122,12 +182,13 @@ class BerthilBus(can.BusABC):
             raise
         self._inner = inner
         self.arm = arm
+        _open_buses.add(self)
         self.channel = name
         self.channel_info = (
             f"berthil emulated BERT II arm {name!r} ({mode}, nodes {list(cfg.bus.node_ids)},"
             f" {cfg.bus.control_rate_hz:g} Hz) on virtual channel {private!r}"
         )
-        super().__init__(channel=name, can_filters=can_filters, **kwargs)
+        super().__init__(channel=name, can_filters=can_filters)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._usable().send(msg, timeout)
@@ -170,4 +231,17 @@ class BerthilBus(can.BusABC):
         return [{"interface": "berthil", "channel": "berthil"}]
 
 
-__all__ = ["BerthilBus"]
+_open_buses: weakref.WeakSet[BerthilBus] = weakref.WeakSet()
+
+
+@atexit.register
+def _shutdown_at_exit() -> None:
+    """Shut every plugin bus still open down before the interpreter goes (see the module)."""
+    for bus in list(_open_buses):
+        try:
+            bus.shutdown()
+        except Exception as exc:  # noqa: BLE001  (reported: at exit nobody else can)
+            print(f"berthil: plugin bus shut down at exit: {exc}", file=sys.stderr)
+
+
+__all__ = ["ACCEPTED_KWARGS", "BerthilBus"]

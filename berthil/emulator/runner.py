@@ -22,13 +22,21 @@ servers, physics) on one bus and serialises everything it does under one lock:
 Ground truth goes to the subscribers of :attr:`EmulatedArm.truth` (never on the bus);
 faults are injected through :attr:`EmulatedArm.faults` at run time or scripted in
 ``emulator.faults``.
+
+Interpreter exit: an arm whose thread still runs when the interpreter exits (a script
+that never called ``close()``, e.g. one that opened ``can.Bus(interface="berthil")``
+and returned) is stopped and closed by an :mod:`atexit` hook, before Python tears the
+modules down under a thread that is still stepping MuJoCo (which crashed such exits).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import math
+import sys
 import threading
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
@@ -253,6 +261,7 @@ class EmulatedArm:
         self._thread = threading.Thread(
             target=self._run, name=f"berthil-emulator-{self.mode}", daemon=True
         )
+        _running_arms.add(self)
         self._thread.start()
         return self
 
@@ -479,6 +488,20 @@ class EmulatedArm:
                 faults=FaultStats(**vars(f)),
                 truth_published=self.truth.published,
             )
+
+
+_running_arms: weakref.WeakSet[EmulatedArm] = weakref.WeakSet()
+"""Arms whose thread was started: closed at interpreter exit if still open."""
+
+
+@atexit.register
+def _close_arms_at_exit() -> None:
+    """Stop every emulator thread and release its bus before the interpreter goes down."""
+    for arm in list(_running_arms):
+        try:
+            arm.close()
+        except Exception as exc:  # noqa: BLE001  (reported: at exit nobody else can)
+            print(f"berthil: emulator closed at exit: {exc}", file=sys.stderr)
 
 
 def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:

@@ -1,0 +1,139 @@
+"""Process life (issue 8 gap 8): clean interpreter exits with the plugin's emulator running,
+SIGTERM handled like Ctrl-C, Ctrl-C during start-up is one line, the plugin refuses what it
+does not know."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from berthil.paths import REPO_ROOT
+
+EXITS = 20
+
+# One interpreter imports berthil once, then forks EXITS children; each opens the plugin bus
+# (emulator thread running, MuJoCo stepping), talks to it and returns from main *without*
+# shutdown(): a normal interpreter exit each, at the price of a fork.
+FORKED_EXITS = textwrap.dedent(
+    f"""
+    import os, sys
+    import can
+    import berthil.emulator.plugin, berthil.emulator.runner
+    from berthil.config import load_config
+
+    load_config()
+    codes = []
+    for batch in range({EXITS} // 4):  # four at a time
+        pids = []
+        for k in range(4):
+            pid = os.fork()
+            if pid == 0:
+                bus = can.Bus(interface="berthil", channel="exit")
+                bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+                bus.recv(0.5)
+                sys.exit(0)  # no bus.shutdown(): the interpreter must clean up
+            pids.append(pid)
+        codes += [os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) for pid in pids]
+    print(codes)
+    """
+)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork (POSIX)")
+def test_twenty_interpreter_exits_with_the_plugin_bus_still_open_are_clean() -> None:
+    """Without the exit hook about one exit in ten crashed (SIGSEGV) here: Python tore its
+    modules down under the emulator thread still stepping MuJoCo."""
+    done = subprocess.run(
+        [sys.executable, "-c", FORKED_EXITS],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO_ROOT,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str([0] * EXITS), done.stderr
+    assert "Traceback" not in done.stderr and "not properly shut down" not in done.stderr
+
+
+def test_unknown_plugin_keywords_are_refused_with_a_hint() -> None:
+    with pytest.raises(can.CanInitializationError, match=r"'config' \(did you mean"):
+        can.Bus(interface="berthil", channel="kw", config="x.yaml")
+    with pytest.raises(can.CanInitializationError, match="must be true or false"):
+        can.Bus(interface="berthil", channel="kw", auto_operational="yes")
+    with pytest.raises(can.CanInitializationError, match="not CAN FD"):
+        can.Bus(interface="berthil", channel="kw", fd=True)
+
+
+def test_python_cans_generic_keywords_are_taken() -> None:
+    with can.Bus(
+        interface="berthil", channel="kw", bitrate=500_000, single_handle=True, fd=False
+    ) as bus:
+        assert bus.arm is not None
+        assert bus.arm.cfg.bus.bitrate_bit_per_s == 500_000
+
+
+def test_an_invalid_plugin_config_file_is_one_line_with_file_line_and_column(
+    tmp_path: Path,
+) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("bus:\n  control_rate_hz: 500\n  node_ids: [1, 2\n")
+    with pytest.raises(can.CanInitializationError) as info:
+        can.Bus(interface="berthil", channel="kw", config_files=str(bad))
+    text = str(info.value)
+    assert "\n" not in text and f"{bad}:4:1: invalid YAML" in text
+
+
+def berthil(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "berthil", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO_ROOT,
+    )
+
+
+def wait_sigterm_caught(proc: subprocess.Popen[str], timeout_s: float = 20.0) -> None:
+    """Until the process catches SIGTERM (its handler is in: berthil's main is running)."""
+    deadline = time.monotonic() + timeout_s
+    mask = 1 << (signal.SIGTERM - 1)
+    while time.monotonic() < deadline:
+        status = Path(f"/proc/{proc.pid}/status").read_text().splitlines()
+        caught = int(next(ln for ln in status if ln.startswith("SigCgt:")).split()[1], 16)
+        if caught & mask:
+            return
+        time.sleep(0.005)
+    raise AssertionError("berthil never installed its SIGTERM handler")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_start_up_is_one_line_not_a_traceback(sig: signal.Signals) -> None:
+    proc = berthil("run", "--duration-s", "60", "--no-status")
+    wait_sigterm_caught(proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert err.strip() == f"berthil: interrupted ({sig.name})", err
+    assert proc.returncode == 128 + sig
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+def test_sigterm_stops_berthil_emulate_like_ctrl_c_with_its_summary() -> None:
+    proc = berthil("emulate", "--duration-s", "60", "--set", "bus.channel=sigterm")
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.startswith("berthil emulate: lockstep arm"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert out.startswith("interrupted: ") and "SYNCs" in out
+    assert "Traceback" not in err
