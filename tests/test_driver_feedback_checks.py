@@ -44,46 +44,73 @@ def forge(data: bytes | bytearray, *, alive: int | None = None, **change: int) -
     return encode_feedback_fast(NODE, **values)
 
 
-def on_answer(session: LockstepSession, extra: Callable[[bytes], bytes | None]) -> list[bytes]:
-    """After every TPDO1 the emulated node 2 sends, put ``extra(frame)`` on the bus too (a
-    forger answering the same SYNC); returns the list of forged frames sent."""
+def on_answer(
+    session: LockstepSession,
+    extra: Callable[[bytes], bytes | list[bytes] | None],
+    *,
+    before: bool = False,
+) -> list[bytes]:
+    """With every TPDO1 the emulated node 2 sends, put ``extra(frame)`` on the bus too (a
+    forger answering the same SYNC), after it or ``before`` it; returns the forged frames."""
     raw = session.arm.node._raw_send
     forged: list[bytes] = []
 
     def send(cob_id: int, data: bytes) -> None:
-        raw(cob_id, data)
-        if cob_id == TPDO1 and (frame := extra(data)) is not None:
-            forged.append(frame)
+        frames = extra(data) if cob_id == TPDO1 else None
+        if frames is None:
+            frames = []
+        elif isinstance(frames, bytes):
+            frames = [frames]
+        forged.extend(frames)
+        if not before:
+            raw(cob_id, data)
+        for frame in frames:
             raw(cob_id, frame)
+        if before:
+            raw(cob_id, data)
 
     session.arm.node._raw_send = send  # type: ignore[method-assign]
     return forged
 
 
 def test_a_flood_of_wrong_counters_rejects_only_the_forged_frames() -> None:
-    """The old receiver re-synced to every rejected counter: after a flood the drive's own
-    frames were rejected instead."""
-    with (
-        LockstepSession.from_config(config()) as session,
-        can.Bus(interface="virtual", channel=session.channel) as intruder,
-    ):
-        fb = session.start()
-        last_alive = None
+    """Three forged TPDO1 (valid CRC, counters that are neither due nor a chain) ahead of
+    every genuine one: the old receiver re-synced to each rejected counter, so the drive's
+    own frames were rejected instead."""
+    with LockstepSession.from_config(config()) as session:
+        session.start()
+
+        def wrong_counters(data: bytes) -> list[bytes]:
+            alive = decode_feedback_fast(NODE, data).alive
+            return [forge(data, alive=(alive + shift) % 16) for shift in (5, 9, 13)]
+
+        on_answer(session, wrong_counters, before=True)
         for _ in range(60):
-            for msg in iter(lambda: intruder.recv(0.0), None):
-                if msg.arbitration_id == TPDO1:
-                    last_alive, last = decode_feedback_fast(NODE, msg.data).alive, msg.data
-            if last_alive is not None:
-                for shift in (5, 9, 13):  # never the counter due next, never a chain
-                    frame = forge(last, alive=(last_alive + shift) % 16)
-                    intruder.send(
-                        can.Message(arbitration_id=TPDO1, data=frame, is_extended_id=False)
-                    )
             fb = session.step(np.zeros(4))
             assert fb.fresh.all() and fb.ok
         health = session.health().drives[NODE - 1]
         assert health.rejected[RejectReason.SKIPPED_COUNTER.value] == 3 * 60
         assert health.resyncs == 0 and session.health().degraded_cycles == 0
+
+
+def test_a_valid_frame_sent_between_two_cycles_is_late_and_never_taken() -> None:
+    with (
+        LockstepSession.from_config(config()) as session,
+        can.Bus(interface="virtual", channel=session.channel) as intruder,
+    ):
+        fb = session.start()
+        last = None
+        for _ in range(5):
+            for msg in iter(lambda: intruder.recv(0.0), None):
+                if msg.arbitration_id == TPDO1:
+                    last = msg.data
+            assert last is not None
+            alive = (decode_feedback_fast(NODE, last).alive + 1) % 16  # the counter due next
+            frame = forge(last, alive=alive, bridge_counts=12345)
+            intruder.send(can.Message(arbitration_id=TPDO1, data=frame, is_extended_id=False))
+            fb = session.step(np.zeros(4))
+            assert fb.fresh.all() and fb.bridge_counts[NODE - 1] != 12345
+        assert session.health().late_frames == 5
 
 
 def test_two_different_valid_frames_in_one_cycle_are_a_conflict_and_neither_is_taken() -> None:

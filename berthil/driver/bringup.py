@@ -58,12 +58,23 @@ BRING_UP_OBJECTS: tuple[ObjectAddress, ...] = (
 """Every object the bring-up reads or writes; the EDS must have them all."""
 
 
+SDO_RESPONSE_QUEUE_LIMIT = 8
+"""SDO responses kept while no transfer waits for them (canopen's queue is unbounded and
+drained only when the next request starts): a flood of forged or stray responses costs no
+memory."""
+
+
 class PolledSdoClient(SdoClient):
     """canopen's SDO client whose response wait reads the bus in the caller's thread."""
 
     def __init__(self, rx_cobid: int, tx_cobid: int, od: Any, wait: WaitFn) -> None:
         super().__init__(rx_cobid, tx_cobid, od)
         self._wait = wait
+
+    def on_response(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """Queue a response, at most :data:`SDO_RESPONSE_QUEUE_LIMIT` (the rest is dropped)."""
+        if self.responses.qsize() < SDO_RESPONSE_QUEUE_LIMIT:
+            self.responses.put(bytes(data))
 
     def read_response(self) -> bytes:
         """Read the bus until a response is queued or ``RESPONSE_TIMEOUT`` (real time) passes.

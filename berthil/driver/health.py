@@ -127,7 +127,8 @@ class BusHealth:
     refused_commands: int = 0
     """send_commands calls refused (not a finite real array of shape (n,)); 0 mA sent instead."""
     late_frames: int = 0
-    """Valid TPDO1 that arrived after their cycle's collect had given up (taken next cycle)."""
+    """Valid TPDO1 / TPDO2 read outside a collect (after their cycle's collect gave up, or
+    sent between cycles): counted, never taken into the state."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,8 +30,11 @@ simulated clock) a frame arrives at the clock's time when it is read.
 
 Cycle membership: the bus has no SYNC counter, so a TPDO1 belongs to the cycle
 in whose collect it is read; frames still queued when the next SYNC is about to
-go out are read first (:meth:`Receiver.drain` in ``sync``): a valid TPDO1 among
-them is taken into the state but counted late, not fresh.
+go out are read first (:meth:`Receiver.drain` in ``sync``): a TPDO1 or TPDO2 among
+them answers no SYNC the client can name, so it is checked (length, CRC) and counted
+late, never taken into the state, and the alive-counter expectation stays (the
+drive's next frame skips it as a lost one). A frame forged between two cycles
+therefore never reaches the state either.
 
 One TPDO1 per drive and cycle: once a drive's TPDO1 of this cycle is accepted, a
 second one is only checked (length, CRC), never decoded into the state. A byte-exact
@@ -361,8 +364,10 @@ class Receiver:
     def _rx_fast(self, i: int, data: bytearray, t: float) -> None:
         h = self.health.drives[i]
         cycle = self.cycle
-        collecting = self.collecting
-        if collecting and (self.fast_cycle[i] == cycle or self.conflict_cycle[i] == cycle):
+        if not self.collecting:
+            self._rx_late(i, data, fast=True)
+            return
+        if self.fast_cycle[i] == cycle or self.conflict_cycle[i] == cycle:
             self._rx_fast_again(i, data)
             return
         lost = self.lost_budget[i]
@@ -388,12 +393,21 @@ class Receiver:
         self.fast_sync_s[i] = self.t_sync_s
         h.accepted_fast += 1
         h.last_valid_rx_s = t
-        if not collecting:
-            self.health.bus.late_frames += 1
-        else:
-            self.fast_cycle[i] = cycle
-            self._fast_data[i] = data
-            self.pending_fast -= 1
+        self.fast_cycle[i] = cycle
+        self._fast_data[i] = data
+        self.pending_fast -= 1
+
+    def _rx_late(self, i: int, data: bytearray, *, fast: bool) -> None:
+        """A TPDO1 / TPDO2 read outside any collect: checked and counted, not taken."""
+        try:
+            if fast:
+                self.codec.verify_feedback_fast(i, data)
+            else:
+                self.codec.verify_feedback_slow(i, data)
+        except ProtocolError as exc:
+            self.health.drives[i].reject(exc.reason or RejectReason.MALFORMED)
+            return
+        self.health.bus.late_frames += 1
 
     def _rx_fast_again(self, i: int, data: bytearray) -> None:
         """A second TPDO1 of drive ``i`` in this cycle: a duplicate, a conflict or junk."""
@@ -424,6 +438,9 @@ class Receiver:
 
     def _rx_slow(self, i: int, data: bytearray, t: float) -> None:
         h = self.health.drives[i]
+        if not self.collecting:
+            self._rx_late(i, data, fast=False)
+            return
         try:
             verdict = self.codec.decode_feedback_slow_into(i, data)
         except ProtocolError as exc:
@@ -435,8 +452,6 @@ class Receiver:
         h.accepted_slow += 1
         h.missed_slow_streak = 0
         h.last_valid_rx_s = t
-        if not self.collecting:
-            return
         cycle = self.cycle
         if self.slow_cycle[i] != cycle:
             self.slow_cycle[i] = cycle

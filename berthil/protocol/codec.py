@@ -1426,6 +1426,14 @@ class CycleCodec:
                 self.node_ids[index],
             )
 
+    def verify_feedback_slow(self, index: int, data: bytes | bytearray | memoryview) -> None:
+        """Check node ``index``'s TPDO2 (length, CRC, reserved bits) and change nothing.
+
+        Raises:
+            ProtocolError: as :meth:`decode_feedback_slow_into` (no counter check).
+        """
+        _unpack_feedback_slow(self.cob_ids_feedback_slow[index], self.node_ids[index], data)
+
     def decode_feedback_slow_into(
         self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
     ) -> Verdict:
