@@ -88,37 +88,37 @@ class _Amps:
         return 1200.0
 
 
-@pytest.mark.parametrize(
-    "bad",
-    [
-        pytest.param(["1500", 0.0, 0.0, 0.0], id="numeric-string"),
-        pytest.param(np.array(["1500", "0", "0", "0"]), id="numeric-string-array"),
-        pytest.param(["abc", 0.0, 0.0, 0.0], id="string"),
-        pytest.param("1500", id="bare-string"),
-        pytest.param([1 + 2j, 0.0, 0.0, 0.0], id="complex"),
-        pytest.param(np.array([1200j, 0, 0, 0]), id="complex-array"),
-        pytest.param({0: 1200.0, 1: 0.0, 2: 0.0, 3: 0.0}, id="dict"),
-        pytest.param([[1200.0, 0.0], 0.0, 0.0, 0.0], id="ragged"),
-        pytest.param([True, False, False, False], id="bools"),
-        pytest.param(np.ones(4, dtype=bool), id="bool-array"),
-        pytest.param([_Amps(), 0.0, 0.0, 0.0], id="object"),
-        pytest.param(np.array([1200.0, 0, 0, 0], dtype=object), id="object-array"),
-        pytest.param([10**400, 0, 0, 0], id="huge-int"),
-        pytest.param(None, id="none"),
-        pytest.param(np.zeros((4, 1)), id="column"),
-        pytest.param([1200.0, 0.0, 0.0], id="short-list"),
-    ],
-)
-def test_anything_but_a_finite_real_array_is_a_command_error_and_0_ma(bad: object) -> None:
+BAD_COMMANDS: dict[str, object] = {
+    "numeric-string": ["1500", 0.0, 0.0, 0.0],
+    "numeric-string-array": np.array(["1500", "0", "0", "0"]),
+    "string": ["abc", 0.0, 0.0, 0.0],
+    "bare-string": "1500",
+    "complex": [1 + 2j, 0.0, 0.0, 0.0],
+    "complex-array": np.array([1200j, 0, 0, 0]),
+    "dict": {0: 1200.0, 1: 0.0, 2: 0.0, 3: 0.0},
+    "ragged": [[1200.0, 0.0], 0.0, 0.0, 0.0],
+    "bools": [True, False, False, False],
+    "bool-array": np.ones(4, dtype=bool),
+    "object": [_Amps(), 0.0, 0.0, 0.0],
+    "object-array": np.array([1200.0, 0, 0, 0], dtype=object),
+    "huge-int": [10**400, 0, 0, 0],
+    "none": None,
+    "column": np.zeros((4, 1)),
+    "short-list": [1200.0, 0.0, 0.0],
+}
+
+
+def test_anything_but_a_finite_real_array_is_a_command_error_and_0_ma() -> None:
     with make_rig() as rig:
-        rig.cycle(np.full(4, 1200.0))
-        rig.begin()
-        mark = rig.mark()
-        with pytest.raises(CommandError, match="0 mA sent to every drive"):
-            rig.client.send_commands(bad)  # type: ignore[arg-type]
-        assert rig.commands_since(mark) == {n: [(0, RUN)] for n in ALL}
-        assert rig.client.health().refused_commands == 1
-        assert rig.client.state is DriverState.ENABLED
+        for refused, (name, bad) in enumerate(BAD_COMMANDS.items(), start=1):
+            rig.cycle(np.full(4, 1200.0))
+            rig.begin()
+            mark = rig.mark()
+            with pytest.raises(CommandError, match="0 mA sent to every drive"):
+                rig.client.send_commands(bad)  # type: ignore[arg-type]
+            assert rig.commands_since(mark) == {n: [(0, RUN)] for n in ALL}, name
+            assert rig.client.health().refused_commands == refused, name
+            assert rig.client.state is DriverState.ENABLED, name
 
 
 @pytest.mark.parametrize(

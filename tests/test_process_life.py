@@ -31,11 +31,11 @@ FORKED_EXITS = textwrap.dedent(
 
     load_config()
     codes = []
-    for batch in range({EXITS} // 4):  # four at a time
+    for batch in range({EXITS} // 2):  # two at a time (two cores)
         pids = []
-        for k in range(4):
+        for k in range(2):
             pid = os.fork()
-            if pid == 0:
+            if pid == 0:  # real-time mode (the plugin's default): the thread steps MuJoCo
                 bus = can.Bus(interface="berthil", channel="exit")
                 bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
                 bus.recv(0.5)
@@ -49,7 +49,7 @@ FORKED_EXITS = textwrap.dedent(
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork (POSIX)")
 def test_twenty_interpreter_exits_with_the_plugin_bus_still_open_are_clean() -> None:
-    """Without the exit hook about one exit in ten crashed (SIGSEGV) here: Python tore its
+    """Without the exit hooks 30 of 40 such exits crashed (SIGSEGV) here: Python tore its
     modules down under the emulator thread still stepping MuJoCo."""
     done = subprocess.run(
         [sys.executable, "-c", FORKED_EXITS],

@@ -701,6 +701,7 @@ class DriveClient:
         slow_fresh = [c == cycle for c in rx.slow_cycle]
         degraded = not all(fresh)
         streaks: list[int] = []
+        slow_missed = False
         for i, h in enumerate(self._health.drives):
             if fresh[i]:
                 h.missed_streak = 0
@@ -713,6 +714,7 @@ class DriveClient:
                 h.missed_slow += 1
                 h.missed_slow_streak += 1
                 rx.slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
+                slow_missed = True
         bus_health = self._health.bus
         bus_health.cycles += 1
         if degraded:
@@ -740,7 +742,9 @@ class DriveClient:
             fresh=fresh,
             status=status,
             events=events,
-            missed_slow_streak=[h.missed_slow_streak for h in self._health.drives],
+            missed_slow_streak=(  # a streak grows only in a cycle a TPDO2 was missed
+                [h.missed_slow_streak for h in self._health.drives] if slow_missed else ()
+            ),
             max_missed_slow=self._cfg.max_missed_slow,
             applied_current_ma=applied,
             commanded_range_ma=ranges,

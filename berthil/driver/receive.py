@@ -189,8 +189,13 @@ class Receiver:
         self.collecting = False
         """Between a SYNC and its collect: frames read now belong to ``cycle``."""
         self.fast_cycle = [-1] * n
+        """The cycle of each drive's last fresh TPDO1."""
+        self.taken_cycle = [-1] * n
+        """The cycle in which each drive's last TPDO1 was taken (fresh, or then conflicting)."""
         self.conflict_cycle = [-1] * n
         """The cycle in which each drive last sent two different valid TPDO1."""
+        self._horizon_s = math.nan
+        """This cycle's SYNC time + one period [s] (the jump check's time base)."""
         self.slow_cycle = [-1] * n
         self.slow_due: list[int | None] = [None] * n
         self.lost_budget = [0] * n
@@ -211,6 +216,7 @@ class Receiver:
         n = len(self.node_ids)
         self.codec.reset_alive()
         self.fast_cycle = [-1] * n
+        self.taken_cycle = [-1] * n
         self.conflict_cycle = [-1] * n
         self.slow_cycle = [-1] * n
         self.slow_due = [self._tpdo2_n] * n  # a drive counts SYNCs from NMT start
@@ -228,6 +234,7 @@ class Receiver:
         self.cycle += 1
         cycle = self.cycle
         self.t_sync_s = t_sync_s
+        self._horizon_s = t_sync_s + self._period_s
         self.collecting = True
         held, fast = self._held, self.codec.feedback_fast
         held[0][:] = fast.position_counts
@@ -367,7 +374,7 @@ class Receiver:
         if not self.collecting:
             self._rx_late(i, data, fast=True)
             return
-        if self.fast_cycle[i] == cycle or self.conflict_cycle[i] == cycle:
+        if self.taken_cycle[i] == cycle:
             self._rx_fast_again(i, data)
             return
         lost = self.lost_budget[i]
@@ -376,7 +383,7 @@ class Receiver:
                 i,
                 data,
                 lost,
-                (self.t_sync_s - self.fast_sync_s[i] + self._period_s) * self._jump_per_mrad_s_s[i],
+                (self._horizon_s - self.fast_sync_s[i]) * self._jump_per_mrad_s_s[i],
             )
         except ProtocolError as exc:
             h.reject(exc.reason or RejectReason.MALFORMED)
@@ -393,7 +400,7 @@ class Receiver:
         self.fast_sync_s[i] = self.t_sync_s
         h.accepted_fast += 1
         h.last_valid_rx_s = t
-        self.fast_cycle[i] = cycle
+        self.fast_cycle[i] = self.taken_cycle[i] = cycle
         self._fast_data[i] = data
         self.pending_fast -= 1
 

@@ -39,9 +39,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-import can
 import numpy as np
 
+from berthil.bus.virtual import FastVirtualBus
 from berthil.config import load_config
 from berthil.driver.errors import BusError, DriveFault, DriverError
 from berthil.driver.types import DriverState
@@ -211,7 +211,7 @@ def fuzz_lockstep(
     streams = _Streams(tuple(cfg.bus.node_ids), seed, protocol_aware)
     started = time.perf_counter()
     with (
-        can.Bus(interface="virtual", channel=cfg.bus.channel) as intruder,
+        FastVirtualBus(channel=cfg.bus.channel) as intruder,
         LockstepSession.from_config(cfg) as session,
     ):
         sent_now: dict[int, list[bytes]] = {n: [] for n in cfg.bus.node_ids}
@@ -229,8 +229,7 @@ def fuzz_lockstep(
 
         session.arm.node._raw_send = drives_send
 
-        def put(cob_id: int, data: bytes) -> None:
-            intruder.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+        put = intruder.send_frame
 
         try:
             fb = session.start()
