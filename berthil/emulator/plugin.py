@@ -38,12 +38,9 @@ script that forgets it exits cleanly.
 
 from __future__ import annotations
 
-import atexit
 import difflib
 import itertools
 import os
-import sys
-import weakref
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -146,7 +143,7 @@ class BerthilBus(can.BusABC):
     ) -> None:
         generic = _generic_overrides(kwargs)
         from berthil.config import load_config
-        from berthil.emulator.runner import EmulatedArm
+        from berthil.emulator.runner import EmulatedArm, close_at_exit
         from berthil.errors import BerthilError
 
         self._inner: can.BusABC | None = None
@@ -182,7 +179,7 @@ class BerthilBus(can.BusABC):
             raise
         self._inner = inner
         self.arm = arm
-        _open_buses.add(self)
+        close_at_exit(self)  # a script that never calls shutdown() still exits cleanly
         self.channel = name
         self.channel_info = (
             f"berthil emulated BERT II arm {name!r} ({mode}, nodes {list(cfg.bus.node_ids)},"
@@ -208,6 +205,10 @@ class BerthilBus(can.BusABC):
             ) from arm.error
         return inner
 
+    def close(self) -> None:
+        """The same as :meth:`shutdown`."""
+        self.shutdown()
+
     def shutdown(self) -> None:
         """Stop the emulator thread, close both ends; safe to call twice.
 
@@ -229,19 +230,6 @@ class BerthilBus(can.BusABC):
     @staticmethod
     def _detect_available_configs() -> list[AutoDetectedConfig]:
         return [{"interface": "berthil", "channel": "berthil"}]
-
-
-_open_buses: weakref.WeakSet[BerthilBus] = weakref.WeakSet()
-
-
-@atexit.register
-def _shutdown_at_exit() -> None:
-    """Shut every plugin bus still open down before the interpreter goes (see the module)."""
-    for bus in list(_open_buses):
-        try:
-            bus.shutdown()
-        except Exception as exc:  # noqa: BLE001  (reported: at exit nobody else can)
-            print(f"berthil: plugin bus shut down at exit: {exc}", file=sys.stderr)
 
 
 __all__ = ["ACCEPTED_KWARGS", "BerthilBus"]

@@ -39,7 +39,7 @@ import threading
 import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import can
 
@@ -261,7 +261,7 @@ class EmulatedArm:
         self._thread = threading.Thread(
             target=self._run, name=f"berthil-emulator-{self.mode}", daemon=True
         )
-        _running_arms.add(self)
+        close_at_exit(self)
         self._thread.start()
         return self
 
@@ -490,18 +490,26 @@ class EmulatedArm:
             )
 
 
-_running_arms: weakref.WeakSet[EmulatedArm] = weakref.WeakSet()
-"""Arms whose thread was started: closed at interpreter exit if still open."""
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+_close_at_exit: weakref.WeakSet[_Closable] = weakref.WeakSet()
+
+
+def close_at_exit(thing: _Closable) -> None:
+    """Call ``thing.close()`` at interpreter exit if it is still alive then (safe twice):
+    emulator threads must stop before Python tears its modules down under them."""
+    _close_at_exit.add(thing)
 
 
 @atexit.register
-def _close_arms_at_exit() -> None:
-    """Stop every emulator thread and release its bus before the interpreter goes down."""
-    for arm in list(_running_arms):
+def _close_everything_at_exit() -> None:
+    for thing in list(_close_at_exit):
         try:
-            arm.close()
+            thing.close()
         except Exception as exc:  # noqa: BLE001  (reported: at exit nobody else can)
-            print(f"berthil: emulator closed at exit: {exc}", file=sys.stderr)
+            print(f"berthil: closed at interpreter exit: {exc}", file=sys.stderr)
 
 
 def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
@@ -532,4 +540,4 @@ def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
                 )
 
 
-__all__ = ["ArmStats", "DriveStatus", "EmulatedArm", "EmulatorBusError", "Mode"]
+__all__ = ["ArmStats", "DriveStatus", "EmulatedArm", "EmulatorBusError", "Mode", "close_at_exit"]

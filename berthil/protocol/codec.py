@@ -1374,11 +1374,7 @@ class CycleCodec:
         )
         limit = self._position_limit_counts[index]
         if position > limit or position < -limit:
-            raise _implausible(
-                f"position {position} counts is outside the encoder's ±{limit}",
-                self.cob_ids_feedback_fast[index],
-                self.node_ids[index],
-            )
+            raise self._outside_encoder(index, position)
         rx = self._rx_fast
         expected = rx[index]
         verdict = _judge(expected, self._cand_fast[index], alive, max_lost)
@@ -1420,11 +1416,15 @@ class CycleCodec:
         )[0]
         limit = self._position_limit_counts[index]
         if position > limit or position < -limit:
-            raise _implausible(
-                f"position {position} counts is outside the encoder's ±{limit}",
-                self.cob_ids_feedback_fast[index],
-                self.node_ids[index],
-            )
+            raise self._outside_encoder(index, position)
+
+    def _outside_encoder(self, index: int, position: int) -> ProtocolError:
+        return _implausible(
+            f"position {position} counts is outside the encoder's"
+            f" ±{self._position_limit_counts[index]}",
+            self.cob_ids_feedback_fast[index],
+            self.node_ids[index],
+        )
 
     def verify_feedback_slow(self, index: int, data: bytes | bytearray | memoryview) -> None:
         """Check node ``index``'s TPDO2 (length, CRC, reserved bits) and change nothing.
