@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -137,3 +138,42 @@ def test_sigterm_stops_berthil_emulate_like_ctrl_c_with_its_summary() -> None:
     assert proc.returncode == 0, err
     assert out.startswith("interrupted: ") and "SYNCs" in out
     assert "Traceback" not in err
+
+
+def test_sigterm_during_berthil_run_is_a_clean_stop_with_its_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """In this process: a timer thread sends SIGTERM once ``berthil run``'s loop handles it
+    (its clean stop: hold, then disable); the summary says so and the exit status is 0."""
+    from loop_helpers import write_truth_results
+
+    from berthil.cli.main import main
+    from berthil.config import load_config
+
+    results = tmp_path / "results"
+    write_truth_results(load_config(), results)
+
+    def terminate_when_the_loop_runs() -> None:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            handler = signal.getsignal(signal.SIGTERM)
+            if "_install_stop_handlers" in getattr(handler, "__qualname__", ""):
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+            time.sleep(0.005)
+
+    timer = threading.Thread(target=terminate_when_the_loop_runs, daemon=True)
+    timer.start()
+    args = [
+        "run",
+        "--duration-s", "60",
+        "--no-status",
+        "--set", f"calibration.results_dir={results}",
+        "--set", f"log.folder={tmp_path / 'sessions'}",
+        "--set", "telemetry.zenoh.enabled=false",
+    ]  # fmt: skip
+    assert main(args) == 0
+    timer.join(1.0)
+    out = capsys.readouterr().out
+    assert "stopped: operator" in out and "SIGTERM" in out
+    assert "state idle" in out  # held, then disabled: 0 mA with shutdown on the wire
