@@ -19,8 +19,8 @@ The drives on the bus (CANopen on python-can), around an :class:`ArmSimulation`:
   pumped; lock-step or real time; ``arm.simulation`` is its physics.
 * :class:`BusNode` (``node.py``): drives, SDO servers, physics per SYNC; no bus, no thread.
 * :class:`EmulatedDrive`, :class:`DriveSdoParams` (``drive.py``, pure): NMT, heartbeat,
-  enable, watchdog, status, EMCY of one drive; its SDO-writable parameters (not the
-  drive model of :class:`berthil.drives.JointDriveParams`).
+  the enable transition (:class:`PowerState`), watchdog, status, EMCY of one drive; its
+  SDO-writable parameters (not the drive model of :class:`berthil.drives.JointDriveParams`).
 
 Nothing here imports the master side (:mod:`berthil.driver`); both ends share
 :mod:`berthil.protocol` and :mod:`berthil.bus`.
@@ -35,10 +35,15 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from berthil.emulator.errors import ControlPeriodError, EmulatorError, PlantDivergedError
+from berthil.emulator.errors import (
+    ControlPeriodError,
+    EmulatorError,
+    EmulatorStoppedError,
+    PlantDivergedError,
+)
 
 if TYPE_CHECKING:  # type checkers see the real classes; at run time they load lazily
-    from berthil.emulator.drive import DriveSdoParams, EmulatedDrive
+    from berthil.emulator.drive import DriveSdoParams, EmulatedDrive, PowerState
     from berthil.emulator.faults import FaultInjector
     from berthil.emulator.node import BusNode
     from berthil.emulator.plant import ArmPlant
@@ -60,6 +65,7 @@ _LAZY: dict[str, str] = {
     "DriveSdoParams": "berthil.emulator.drive",
     "EmulatedArm": "berthil.emulator.runner",
     "EmulatedDrive": "berthil.emulator.drive",
+    "PowerState": "berthil.emulator.drive",
     "EmulatorBusError": "berthil.emulator.runner",
     "FaultInjector": "berthil.emulator.faults",
     "TruthPublisher": "berthil.emulator.publish",
@@ -86,9 +92,11 @@ __all__ = [
     "EmulatedDrive",
     "EmulatorBusError",
     "EmulatorError",
+    "EmulatorStoppedError",
     "FaultInjector",
     "GroundTruth",
     "PlantDivergedError",
+    "PowerState",
     "SensorReadings",
     "TruthPublisher",
     "TruthQueue",
