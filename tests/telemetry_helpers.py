@@ -1,7 +1,8 @@
 """Shared pieces of the telemetry and session-log tests.
 
-``run_emulated_arm`` runs the emulated arm in a lock-step session whose
-``add_frame_tap`` feeds the session log every frame the master sends or receives.
+``berthil_run`` runs ``berthil run`` (lock-step, in this process) with the stand-in
+calibration results of ``truth_results`` and returns its session log; ``read_log`` reads
+a log with the ``mcap`` library only.
 """
 
 from __future__ import annotations
@@ -13,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
+from mcap.reader import make_reader
 
+from berthil.cli.main import main
 from berthil.config import BerthilConfig, load_config
-from berthil.session import LockstepSession
-from berthil.telemetry.facade import Telemetry
-from berthil.telemetry.samples import control_sample
-from berthil.telemetry.schemas import ControlSample
 
 Tap = Callable[[float, int, bytes, bool], None]
 JOINTS = ["shoulder_flexion", "shoulder_abduction", "humeral_rotation", "elbow_flexion"]
@@ -54,12 +54,13 @@ def endpoint(cfg: BerthilConfig) -> str:
     return cfg.telemetry.zenoh.listen[0]
 
 
-def synthetic_control(cycle: int, t_s: float) -> ControlSample:
-    """A deterministic control sample (a slow sine on every field)."""
+def synthetic_control(cycle: int, t_s: float) -> dict[str, Any]:
+    """A deterministic control sample's fields (a slow sine on every field), for
+    ``Telemetry.publish_control(**fields)``."""
     s = np.sin(0.01 * cycle)
     v3 = np.array([0.3, 0.1, -0.2]) + 0.01 * s
     v4 = np.array([0.05, 0.78, 0.03, -0.76]) + 0.02 * s
-    return control_sample(
+    return dict(
         cycle=cycle,
         t_s=t_s,
         state="tracking",
@@ -85,53 +86,36 @@ def synthetic_control(cycle: int, t_s: float) -> ControlSample:
     )
 
 
-def run_emulated_arm(cfg: BerthilConfig, cycles: int, **telemetry_kwargs: Any) -> Telemetry:
-    """Bring the emulated arm up in a lock-step session whose frame tap feeds the log, run
-    ``cycles`` cycles publishing control (from the feedback), drives and truth; close."""
-    session = LockstepSession.from_config(cfg)
-    tel = Telemetry.from_config(
-        cfg, clock=session.clock, joint_names=JOINTS, seed=7, **telemetry_kwargs
-    )
-    session.add_frame_tap(tel.frame_tap)  # before the drives boot
-    try:
-        tel.event("state", "bring_up", t_s=session.time_s)
-        session.start()
-        tel.event("state", "running", t_s=session.time_s)
-        current = np.zeros(4)
-        limit_ma = session.client.current_limit_ma
-        for k in range(cycles):
-            fb = session.step(current)
-            current = np.array([400.0, -300.0, 200.0, -100.0]) * np.sin(0.02 * k)
-            tel.publish_drives(fb, session.health)
-            tel.publish_truth(fb.cycle, fb.t_s, session.truth)
-            tel.publish_control(
-                control_sample(
-                    cycle=fb.cycle,
-                    t_s=fb.t_s,
-                    state="emulated",
-                    q_rad=fb.q_rad,
-                    v_rad_s=fb.v_rad_s,
-                    x_m=np.zeros(3),
-                    x_r_m=np.zeros(3),
-                    x_d_m=np.zeros(3),
-                    f_ext_n=np.zeros(3),
-                    tau_measured_n_m=np.zeros(4),
-                    tau_gravity_n_m=np.zeros(4),
-                    current_ma=current,
-                    applied_current_ma=fb.applied_current_ma,
-                    current_limit_ma=limit_ma,
-                    saturated=fb.current_limit_active,
-                    c=1.0,
-                    dz=0.0,
-                    f_hat_norm=0.0,
-                    a_hat_norm=0.0,
-                    b_hat_norm=0.0,
-                    k_hat_norm=0.0,
-                    lateness_s=0.0,
-                )
-            )
-        tel.event("state", "stopping", t_s=session.time_s)
-    finally:
-        session.close()
-        tel.close()
-    return tel
+@pytest.fixture(scope="session")
+def truth_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Calibration result files for a perfect calibration of the default emulator (what
+    ``berthil calibrate`` + ``identify`` would find), written once per test session."""
+    from loop_helpers import write_truth_results
+
+    results = tmp_path_factory.mktemp("truth_results")
+    write_truth_results(load_config(), results)
+    return results
+
+
+def berthil_run(tmp_path: Path, results: Path, *args: str) -> Path:
+    """``berthil run ARGS`` in lock-step with ``results`` as the calibration, its log under
+    ``tmp_path`` (Zenoh off, no live status); returns the one session log it wrote."""
+    folder = tmp_path / "sessions"
+    argv = [
+        "run", *args, "--no-status",
+        "--set", f"calibration.results_dir={results}",
+        "--set", f"log.folder={folder}",
+        "--set", "telemetry.zenoh.enabled=false",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    (log,) = folder.glob("*.mcap")
+    return log
+
+
+def read_log(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """``topic -> [(log_time, payload)]`` in file order, with the mcap library only."""
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return out

@@ -1,134 +1,142 @@
-"""``berthil report`` on a synthetic Fig. 5-like log: a second-order response to a step
-force with known K_s, C_s, M_s (the paper's y axis: 20 N/m, 40 N·s/m, 2 kg)."""
+"""``berthil report`` and the session log of real ``berthil run``s: a short Fig. 5 push run
+(lock-step, twice with the same seed), its report, its frames, its determinism; and the
+second-order fit on its own."""
 
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
 from berthil.cli.main import main
-from berthil.clock import ManualClock
-from berthil.emulator.truth import GroundTruth
-from berthil.telemetry.facade import Telemetry
-from berthil.telemetry.samples import control_sample
-from tests.telemetry_helpers import JOINTS, telemetry_config
+from berthil.log.report import fit_second_order
+from berthil.telemetry.keys import KeySpace
+from tests.telemetry_helpers import berthil_run, read_log
+from tests.telemetry_helpers import truth_results as truth_results  # the fixture
 
-K_S, C_S, M_S = 20.0, 40.0, 2.0
-PERIOD_S = 0.002
+KEYS = KeySpace("bert2")
+K_Y, C_Y, M_S = 20.0, 40.0, 2.0  # the paper's Fig. 5 y axis (config/experiments/push_fig5.yaml)
+PULL_N = -0.6
+FIG5_SHORT = [
+    "-c", "config/experiments/push_fig5.yaml",
+    "--duration-s", "5.5",
+    "--set", "controller.trajectory.approach_s=1.0",
+    "--set", "controller.safety.stop_hold_s=0.2",
+    "--set", "emulator.world.forces=[{profile: step, start_s: 1.5, duration_s: 3.0,"
+    f" peak_force_n: [0.0, {PULL_N}, 0.0]}}]",
+]  # fmt: skip
+"""Fig. 5's y pull, shortened: 1 s approach, a 3 s pull, 1 s of release."""
 
 
-def second_order_response(t_s: np.ndarray, force_n: np.ndarray) -> np.ndarray:
-    """x(t) of M ẍ + C ẋ + K x = F, integrated with 20 substeps per sample (semi-implicit)."""
+@pytest.fixture(scope="module")
+def fig5(tmp_path_factory: pytest.TempPathFactory, truth_results: Path) -> dict[str, object]:
+    """Two lock-step runs of the short Fig. 5 pull with the same seed; a python-can listener
+    on the first run's channel counts what the bus carried."""
+    listened: Counter[str] = Counter()
+    logs = []
+    for run in range(2):
+        tmp = tmp_path_factory.mktemp(f"fig5_{run}")
+        channel = "fig5test"  # the same for both: it is in every frame message
+        listener = can.Bus(interface="virtual", channel=channel)
+        try:
+            logs.append(
+                berthil_run(tmp, truth_results, *FIG5_SHORT, "--set", f"bus.channel={channel}")
+            )
+            while (msg := listener.recv(0)) is not None:
+                if run == 0:
+                    listened[f"{msg.arbitration_id:03x}:{bytes(msg.data).hex()}"] += 1
+        finally:
+            listener.shutdown()
+    return {"logs": logs, "listened": listened}
+
+
+def test_report_on_a_fig5_log_finds_the_configured_stiffness(
+    fig5: dict[str, object], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = fig5["logs"][0]  # type: ignore[index]
+    out = tmp_path / "report"
+    assert main(["report", str(log), "-o", str(out)]) == 0
+    for name in ("tracking.png", "forces.png", "saturation.png"):
+        assert (out / name).stat().st_size > 20_000
+    m = json.loads((out / "metrics.json").read_text())
+    (push,) = m["pushes"]  # from the log's phase events: the one scripted pull
+    assert push["axis"] == "y" and push["start_s"] == pytest.approx(1.5, abs=0.01)
+    assert push["settled_force_n"] < 0  # the pull on the hand is along −y ...
+    assert push["configured"]["stiffness_n_per_m"] == K_Y
+    assert abs(push["stiffness_relative_error"]) < 0.10  # ... and the hand yields along −y
+    assert push["damping_n_s_per_m"] == pytest.approx(C_Y, rel=0.15)
+    assert push["demand"]["stiffness_n_per_m"] == pytest.approx(K_Y, rel=0.05)  # eq. (8)
+    (true_push,) = m["pushes_truth_force"]  # scored against the emulator's truth
+    assert true_push["settled_force_n"] == pytest.approx(PULL_N, rel=0.02)
+    assert true_push["stiffness_n_per_m"] == pytest.approx(K_Y, rel=0.10)
+    assert m["truth"]["hand_position_rms_m"]["y"] < 1e-4
+    assert max(m["demand_tracking_rms_m"].values()) < 1e-3
+    assert m["saturation"]["cycles"] == 0 and m["c"]["min"] == 1.0
+    assert m["late_cycles"]["count"] == 0  # lock-step
+    phases = [e for e in m["events"] if " phase " in e]
+    assert phases == ["1.500 phase force_step#1 start", "4.500 phase force_step#1 end"]
+    printed = capsys.readouterr().out
+    assert "push y at 1.50 s" in printed and "(configured 20)" in printed
+
+
+def test_every_can_frame_the_bus_carried_is_in_the_log(fig5: dict[str, object]) -> None:
+    log = read_log(fig5["logs"][0])  # type: ignore[index]
+    listened: Counter[str] = fig5["listened"]  # type: ignore[assignment]
+    frames = [json.loads(p) for _, p in log[KEYS.can]]
+    logged = Counter(f"{f['id']:03x}:{bytes(f['data']).hex()}" for f in frames)
+    assert sum(listened.values()) > 2750 * 9  # bring-up, SYNCs, TPDOs, RPDOs, shutdown
+    assert logged - listened == Counter() and listened - logged == Counter()
+    assert {f["direction"] for f in frames} == {"rx", "tx"}
+
+
+def test_two_lockstep_runs_with_the_same_seed_log_identical_payloads(
+    fig5: dict[str, object],
+) -> None:
+    first, second = (read_log(p) for p in fig5["logs"])  # type: ignore[attr-defined]
+    assert first.keys() == second.keys()
+    assert {KEYS.control, KEYS.drives, KEYS.truth, KEYS.events, KEYS.can} <= first.keys()
+    for topic in first:
+        a, b = ([p for _, p in log[topic]] for log in (first, second))
+        if topic == KEYS.joint_states:  # its Foxglove time stamp is the log time: wall clock
+            a, b = ([json.loads(p)["joints"] for p in x] for x in (a, b))
+        assert a == b, topic  # byte for byte
+    control = [json.loads(p) for _, p in first[KEYS.control]]
+    assert [c["cycle"] for c in control] == list(
+        range(control[0]["cycle"], control[-1]["cycle"] + 1)
+    )
+    assert {c["state"] for c in control} == {"running", "stopping"}
+    assert max(abs(c["f_ext_n"][1]) for c in control) > 0.4  # real values, not placeholders
+    truth = [json.loads(p) for _, p in first[KEYS.truth]]
+    by_cycle = {c["cycle"]: c for c in control}
+    assert all(t["cycle"] in by_cycle and t["t_s"] == by_cycle[t["cycle"]]["t_s"] for t in truth)
+
+
+def second_order_response(t_s: np.ndarray, push_n: np.ndarray) -> np.ndarray:
+    """ε(t) of M ε̈ + C ε̇ + K ε = u, 20 semi-implicit substeps per sample."""
     x = v = 0.0
     out = np.zeros_like(t_s)
-    h = PERIOD_S / 20
-    for i, f in enumerate(force_n):
+    h = (t_s[1] - t_s[0]) / 20
+    for i, u in enumerate(push_n):
         out[i] = x
         for _ in range(20):
-            v += h * (f - C_S * v - K_S * x) / M_S
+            v += h * (u - C_Y * v - K_Y * x) / M_S
             x += h * v
     return out
 
 
-def write_fig5_log(tmp_path: Path) -> Path:
-    cfg = telemetry_config(
-        tmp_path,
-        f"controller.reference.stiffness_n_per_m=[10.0, {K_S}, 10.0]",
-        f"controller.reference.damping_n_s_per_m=[20.0, {C_S}, 20.0]",
-        "telemetry.truth_every_n_cycles=5",
-        zenoh=False,
-    )
-    n = 5000  # 10 s at 500 Hz
-    t = np.arange(n) * PERIOD_S
-    force = np.where((t >= 2.0) & (t < 5.0), 3.0, 0.0)  # a 3 N step push in y for 3 s
-    y = second_order_response(t, force)
+def test_the_second_order_fit_recovers_stiffness_damping_and_mass() -> None:
+    t = np.arange(3000) * 0.002
+    push = np.where((t >= 0.5) & (t < 3.5), -0.6, 0.0)
     rng = np.random.default_rng(5)
-    x_d = np.array([0.25, 0.10, -0.15])
-    clock = ManualClock()
-    tel = Telemetry.from_config(cfg, clock=clock, joint_names=JOINTS, log_path=tmp_path / "f5.mcap")
-    zeros4 = np.zeros(4)
-    try:
-        for k in range(n):
-            x = x_d + np.array([0.0, y[k], 0.0]) + rng.normal(0.0, 2e-5, 3)
-            f_meas = np.array([0.0, force[k], 0.0]) + rng.normal(0.0, 0.05, 3)
-            tel.publish_control(
-                control_sample(
-                    cycle=k,
-                    t_s=t[k],
-                    state="compliant",
-                    q_rad=zeros4,
-                    v_rad_s=zeros4,
-                    x_m=x,
-                    x_r_m=x_d + np.array([0.0, y[k], 0.0]),
-                    x_d_m=x_d,
-                    f_ext_n=f_meas,
-                    tau_measured_n_m=zeros4,
-                    tau_gravity_n_m=zeros4,
-                    current_ma=np.array(
-                        [100.0, 2900.0 * force[k] / 3, 50.0, 3000.0 * (k % 700 == 0)]
-                    ),
-                    applied_current_ma=zeros4,
-                    current_limit_ma=np.full(4, 3000.0),
-                    saturated=np.zeros(4, bool),
-                    c=1.0 - 0.5 * force[k] / 3,
-                    dz=0.0,
-                    f_hat_norm=0.0,
-                    a_hat_norm=0.0,
-                    b_hat_norm=0.0,
-                    k_hat_norm=0.0,
-                    lateness_s=0.0,
-                )
-            )
-            tel.publish_truth(
-                k, t[k], ground_truth(t[k], x_d + np.array([0.0, y[k], 0.0]), force[k])
-            )
-    finally:
-        tel.close()
-    assert tel.path is not None
-    return tel.path
-
-
-def ground_truth(t: float, hand: np.ndarray, f_y: float) -> GroundTruth:
-    """What the emulator would report (only the hand and the force matter here)."""
-    z4 = np.zeros(4)
-    return GroundTruth(
-        time_s=t,
-        q_rad=z4,
-        v_rad_per_s=z4,
-        qacc_rad_per_s2=z4,
-        position_ee_in_base=np.asarray(hand, dtype=float),
-        velocity_ee_in_base=np.zeros(3),
-        force_on_hand_in_base_n=np.array([0.0, -f_y, 0.0]),  # F_ext = -(force on the hand)
-        payload_mass_kg=0.0,
-        motor_torque_n_m=z4,
-        sensor_torque_n_m=z4,
-        applied_current_ma=z4,
-        current_limit_active=np.zeros(4, bool),
-        bridge_scale_counts_per_n_m=z4,
-        bridge_offset_counts=z4,
-        bridge_faults=("none",) * 4,
-        active_events=(),
-    )
-
-
-def test_report_recovers_the_stiffness_of_a_second_order_push(tmp_path: Path) -> None:
-    log = write_fig5_log(tmp_path)
-    out = tmp_path / "report"
-    assert main(["report", str(log), "-o", str(out)]) == 0
-    for name in ("tracking.png", "forces.png", "saturation.png"):
-        assert (out / name).stat().st_size > 10_000
-    m = json.loads((out / "metrics.json").read_text())
-    (push,) = m["pushes"]
-    assert push["axis"] == "y" and push["start_s"] == pytest.approx(2.0, abs=0.01)
-    assert push["stiffness_n_per_m"] == pytest.approx(K_S, rel=0.10)
-    assert push["damping_n_s_per_m"] == pytest.approx(C_S, rel=0.15)
-    assert push["configured"]["stiffness_n_per_m"] == K_S
-    assert abs(push["stiffness_relative_error"]) < 0.10
-    assert m["pushes_truth_force"][0]["stiffness_n_per_m"] == pytest.approx(K_S, rel=0.10)
-    assert m["tracking_rms_m"]["y"] == pytest.approx(2e-5, rel=0.3)
-    assert m["truth"]["hand_position_rms_m"]["y"] < 1e-4
-    assert m["saturation"]["cycles"] == 8  # the 3000 mA spikes every 700 cycles
-    assert m["c"]["min"] == pytest.approx(0.5) and m["late_cycles"]["count"] == 0
+    eps = second_order_response(t, push) + rng.normal(0.0, 2e-5, t.size)
+    fit = fit_second_order(t, eps, push + rng.normal(0.0, 0.05, t.size))
+    assert fit.stiffness_n_per_m == pytest.approx(K_Y, rel=0.03)
+    assert fit.damping_n_s_per_m == pytest.approx(C_Y, rel=0.05)
+    assert fit.mass_kg == pytest.approx(M_S, rel=0.25)
+    assert fit.r_squared > 0.99
+    flipped = fit_second_order(t, eps, -push)  # the wrong sign of F_ext in eq. (8)
+    assert flipped.stiffness_n_per_m < 0

@@ -3,10 +3,13 @@ read-only default, a loop that never blocks, the monitor, the shipped zenoh conf
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import time
+from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -42,14 +45,14 @@ def test_a_recorder_killed_with_sigkill_loses_at_most_the_last_second(tmp_path: 
         while (now := time.perf_counter()) - t0 < 5.0:
             for j in range(13):
                 tel.frame_tap(now, 0x181 + j % 4, bytes([k % 256, j]), True)
-            tel.publish_control(synthetic_control(k, now))
+            tel.publish_control(**synthetic_control(k, now))
             k += 1
             while time.perf_counter() < t0 + k * period:
                 pass
         os.kill(tel._proc.pid, signal.SIGKILL)
         tel._proc.wait(5.0)
         for extra in range(k, k + 50):  # the loop goes on; nothing raises, drops are counted
-            tel.publish_control(synthetic_control(extra, time.perf_counter()))
+            tel.publish_control(**synthetic_control(extra, time.perf_counter()))
     finally:
         tel.close()
     assert tel.stats.dropped_records > 0
@@ -100,21 +103,25 @@ def test_a_parameter_put_reaches_the_loop_only_when_the_channel_is_enabled(
     cfg = telemetry_config(
         tmp_path,
         "log.enabled=false",
-        f"telemetry.params.enabled={'true' if enabled else 'false'}",
+        *(["telemetry.params.enabled=true"] if enabled else []),  # disabled: the default
         f"telemetry.params.allowed=[{key}]",
     )
     tel = Telemetry.from_config(cfg, joint_names=JOINTS)
     session = tool_session(cfg)
     try:
         before = query_session(session, KEYS, 2.0)
-        time.sleep(0.2)  # let the (possible) subscriber's declaration reach this session
-        session.put(f"{KEYS.params}/{key}", json.dumps([30.0, 40.0, 30.0]))
+        pub = session.declare_publisher(f"{KEYS.params}/{key}")
+        deadline = time.monotonic() + (2.0 if enabled else 0.3)
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert pub.matching_status.matching is enabled  # disabled: nobody even subscribes
         session.put(f"{KEYS.params}/bus.node_ids", json.dumps([9]))  # never allowed
+        pub.put(json.dumps([30.0, 40.0, 30.0]))
         requests = []
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
+        deadline = time.monotonic() + (2.0 if enabled else 0.3)
+        while time.monotonic() < deadline and not requests:
             requests += tel.poll_parameters()
-            time.sleep(0.02)
+            time.sleep(0.01)
         after = query_session(session, KEYS, 2.0)
     finally:
         tel.close()
@@ -129,31 +136,60 @@ def test_a_parameter_put_reaches_the_loop_only_when_the_channel_is_enabled(
     assert before == after  # the running config did not change either way
 
 
+class Blocked(Exception):  # not an OSError: nothing on the way may take it for a broken pipe
+    pass
+
+
+@contextlib.contextmanager
+def fails_after(seconds: float) -> Iterator[None]:
+    """Raise :class:`Blocked` in the main thread after ``seconds`` (a blocking call is
+    interrupted), so a hang fails the test instead of hanging the suite."""
+
+    def expire(signum: int, frame: object) -> None:
+        raise Blocked(f"still blocked after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path) -> None:
+    """The telemetry process is stopped (SIGSTOP): the pipe fills, the queue fills, then
+    whole batches are dropped and counted; no call blocks (a blocking write would be cut
+    by the timer and fail the test)."""
     cfg = telemetry_config(tmp_path, "telemetry.queue_bytes=65536", zenoh=False)
     clock = ManualClock()
     tel = Telemetry.from_config(cfg, clock=clock, joint_names=JOINTS)
     assert tel._proc is not None
     os.kill(tel._proc.pid, signal.SIGSTOP)
+    n = 4000
     try:
-        worst = 0.0
-        for k in range(3000):
-            clock.advance(0.002)
-            t = time.perf_counter()
-            tel.publish_control(synthetic_control(k, clock.now_s()))
-            worst = max(worst, time.perf_counter() - t)
-        tel.flush()  # the last batch (publish_control writes every 5 ms)
-        assert tel.stats.dropped_records > 0
-        assert tel.stats.records + tel.stats.dropped_records == 3000
-        assert len(tel._pending) < 4 * 65536  # queue_bytes plus at most one 5 ms batch
-        assert worst < 1.0  # a blocked write would hang here for good (loose: shared machine)
+        with fails_after(20.0):
+            for k in range(n):
+                clock.advance(0.002)
+                for j in range(3):
+                    tel.frame_tap(clock.now_s(), 0x181 + j, bytes([k % 256, j]), True)
+                tel.publish_control(**synthetic_control(k, clock.now_s()))
+                if k % 10 == 9:
+                    tel.flush()  # batches of 10 cycles (publish_control: every 5 ms)
+        assert tel.stats.dropped_records > 0 and tel.stats.dropped_frames > 0
+        assert tel.queued_records > 0  # the bounded queue holds what the full pipe did not take
+        batch = 10 * (tel._control_size + 13 + 3 * 22) + 13
+        assert tel._unsent_bytes <= 65536 + batch  # queue_bytes plus at most one batch
     finally:
         os.kill(tel._proc.pid, signal.SIGCONT)
         tel.close()
-    assert tel.stats.agent is not None
+    stats = tel.stats
+    assert stats.agent is not None
+    assert stats.records + stats.dropped_records == n
+    assert stats.frames + stats.dropped_frames == 3 * n
     with open(tel.path, "rb") as f:  # type: ignore[arg-type]
-        n = sum(1 for _ in make_reader(f).iter_messages(topics=[KEYS.control]))
-    assert n == tel.stats.records
+        logged = Counter(c.topic for _, c, _ in make_reader(f).iter_messages())
+    assert logged[KEYS.control] == stats.records and logged[KEYS.can] == stats.frames
 
 
 def test_monitor_says_clearly_when_no_controller_runs(
@@ -178,7 +214,7 @@ def test_monitor_json_shows_the_running_controller(
     def loop() -> None:
         k = 0
         while not stop.is_set():
-            tel.publish_control(synthetic_control(k, k * 0.002))
+            tel.publish_control(**synthetic_control(k, k * 0.002))
             k += 1
             time.sleep(0.002)
 

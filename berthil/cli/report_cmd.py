@@ -36,19 +36,36 @@ def run(args: argparse.Namespace) -> int:
     pngs, metrics_path = report(args.file, out, args.robot)
     m = json.loads(metrics_path.read_text())
     rms = m["tracking_rms_m"]
+    inner = m["demand_tracking_rms_m"]
     print(
         f"tracking RMS (X - X_r): x {rms['x'] * 1e3:.3f} mm, y {rms['y'] * 1e3:.3f} mm,"
-        f" z {rms['z'] * 1e3:.3f} mm; saturated {m['saturation']['fraction']:.1%} of cycles;"
+        f" z {rms['z'] * 1e3:.3f} mm; (X - X_d): x {inner['x'] * 1e3:.3f} mm,"
+        f" y {inner['y'] * 1e3:.3f} mm, z {inner['z'] * 1e3:.3f} mm;"
+        f" saturated {m['saturation']['fraction']:.1%} of cycles;"
         f" c mean {m['c']['mean']:.3f}; late cycles {m['late_cycles']['count']}"
     )
+    truth = {(p["axis"], p["start_s"]): p for p in m.get("pushes_truth_force", [])}
     for push in m["pushes"]:
         cfg = push.get("configured", {})
         ref = f" (configured {cfg['stiffness_n_per_m']:g})" if cfg else ""
+        true = truth.get((push["axis"], push["start_s"]))
+        scored = (
+            f"; truth: {true['settled_force_n']:+.2f} N, K {true['stiffness_n_per_m']:.2f} N/m,"
+            f" static K {_static(true)}"
+            if true
+            else ""
+        )
         print(
-            f"push {push['axis']} at {push['start_s']:.2f} s, {push['peak_force_n']:+.2f} N:"
-            f" K {push['stiffness_n_per_m']:.2f} N/m{ref}, C {push['damping_n_s_per_m']:.2f}"
-            f" N·s/m, M {push['mass_kg']:.2f} kg (R² {push['r_squared']:.3f})"
+            f"push {push['axis']} at {push['start_s']:.2f} s, {push['settled_force_n']:+.2f} N"
+            f" on the hand: K {push['stiffness_n_per_m']:.2f} N/m{ref}, C"
+            f" {push['damping_n_s_per_m']:.2f} N·s/m, M {push['mass_kg']:.2f} kg"
+            f" (R² {push['r_squared']:.3f}), static K {_static(push)}{scored}"
         )
     for p in [*pngs, metrics_path]:
         print(f"wrote {p}")
     return 0
+
+
+def _static(fit: dict[str, object]) -> str:
+    k = fit["static_stiffness_n_per_m"]
+    return f"{k:.2f} N/m" if isinstance(k, float) else "n/a (not settled)"

@@ -141,6 +141,7 @@ class _LiveStatus:
 
 def run(args: argparse.Namespace) -> int:
     from berthil.calibration import load_calibration
+    from berthil.calibration.results import ResultPaths
     from berthil.errors import ConfigError
     from berthil.loop.controller import ControllerLoop, LoopState
     from berthil.loop.safety import StopCause
@@ -164,7 +165,6 @@ def run(args: argparse.Namespace) -> int:
         session = LockstepSession.from_config(cfg)
     else:
         session = RealtimeSession.from_config(cfg, emulator=args.emulator)
-    truth = getattr(session, "truth", None)
     print(
         f"berthil run: {cfg.controller.trajectory.kind} for {duration:g} s, {args.mode}"
         f" at {cfg.bus.control_rate_hz:g} Hz on {cfg.bus.interface}:{cfg.bus.channel};"
@@ -172,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
         f" gravity parameters {calibration.gravity.identification_id[:12]}",
         flush=True,
     )
+    results = ResultPaths.from_config(cfg.calibration)
     with session:
         tel = Telemetry.from_config(
             cfg,
@@ -181,6 +182,20 @@ def run(args: argparse.Namespace) -> int:
             calibration={
                 "calibration_id": calibration.bridge.calibration_id,
                 "identification_id": calibration.gravity.identification_id,
+                "bridge_calibration": _yaml_file(results.bridge_calibration),
+                "gravity_parameters": _yaml_file(results.gravity_parameters),
+            },
+            attachments=[
+                ("bridge_calibration.yaml", results.bridge_calibration),
+                ("gravity_parameters.yaml", results.gravity_parameters),
+            ],
+            metadata={
+                "robot_model": model.robot_name,
+                "mode": args.mode if args.mode == "lockstep" else f"realtime/{args.emulator}",
+                "experiment": cfg.controller.trajectory.kind,
+                "config_files": " ".join(str(p) for p in args.config),
+                "overrides": " ".join(args.overrides),
+                "duration_s": f"{duration:g}",
             },
         )
         try:
@@ -195,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
                 model,
                 cfg,
                 calibration.estimator,
-                observers=[stats, TelemetryObserver(tel, limits, truth), status],
+                observers=[stats, TelemetryObserver.for_session(tel, session), status],
             )
             previous = _install_stop_handlers(loop)
             try:
@@ -204,6 +219,7 @@ def run(args: argparse.Namespace) -> int:
             finally:
                 for sig, handler in previous.items():
                     signal.signal(sig, handler)
+                session.close()  # before the log: its shutdown frames are logged too
         finally:
             tel_stats = tel.close()
     _print_summary(result, stats, tel, tel_stats)
@@ -212,6 +228,14 @@ def run(args: argparse.Namespace) -> int:
         StopCause.OPERATOR,
     )
     return 0 if ok else 1
+
+
+def _yaml_file(path: Any) -> Any:
+    """A result file's content (for the ``…/config`` queryable)."""
+    import yaml
+
+    with open(path) as f:
+        return yaml.safe_load(f)
 
 
 def _install_stop_handlers(loop: ControllerLoop) -> dict[int, Any]:

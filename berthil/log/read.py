@@ -41,6 +41,16 @@ def is_finished(path: Path) -> bool:
         return True
 
 
+def channel_topics(path: Path) -> list[str] | None:
+    """The topics of a finished file's channels (None for a truncated file)."""
+    with _open(Path(path)) as f:
+        try:
+            summary = SeekingReader(f).get_summary()
+        except _READ_ERRORS:
+            return None
+    return None if summary is None else sorted({c.topic for c in summary.channels.values()})
+
+
 def iter_messages(
     path: Path, topics: Iterable[str] | None = None
 ) -> Iterator[tuple[Channel, Message]]:

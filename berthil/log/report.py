@@ -3,28 +3,47 @@
 Plots (PNG):
 
 * ``tracking.png`` — X, X_r and X_d per axis (Fig. 4 / Fig. 5 upper rows);
-* ``forces.png`` — the sensed F_ext per axis, and the true F_ext where the log has it;
+* ``forces.png`` — the sensed F_ext per axis, and the true F_ext where the log has it
+  (the paper's sign: −the force the environment applies to the hand);
 * ``saturation.png`` — the anti-windup factor c and the two joint currents that came
   closest to their limits, against ±limit (Figs. 6–7).
 
-Metrics (``metrics.json``): tracking RMS of X − X_r per axis; against the truth (where
-logged) the RMS of the hand position and of F_ext; per push the apparent stiffness,
-damping and mass from a fit of the second-order response
-``M ẍ + C ẋ + K (X − X_d) = F_ext`` (the reference model of eq. (8)); time in
-saturation; statistics of c; late cycles.
+Metrics (``metrics.json``): tracking RMS of X − X_r per axis (``running`` cycles; under
+a push this is the compliance itself), and of X − X_d (the inner loop's error); against
+the truth (where logged) the RMS of the hand position and of F_ext; per push the
+apparent stiffness, damping and mass; time in saturation; statistics of c; late cycles.
 
-The fit integrates the model twice from the start of each push window (no numerical
-derivatives of a noisy signal)::
+**Apparent stiffness.** The compliance the paper prescribes is eq. (8) for the deviation
+ε = X_d − X_r, ``M_s ε̈ + C_s ε̇ + K_s ε = −F_ext``, with F_ext the paper's sensed force
+(= −the force the environment applies to the hand: the sign ``ControlSample.f_ext_n``
+carries). What someone pushing the hand feels is the same law for the *hand*: ε = X − X_r
+against the push u = −F_ext. Per push the report fits ``M ε̈ + C ε̇ + K ε = u`` three
+ways: the hand X against the sensed force (``stiffness_n_per_m``, the apparent
+compliance), the demand X_d against the sensed force (``demand``: eq. (8) itself), and,
+where the log has the truth, the true hand against the true force
+(``pushes_truth_force``: what the environment really felt). Each fit also gives the
+static stiffness mean(u)/mean(ε) over the settled end of the push (NaN when the push
+ended before the hand settled).
 
-    M (x − x0 − v0 t) + C (∫x − x0 t) + K ∬x = ∬F
+ε and u are taken relative to their rest values before the push (the mean over the
+:data:`BASELINE_S` before it: the hand's small static tracking error and a force
+offset are not part of the response). The fit integrates the model twice from the start
+of each push window (no numerical derivatives of a noisy signal)::
 
-which is linear in (M, C, K, M·v0), solved by least squares over the window from the
-push's start to the next push (the release is part of the response).
+    M (ε − ε0 − v0 t) + C (∫ε − ε0 t) + K ∬ε = ∬u
+
+linear in (M, C, K, M·v0), solved by least squares over the window from the push's
+start to the next push (the release is part of the response), ``running`` cycles only.
+Push windows come from the log's ``phase`` events where the emulator scripted the pushes
+(``force_step#1 start`` ...), else from where the sensed force exceeds a threshold.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,17 +53,26 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from berthil.log.read import iter_messages
+from berthil.log.read import channel_topics, iter_messages
 from berthil.log.recover import LogError
+from berthil.telemetry.keys import KeySpace
 
 FloatArray = npt.NDArray[np.float64]
 AXES = "xyz"
 PUSH_THRESHOLD_FRACTION = 0.2
-"""A push is where |F| on an axis exceeds this fraction of the log's largest |F| ..."""
-PUSH_THRESHOLD_MIN_N = 0.5
+"""Without phase events, a push is where |F| on an axis exceeds this fraction of the
+log's largest |F| ..."""
+PUSH_THRESHOLD_MIN_N = 0.1
 """... and at least this force [N]."""
 MIN_PUSH_S = 0.2
 """Shorter force episodes are not fitted [s]."""
+SETTLED_FRACTION = 0.25
+"""The static stiffness is taken over this last fraction of a push ..."""
+SETTLED_DRIFT = 0.05
+"""... if ε moved by less than this fraction of its mean over it (else: not settled)."""
+BASELINE_S = 0.5
+"""Rest values of ε and u: their mean over this long before a push [s]."""
+_PHASE = re.compile(r"^(?P<label>\w+#\d+) (?P<edge>start|end)$")
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +80,8 @@ class Series:
     """The control and truth signals of a log, as arrays over samples."""
 
     t_s: FloatArray
+    running: npt.NDArray[np.bool_]
+    """The cycle's state is ``running`` (the law ran)."""
     x_m: FloatArray
     x_r_m: FloatArray
     x_d_m: FloatArray
@@ -73,10 +103,16 @@ def load_series(path: Path, robot: str | None = None) -> Series:
     control: list[dict[str, Any]] = []
     truth: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
-    for channel, message in iter_messages(path):
+    suffixes = ("/control", "/truth", "/events")
+    if robot is not None:
+        keys = KeySpace(robot)
+        topics: list[str] | None = [keys.control, keys.truth, keys.events]
+    else:
+        topics = channel_topics(path)  # every robot's (None: a truncated file, read all)
+        if topics is not None:
+            topics = [t for t in topics if t.endswith(suffixes)]
+    for channel, message in iter_messages(path, topics):
         topic = channel.topic
-        if robot is not None and not topic.startswith(f"berthil/{robot}/"):
-            continue
         if topic.endswith("/control"):
             control.append(json.loads(message.data))
         elif topic.endswith("/truth"):
@@ -95,6 +131,7 @@ def load_series(path: Path, robot: str | None = None) -> Series:
 
     return Series(
         t_s=arr(control, "t_s"),
+        running=np.asarray([r["state"] == "running" for r in control], dtype=bool),
         x_m=arr(control, "x_m"),
         x_r_m=arr(control, "x_r_m"),
         x_d_m=arr(control, "x_d_m"),
@@ -108,7 +145,7 @@ def load_series(path: Path, robot: str | None = None) -> Series:
         truth_hand_m=arr(truth, "hand_position_m", 3),
         truth_f_ext_n=arr(truth, "external_force_n", 3),
         config=_config_attachment(path),
-        events=events,
+        events=sorted(events, key=lambda e: e["t_s"]),
     )
 
 
@@ -130,16 +167,34 @@ def _config_attachment(path: Path) -> dict[str, Any] | None:
 
 
 @dataclass(frozen=True, slots=True)
+class SecondOrderFit:
+    """``M ε̈ + C ε̇ + K ε = u`` fitted over one window, and the static ratio."""
+
+    stiffness_n_per_m: float
+    damping_n_s_per_m: float
+    mass_kg: float
+    r_squared: float
+    static_stiffness_n_per_m: float = math.nan
+    """mean(u) / mean(ε) over the settled end of the push (its last
+    :data:`SETTLED_FRACTION`): what a static push measures, whatever the dynamics."""
+
+
+@dataclass(frozen=True, slots=True)
 class PushFit:
+    """One push and its fits (see the module docstring)."""
+
     axis: str
     start_s: float
     end_s: float
     window_end_s: float
     peak_force_n: float
-    stiffness_n_per_m: float
-    damping_n_s_per_m: float
-    mass_kg: float
-    r_squared: float
+    """The largest push on the hand along ``axis`` (u = −F_ext) [N]."""
+    settled_force_n: float
+    """The mean push over the settled end of the push [N]."""
+    hand: SecondOrderFit
+    """X − X_r against the sensed push: the apparent compliance."""
+    demand: SecondOrderFit
+    """X_d − X_r against the sensed push: eq. (8) itself."""
 
 
 def _cumtrapz(y: FloatArray, t: FloatArray) -> FloatArray:
@@ -148,32 +203,33 @@ def _cumtrapz(y: FloatArray, t: FloatArray) -> FloatArray:
     return out
 
 
-def fit_second_order(
-    t_s: FloatArray, x: FloatArray, f: FloatArray
-) -> tuple[float, float, float, float]:
-    """Fit ``M ẍ + C ẋ + K x = f`` over one window; returns (K, C, M, R²).
+def fit_second_order(t_s: FloatArray, eps: FloatArray, u: FloatArray) -> SecondOrderFit:
+    """Fit ``M ε̈ + C ε̇ + K ε = u`` over one window (ε = 0 is the rest position).
 
     Args:
         t_s: times [s], shape (k,), increasing.
-        x: displacement from the equilibrium (X − X_d) [m], shape (k,).
-        f: force along the same axis [N], shape (k,).
+        eps: displacement ε from the rest position (X − X_r, less its rest value) [m],
+            shape (k,).
+        u: the push on the hand along the same axis, −F_ext less its rest value [N],
+            shape (k,).
     """
     t = t_s - t_s[0]
-    x0 = x[0]
-    ix = _cumtrapz(x, t)
-    iix = _cumtrapz(ix, t)
-    iif = _cumtrapz(_cumtrapz(f, t), t)
-    a = np.column_stack([x - x0, ix - x0 * t, iix, -t])
-    sol, *_ = np.linalg.lstsq(a, iif, rcond=None)
+    e0 = eps[0]
+    ie = _cumtrapz(eps, t)
+    iie = _cumtrapz(ie, t)
+    iiu = _cumtrapz(_cumtrapz(u, t), t)
+    a = np.column_stack([eps - e0, ie - e0 * t, iie, -t])
+    sol, *_ = np.linalg.lstsq(a, iiu, rcond=None)
     m, c, k = (float(v) for v in sol[:3])
-    resid = iif - a @ sol
-    ss = float(np.sum((iif - iif.mean()) ** 2))
+    resid = iiu - a @ sol
+    ss = float(np.sum((iiu - iiu.mean()) ** 2))
     r2 = 1.0 - float(np.sum(resid**2)) / ss if ss > 0 else 0.0
-    return k, c, m, r2
+    return SecondOrderFit(stiffness_n_per_m=k, damping_n_s_per_m=c, mass_kg=m, r_squared=r2)
 
 
 def find_pushes(t_s: FloatArray, f_n: FloatArray) -> list[tuple[int, int, int]]:
-    """Force episodes: ``(axis, first index, last index)``, in time order."""
+    """Force episodes ``(axis, first index, last index)`` in time order, where |F| on an
+    axis exceeds the threshold (:data:`PUSH_THRESHOLD_FRACTION`, :data:`PUSH_THRESHOLD_MIN_N`)."""
     peak = float(np.max(np.abs(f_n))) if f_n.size else 0.0
     threshold = max(PUSH_THRESHOLD_MIN_N, PUSH_THRESHOLD_FRACTION * peak)
     found = []
@@ -192,36 +248,107 @@ def find_pushes(t_s: FloatArray, f_n: FloatArray) -> list[tuple[int, int, int]]:
     return sorted(found, key=lambda p: p[1])
 
 
-def fit_pushes(s: Series, use_truth_force: bool) -> list[PushFit]:
-    """Fit every push of the log (force from the truth where asked and logged)."""
-    if use_truth_force and s.truth_t_s.size >= 2:
+def phase_windows(events: Sequence[dict[str, Any]]) -> list[tuple[str, float, float]]:
+    """``(label, start_s, end_s)`` of every world event the log's ``phase`` events name
+    (``<label> start`` / ``<label> end``; end inf if it never ended), by start."""
+    starts: dict[str, float] = {}
+    windows = []
+    for e in events:
+        m = _PHASE.match(e["name"]) if e["kind"] == "phase" else None
+        if m is None:
+            continue
+        if m["edge"] == "start":
+            starts[m["label"]] = e["t_s"]
+        elif m["label"] in starts:
+            windows.append((m["label"], starts.pop(m["label"]), e["t_s"]))
+    windows += [(label, t0, math.inf) for label, t0 in starts.items()]
+    return sorted(windows, key=lambda w: w[1])
+
+
+def phase_pushes(s: Series, force: FloatArray) -> list[tuple[int, int, int]]:
+    """Pushes from the log's ``phase`` events of scripted forces (``force_*#n``): the
+    window of each, the axis along which the force is largest in it."""
+    out = []
+    for label, t0, t1 in phase_windows(s.events):
+        if not label.startswith("force_"):
+            continue
+        idx = np.flatnonzero((s.t_s >= t0) & (s.t_s < t1) & s.running)
+        if idx.size < 2 or s.t_s[idx[-1]] - s.t_s[idx[0]] < MIN_PUSH_S:
+            continue
+        axis = int(np.argmax(np.max(np.abs(force[idx]), axis=0)))
+        out.append((axis, int(idx[0]), int(idx[-1])))
+    return out
+
+
+def _from_rest(
+    x: FloatArray,
+    x_r: FloatArray,
+    axis: int,
+    idx: npt.NDArray[np.intp],
+    rest: npt.NDArray[np.bool_],
+) -> FloatArray:
+    """ε = x − X_r along ``axis`` on the samples ``idx``, less its mean over ``rest``."""
+    e = x[:, axis] - x_r[:, axis]
+    out: FloatArray = e[idx] - (float(np.mean(e[rest])) if rest.any() else 0.0)
+    return out
+
+
+def _push_fit(
+    t: FloatArray, eps: FloatArray, u: FloatArray, settled: npt.NDArray[np.bool_]
+) -> SecondOrderFit:
+    fit = fit_second_order(t, eps, u)
+    e = eps[settled]
+    mean = float(np.mean(e))
+    if abs(float(e[-1] - e[0])) > SETTLED_DRIFT * abs(mean):
+        return fit  # still moving: no static value
+    return dataclasses.replace(fit, static_stiffness_n_per_m=float(np.mean(u[settled])) / mean)
+
+
+def fit_pushes(s: Series, use_truth: bool) -> list[PushFit]:
+    """Fit every push of the log; with ``use_truth`` the hand and the force are the truth's
+    (where logged)."""
+    if use_truth:
+        if s.truth_t_s.size < 2:
+            return []
         force = np.column_stack(
             [np.interp(s.t_s, s.truth_t_s, s.truth_f_ext_n[:, k]) for k in range(3)]
         )
+        hand = np.column_stack(
+            [np.interp(s.t_s, s.truth_t_s, s.truth_hand_m[:, k]) for k in range(3)]
+        )
     else:
-        force = s.f_ext_n
-    pushes = find_pushes(s.t_s, force)
+        force, hand = s.f_ext_n, s.x_m
+    if any(label.startswith("force_") for label, _, _ in phase_windows(s.events)):
+        pushes = phase_pushes(s, force)
+    else:
+        pushes = find_pushes(s.t_s, np.where(s.running[:, None], force, 0.0))
     fits = []
     for i, (axis, start, end) in enumerate(pushes):
-        # from a little before the push (at rest) to the next push or the end of the log
+        # from a little before the push (at rest) to the next push or the end of the run
         first = max(0, start - 1)
         stop = pushes[i + 1][1] - 1 if i + 1 < len(pushes) else len(s.t_s) - 1
-        sl = slice(first, stop + 1)
-        x = s.x_m[sl, axis] - s.x_d_m[sl, axis]
-        k, c, m, r2 = fit_second_order(s.t_s[sl], x, force[sl, axis])
+        idx = np.arange(first, stop + 1)
+        idx = idx[s.running[idx]]
+        t = s.t_s[idx]
+        t0, t1 = float(s.t_s[start]), float(s.t_s[end])
+        rest = s.running & (s.t_s >= t0 - BASELINE_S) & (s.t_s < t0)
+        u = -force[:, axis]  # eq. (8): the push on the hand is −F_ext
+        u_rest = float(np.mean(u[rest])) if rest.any() else 0.0
+        u = u[idx] - u_rest
+        in_push = t <= t1
+        peak = u[in_push][np.argmax(np.abs(u[in_push]))]
+        settled = (t >= t1 - SETTLED_FRACTION * (t1 - t0)) & in_push
+
         fits.append(
             PushFit(
                 axis=AXES[axis],
-                start_s=float(s.t_s[start]),
-                end_s=float(s.t_s[end]),
-                window_end_s=float(s.t_s[stop]),
-                peak_force_n=float(
-                    force[start : end + 1, axis][np.argmax(np.abs(force[start : end + 1, axis]))]
-                ),
-                stiffness_n_per_m=k,
-                damping_n_s_per_m=c,
-                mass_kg=m,
-                r_squared=r2,
+                start_s=t0,
+                end_s=t1,
+                window_end_s=float(t[-1]),
+                peak_force_n=float(peak),
+                settled_force_n=float(np.mean(u[settled])),
+                hand=_push_fit(t, _from_rest(hand, s.x_r_m, axis, idx, rest), u, settled),
+                demand=_push_fit(t, _from_rest(s.x_d_m, s.x_r_m, axis, idx, rest), u, settled),
             )
         )
     return fits
@@ -234,30 +361,45 @@ def _rms(a: FloatArray) -> list[float]:
     return [float(v) for v in np.sqrt(np.mean(a**2, axis=0))] if a.size else []
 
 
+def _fit_dict(fit: SecondOrderFit) -> dict[str, float | None]:
+    static = fit.static_stiffness_n_per_m
+    return {
+        "stiffness_n_per_m": fit.stiffness_n_per_m,
+        "damping_n_s_per_m": fit.damping_n_s_per_m,
+        "mass_kg": fit.mass_kg,
+        "r_squared": fit.r_squared,
+        "static_stiffness_n_per_m": static if math.isfinite(static) else None,  # JSON: null
+    }
+
+
 def metrics(s: Series) -> dict[str, Any]:
     """Everything ``metrics.json`` holds (see the module docstring)."""
     dt = np.diff(s.t_s)
     period = float(np.median(dt)) if dt.size else 0.0
-    err = s.x_m - s.x_r_m
+    run = s.running if s.running.any() else np.ones_like(s.running)
+    err = (s.x_m - s.x_r_m)[run]
     sat_any = s.saturated.any(axis=1) | (np.abs(s.current_ma) >= s.current_limit_ma).any(axis=1)
+    c = s.c[run]
     out: dict[str, Any] = {
         "samples": len(s.t_s),
+        "running_samples": int(s.running.sum()),
         "duration_s": float(s.t_s[-1] - s.t_s[0]),
         "period_s": period,
         "tracking_rms_m": dict(zip(AXES, _rms(err), strict=True)),
         "tracking_rms_norm_m": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
-        "reference_offset_rms_m": dict(zip(AXES, _rms(s.x_r_m - s.x_d_m), strict=True)),
+        "demand_tracking_rms_m": dict(zip(AXES, _rms((s.x_m - s.x_d_m)[run]), strict=True)),
+        "reference_offset_rms_m": dict(zip(AXES, _rms((s.x_d_m - s.x_r_m)[run]), strict=True)),
         "saturation": {
             "cycles": int(sat_any.sum()),
             "fraction": float(sat_any.mean()),
             "time_s": float(sat_any.sum() * period),
         },
         "c": {
-            "min": float(s.c.min()),
-            "mean": float(s.c.mean()),
-            "median": float(np.median(s.c)),
-            "max": float(s.c.max()),
-            "fraction_below_1": float(np.mean(s.c < 1.0)),
+            "min": float(c.min()),
+            "mean": float(c.mean()),
+            "median": float(np.median(c)),
+            "max": float(c.max()),
+            "fraction_below_1": float(np.mean(c < 1.0)),
         },
         "late_cycles": {
             "count": int(np.sum(s.lateness_s > 0.0)),
@@ -276,17 +418,16 @@ def metrics(s: Series) -> dict[str, Any]:
         }
     configured = _configured_reference(s.config)
     pushes = []
-    for fit in fit_pushes(s, use_truth_force=False):
+    for fit in fit_pushes(s, use_truth=False):
         entry: dict[str, Any] = {
             "axis": fit.axis,
             "start_s": fit.start_s,
             "end_s": fit.end_s,
             "window_end_s": fit.window_end_s,
             "peak_force_n": fit.peak_force_n,
-            "stiffness_n_per_m": fit.stiffness_n_per_m,
-            "damping_n_s_per_m": fit.damping_n_s_per_m,
-            "mass_kg": fit.mass_kg,
-            "r_squared": fit.r_squared,
+            "settled_force_n": fit.settled_force_n,
+            **_fit_dict(fit.hand),
+            "demand": _fit_dict(fit.demand),
         }
         if configured is not None:
             k_cfg, c_cfg, m_cfg = (v[AXES.index(fit.axis)] for v in configured)
@@ -296,22 +437,17 @@ def metrics(s: Series) -> dict[str, Any]:
                 "mass_kg": m_cfg,
             }
             if k_cfg > 0:
-                entry["stiffness_relative_error"] = fit.stiffness_n_per_m / k_cfg - 1.0
+                entry["stiffness_relative_error"] = fit.hand.stiffness_n_per_m / k_cfg - 1.0
             if c_cfg > 0:
-                entry["damping_relative_error"] = fit.damping_n_s_per_m / c_cfg - 1.0
+                entry["damping_relative_error"] = fit.hand.damping_n_s_per_m / c_cfg - 1.0
         pushes.append(entry)
     out["pushes"] = pushes
     if has_truth:
         out["pushes_truth_force"] = [
-            {
-                "axis": f.axis,
-                "start_s": f.start_s,
-                "stiffness_n_per_m": f.stiffness_n_per_m,
-                "damping_n_s_per_m": f.damping_n_s_per_m,
-                "mass_kg": f.mass_kg,
-            }
-            for f in fit_pushes(s, use_truth_force=True)
-        ]
+            {"axis": f.axis, "start_s": f.start_s, "settled_force_n": f.settled_force_n,
+             **_fit_dict(f.hand)}
+            for f in fit_pushes(s, use_truth=True)
+        ]  # fmt: skip
     return out
 
 
@@ -343,6 +479,17 @@ def plot(s: Series, out_dir: Path) -> list[Path]:
     t = s.t_s - s.t_s[0]
     tt = s.truth_t_s - s.t_s[0]
     paths = []
+    end = float(t[-1])
+    phases = [(label, t0 - s.t_s[0], min(t1 - s.t_s[0], end))
+              for label, t0, t1 in phase_windows(s.events)]  # fmt: skip
+
+    def shade(axes: Any) -> None:
+        for ax in axes:
+            for i, (_, t0, t1) in enumerate(phases):
+                ax.axvspan(t0, t1, color=f"C{i % 10}", alpha=0.08, lw=0)
+        for label, t0, _ in phases:
+            axes[0].annotate(label, (t0, 1.0), xycoords=("data", "axes fraction"),
+                             fontsize=7, va="bottom")  # fmt: skip
 
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
     for k, ax in enumerate(axes):
@@ -353,6 +500,7 @@ def plot(s: Series, out_dir: Path) -> list[Path]:
             ax.plot(tt, s.truth_hand_m[:, k] * 1e3, lw=0.8, alpha=0.6, label="hand (truth)")
         ax.set_ylabel(f"{AXES[k]} [mm]")
         ax.grid(True, alpha=0.3)
+    shade(axes)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Hand position: X, X_r, X_d per axis")
@@ -360,14 +508,15 @@ def plot(s: Series, out_dir: Path) -> list[Path]:
 
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
     for k, ax in enumerate(axes):
-        ax.plot(t, s.f_ext_n[:, k], label="F_ext (sensed)")
+        ax.plot(t, s.f_ext_n[:, k], label="F_ext (sensed, low-passed)")
         if tt.size:
             ax.plot(tt, s.truth_f_ext_n[:, k], "--", label="F_ext (truth)")
         ax.set_ylabel(f"F_{AXES[k]} [N]")
         ax.grid(True, alpha=0.3)
+    shade(axes)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("External force (applied by the environment)")
+    fig.suptitle("External force F_ext (paper's sign: −the force applied to the hand)")
     paths.append(_save(fig, out_dir / "forces.png"))
 
     fig, (ax_c, ax_i) = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
@@ -385,6 +534,7 @@ def plot(s: Series, out_dir: Path) -> list[Path]:
     ax_i.set_xlabel("time [s]")
     ax_i.legend(loc="upper right", fontsize=8)
     ax_i.grid(True, alpha=0.3)
+    shade([ax_c, ax_i])
     fig.suptitle(f"Anti-windup factor c and the two largest joint currents (limit ±{limit:.0f} mA)")
     paths.append(_save(fig, out_dir / "saturation.png"))
     return paths
@@ -412,10 +562,12 @@ def report(path: Path, out_dir: Path, robot: str | None = None) -> tuple[list[Pa
 
 __all__ = [
     "PushFit",
+    "SecondOrderFit",
     "Series",
     "find_pushes",
     "fit_second_order",
     "load_series",
     "metrics",
+    "phase_windows",
     "report",
 ]

@@ -63,10 +63,14 @@ class DeadlineMonitor:
         self.late_cycles = 0
         self.overruns = 0
         self.max_lateness_s = -math.inf
+        self.last_lateness_s = 0.0
+        """Lateness of the latest cycle [s] (0 before any): the cycle the last feedback
+        belongs to (telemetry's ``lateness_s``)."""
 
     def record(self, lateness_s: float) -> bool:
         """Take one cycle's lateness [s]; returns True when it was an overrun."""
         self._ring[self.cycles % WINDOW] = lateness_s
+        self.last_lateness_s = lateness_s
         self.cycles += 1
         if lateness_s > self.late_threshold_s:
             self.late_cycles += 1
@@ -85,6 +89,7 @@ class DeadlineMonitor:
     def reset(self) -> None:
         self.cycles = self.late_cycles = self.overruns = 0
         self.max_lateness_s = -math.inf
+        self.last_lateness_s = 0.0
 
     def stats(self) -> DeadlineStats:
         n = min(self.cycles, WINDOW)

@@ -5,6 +5,8 @@ Started by :class:`~berthil.telemetry.facade.Telemetry` as
 puts, MCAP chunks, compression, file I/O) happens here, in its own process and its own
 GIL, never in the control loop. It
 
+* builds the JSON of each control record (binary from the loop,
+  :class:`~berthil.telemetry.wire.ControlCodec`) and of each frame;
 * publishes every sample on its key (reliable, blocking congestion control: on loopback
   none is lost) and every frames record as one ``…/can`` batch;
 * writes the MCAP session log (:class:`~berthil.log.writer.SessionWriter`);
@@ -37,8 +39,8 @@ import zenoh
 from berthil.config.telemetry_schema import LogConfig, ZenohConfig
 from berthil.log.writer import SessionWriter
 from berthil.telemetry.keys import KeySpace
-from berthil.telemetry.schemas import SCHEMA_NAMES, CanFrame, Event, encode
-from berthil.telemetry.wire import Kind, RecordReader, unpack_frames
+from berthil.telemetry.schemas import SCHEMA_NAMES, CanFrame, ControlSample, Event, encode
+from berthil.telemetry.wire import ControlCodec, Kind, RecordReader, unpack_frames
 from berthil.telemetry.zsession import controller_config, open_session
 
 READ_SIZE = 1 << 20
@@ -115,6 +117,7 @@ class Agent:
         """Session time of the latest sample (time stamp of the agent's own events) [s]."""
         self.params_forwarded = 0
         self.params_refused = 0
+        self._codec = ControlCodec(len(start.joint_names)) if start.joint_names else None
         self._topic = {
             Kind.CONTROL: self.keys.control,
             Kind.DRIVES: self.keys.drives,
@@ -190,6 +193,8 @@ class Agent:
     def handle(self, kind: Kind, t_s: float, payload: bytes) -> None:
         topic = self._topic.get(kind)
         if topic is not None:
+            if kind is Kind.CONTROL:
+                payload = self.control_json(payload)
             self.last_t_s = t_s
             self._publish(topic, payload)
             if self.writer is not None:
@@ -201,6 +206,12 @@ class Agent:
             self.status.send(subscribed=self.wait_for_subscriber(timeout_s))
         elif kind is Kind.SESSION_INFO:
             self._session_answer = payload
+
+    def control_json(self, record: bytes) -> bytes:
+        """The ``berthil.ControlSample`` JSON of one binary control record."""
+        if self._codec is None:
+            raise ValueError("a control record arrived but the session has no joint names")
+        return encode(ControlSample(**self._codec.unpack(record)))  # type: ignore[arg-type]
 
     def _publish(self, key: str, payload: bytes) -> None:
         pub = self._pubs.get(key)

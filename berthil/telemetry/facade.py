@@ -1,15 +1,18 @@
 """What the controller loop calls: :class:`Telemetry`, publisher and recorder in one.
 
-The loop encodes each sample (msgspec JSON, a few µs), appends it to one buffer, and
-hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`) through a
-non-blocking pipe: one ``os.write`` every ``BATCH_S`` (5 ms), not one per cycle.
-Zenoh, MCAP, compression and disk I/O run in that process, so they cost the control
-loop neither GIL time nor a delayed wake-up. Nothing here ever blocks the loop: when
-the pipe is full the bytes wait in a bounded queue (``telemetry.queue_bytes``); beyond
-it whole batches are dropped and counted (:attr:`TelemetryStats.dropped_records`).
-A record is never cut.
+The loop packs each cycle's control values and CAN frames into binary records (one
+``struct.pack`` each, no JSON: :mod:`berthil.telemetry.wire`), appends them to one
+buffer, and hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`)
+through a non-blocking pipe: one ``os.writev`` every ``BATCH_S`` (5 ms), not one per
+cycle. JSON encoding, Zenoh, MCAP, compression and disk I/O run in that process, so
+they cost the control loop neither GIL time nor a delayed wake-up. Nothing here ever
+blocks the loop: when the pipe is full the batches wait in a bounded queue
+(``telemetry.queue_bytes``); beyond it whole batches are dropped and counted
+(:attr:`TelemetryStats.dropped_records`), and so are the batches still queued when the
+telemetry process dies. A record is never cut.
 
-Usage in ``berthil run`` (see README, "Telemetry and session logs")::
+Usage (``berthil run`` does this through :class:`berthil.loop.telemetry.TelemetryObserver`;
+README, "Telemetry and session logs")::
 
     tel = Telemetry.from_config(cfg, clock=clock, joint_names=names, seed=seed)
     session.add_frame_tap(tel.frame_tap)
@@ -20,18 +23,21 @@ Usage in ``berthil run`` (see README, "Telemetry and session logs")::
         ...
         tel.publish_drives(fb, session.health)       # rate-limited, health taken when due
         tel.publish_truth(fb.cycle, fb.t_s, session.truth)   # emulator only, rate-limited
-        tel.publish_control(control_sample(...))      # last: sends the cycle's batch
+        tel.publish_control(cycle=fb.cycle, t_s=fb.t_s, ...)  # last: sends the batch when due
     stats = tel.close()
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import fcntl
+import itertools
 import json
 import os
 import platform
 import select
+import struct
 import subprocess
 import sys
 import time
@@ -43,11 +49,23 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
 
 from berthil.clock import Clock, MonotonicClock
 from berthil.paths import REPO_ROOT, resolve
-from berthil.telemetry.schemas import ControlSample, Event, EventKind, encode
-from berthil.telemetry.wire import FRAME, HEADER, Kind, record
+from berthil.telemetry.schemas import Event, EventKind, encode
+from berthil.telemetry.wire import (
+    CONTROL_FLAGS,
+    CONTROL_VECTORS,
+    FRAME,
+    HEADER,
+    MAX_DLC,
+    STATE_BYTES,
+    ControlCodec,
+    Kind,
+    record,
+)
 from berthil.telemetry.zsession import TelemetryError
 
 if TYPE_CHECKING:
@@ -56,6 +74,8 @@ if TYPE_CHECKING:
     from berthil.driver.health import HealthSnapshot
     from berthil.emulator.truth import GroundTruth
 
+Vector = Sequence[float] | npt.NDArray[Any]
+"""A vector of a control sample: a list, a tuple or a numpy array."""
 _F_SETPIPE_SZ = 1031
 PIPE_SIZE_BYTES = 1 << 20
 """Requested pipe capacity (Linux; the default is 64 KiB)."""
@@ -63,6 +83,8 @@ BATCH_S = 0.005
 """The loop writes its buffer to the pipe at most this often (real time) [s]: a write
 per cycle would put a syscall in every cycle; the telemetry process polls at the same
 period anyway (``agent.POLL_S``). Events, ``flush()`` and ``close()`` write at once."""
+IOV_MAX_BATCHES = 64
+"""At most this many queued batches per ``os.writev``."""
 CLOSE_TIMEOUT_S = 30.0
 """Longest wait for the telemetry process to finish the log at close() [s]."""
 DEPENDENCIES = (
@@ -90,13 +112,16 @@ class TelemetryStats:
     """What the loop side handed over and what it had to drop."""
 
     records: int = 0
-    """Records written to the telemetry process (samples, events, frame batches)."""
+    """Samples and events written to the telemetry process."""
     frames: int = 0
-    """CAN frames handed over."""
+    """CAN frames written to it."""
     bytes: int = 0
+    """Bytes written to it."""
     dropped_records: int = 0
-    """Records dropped because the queue was full or the telemetry process had died."""
+    """Samples and events dropped: the queue was full, or the telemetry process died
+    (then also everything still queued for it)."""
     dropped_frames: int = 0
+    """CAN frames dropped with them (and frames longer than 8 data bytes)."""
     agent: dict[str, Any] | None = None
     """The telemetry process's own figures at close (published, messages, frames, path)."""
 
@@ -152,6 +177,7 @@ class Telemetry:
         seed: stored in the log's metadata.
         calibration: answered by ``…/config`` and attached to the log (JSON-able).
         attachments: extra files for the log, ``(name, path)``.
+        metadata: extra entries of the log's ``session`` metadata (mode, experiment, ...).
         log_path: the session file (default ``<log.folder>/<UTC time>_<robot>.mcap``).
         now: wall-clock time of the start (default: now, UTC).
     """
@@ -165,6 +191,7 @@ class Telemetry:
         seed: int | None = None,
         calibration: Mapping[str, Any] | None = None,
         attachments: Sequence[tuple[str, str | Path]] = (),
+        metadata: Mapping[str, str] | None = None,
         log_path: str | Path | None = None,
         now: datetime | None = None,
     ) -> None:
@@ -172,12 +199,20 @@ class Telemetry:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.robot = tcfg.robot
         self.stats = TelemetryStats()
-        self._frames: list[tuple[float, int, bytes, bool]] = []
+        self._frames: list[bytes] = []
         self._buf = bytearray()
         self._buf_records = 0
         self._next_write_s = 0.0
-        self._pending = b""
+        self._unsent: collections.deque[list[Any]] = collections.deque()
+        """Batches not yet (fully) written: ``[memoryview of what is left, records, frames]``."""
+        self._unsent_bytes = 0
         self._queue_bytes = tcfg.queue_bytes
+        self._codec = ControlCodec(len(joint_names)) if joint_names else None
+        self._pack_control: Callable[..., bytes] = (
+            self._codec.record.pack if self._codec is not None else _no_joint_names
+        )
+        self._control_size = self._codec.struct.size if self._codec is not None else 0
+        self._states: dict[str, bytes] = {}
         self._drives_every = tcfg.drives_every_n_cycles
         self._truth_every = tcfg.truth_every_n_cycles
         self._status_buf = b""
@@ -185,6 +220,10 @@ class Telemetry:
         self._closed = False
         self._proc: subprocess.Popen[bytes] | None = None
         self._dead = False
+        """The pipe to the telemetry process is unusable (it died, or it was closed)."""
+        self._status_eof = False
+        self._fd = -1
+        self._status_fd = -1
         self.zenoh_on = tcfg.enabled and tcfg.zenoh.enabled
         self.log_on = lcfg.enabled
         self.active = self.zenoh_on or self.log_on
@@ -238,6 +277,7 @@ class Telemetry:
                     "control_rate_hz": str(cfg.bus.control_rate_hz),
                     "bus": f"{cfg.bus.interface}:{cfg.bus.channel}",
                     "emulator_mode": cfg.emulator.mode,
+                    **{str(k): str(v) for k, v in (metadata or {}).items()},
                 },
             },
             "attachments": self._attachments(cfg, plain_cfg, calibration, attachments),
@@ -320,11 +360,18 @@ class Telemetry:
         if proc is not None and proc.poll() is None:
             proc.kill()
             proc.wait(5.0)
-        for fd in (getattr(self, "_fd", None), getattr(self, "_status_fd", None)):
-            if fd is not None:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
+        self._close_fd("_fd")
+        self._close_fd("_status_fd")
         self._dead = True
+
+    def _close_fd(self, name: str) -> None:
+        """Close the descriptor in attribute ``name`` once (-1 afterwards: the number may
+        be reused by the next open)."""
+        fd = getattr(self, name, -1)
+        if fd >= 0:
+            setattr(self, name, -1)
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
     def _read_status(self, timeout_s: float) -> list[dict[str, Any]]:
         """Status lines available within ``timeout_s`` (0: only those already there)."""
@@ -334,7 +381,7 @@ class Telemetry:
             return []
         data = os.read(fd, 65536)
         if not data:
-            self._dead = True
+            self._status_eof = True
             return []
         self._status_buf += data
         *lines, self._status_buf = self._status_buf.split(b"\n")
@@ -348,7 +395,7 @@ class Telemetry:
 
     def _wait_status(self, keys: Sequence[str], timeout_s: float) -> dict[str, Any] | None:
         deadline = time.monotonic() + timeout_s
-        while not self._dead:
+        while not self._status_eof and self._status_fd >= 0:
             left = deadline - time.monotonic()
             if left <= 0.0:
                 return None
@@ -363,15 +410,90 @@ class Telemetry:
         """Every CAN frame the master sends (``is_rx`` False) or receives; any thread.
 
         ``timestamp_s`` is on the session clock. The frame goes out with the next flush.
+        Classic CAN: a frame with more than 8 data bytes is counted as dropped.
         """
-        self._frames.append((timestamp_s, arbitration_id, bytes(data), is_rx))
+        if len(data) > MAX_DLC:
+            self.stats.dropped_frames += 1
+            return
+        self._frames.append(
+            FRAME.pack(timestamp_s, arbitration_id, 1 if is_rx else 0, len(data), data)
+        )
 
-    def publish_control(self, sample: ControlSample) -> None:
-        """Publish and log one ``…/control`` sample; the buffer goes out every ``BATCH_S``."""
-        if self.active:
-            self._add(Kind.CONTROL, encode(sample), sample.t_s)
-            if time.perf_counter() >= self._next_write_s:
-                self.flush()
+    def publish_control(
+        self,
+        *,
+        cycle: int,
+        t_s: float,
+        state: str,
+        q_rad: Vector,
+        v_rad_s: Vector,
+        x_m: Vector,
+        x_r_m: Vector,
+        x_d_m: Vector,
+        f_ext_n: Vector,
+        tau_measured_n_m: Vector,
+        tau_gravity_n_m: Vector,
+        current_ma: Vector,
+        applied_current_ma: Vector,
+        current_limit_ma: Vector,
+        saturated: Vector,
+        c: float,
+        dz: float,
+        f_hat_norm: float,
+        a_hat_norm: float,
+        b_hat_norm: float,
+        k_hat_norm: float,
+        lateness_s: float,
+    ) -> None:
+        """Publish and log one ``…/control`` sample (the fields of
+        :class:`~berthil.telemetry.schemas.ControlSample`, units and shapes as there;
+        vectors as lists, tuples or numpy arrays). Packed in binary here; the telemetry
+        process builds the JSON. The buffer goes out every ``BATCH_S``.
+
+        Raises:
+            TelemetryError: a vector of the wrong length, a value of the wrong type, or a
+                Telemetry built without joint names.
+        """
+        if not self.active:
+            return
+        values: list[Any] = [cycle, t_s, self._states.get(state) or self._state_code(state)]
+        ext = values.extend
+        vectors = (q_rad, v_rad_s, x_m, x_r_m, x_d_m, f_ext_n, tau_measured_n_m,
+                   tau_gravity_n_m, current_ma, applied_current_ma, current_limit_ma,
+                   saturated)  # fmt: skip
+        for v in vectors:
+            ext(v.tolist() if v.__class__ is np.ndarray else v)
+        values += (c, dz, f_hat_norm, a_hat_norm, b_hat_norm, k_hat_norm, lateness_s)
+        try:
+            self._buf += self._pack_control(Kind.CONTROL, self._control_size, t_s, *values)
+        except (struct.error, TypeError) as exc:
+            raise self._control_error(vectors, exc) from exc
+        self._buf_records += 1
+        if time.perf_counter() >= self._next_write_s:
+            self.flush()
+
+    def _state_code(self, state: str) -> bytes:
+        code = state.encode()
+        if len(code) > STATE_BYTES:
+            raise TelemetryError(
+                f"controller state name {state!r} is longer than {STATE_BYTES} bytes"
+            )
+        self._states[state] = code
+        return code
+
+    def _control_error(self, vectors: Sequence[Any], exc: Exception) -> TelemetryError:
+        codec = self._codec
+        if codec is None:
+            return TelemetryError("control samples need the joint names (joint_names=...)")
+        wrong = {
+            name: f"{len(v)} values, expected {size}"
+            for (name, _), size, v in zip(CONTROL_VECTORS, codec.sizes, vectors, strict=False)
+            if len(v) != size
+        }
+        if len(vectors[-1]) != codec.n_joints:
+            wrong[CONTROL_FLAGS] = f"{len(vectors[-1])} values, expected {codec.n_joints}"
+        what = wrong or "a value of the wrong type"
+        return TelemetryError(f"control sample does not fit its record ({exc}): {what}")
 
     def publish_drives(
         self, fb: FeedbackSet, health: HealthSnapshot | Callable[[], HealthSnapshot]
@@ -433,50 +555,70 @@ class Telemetry:
         self._buf += payload
         self._buf_records += 1
 
+    @property
+    def queued_records(self) -> int:
+        """Records handed over but not yet (fully) written to the telemetry process."""
+        return sum(int(b[1]) for b in self._unsent) + self._buf_records
+
     def flush(self) -> None:
         """Send everything buffered (frames included) to the telemetry process; never blocks."""
         if not self.active:
             return
         self._next_write_s = time.perf_counter() + BATCH_S
         frames = self._frames
-        n = len(frames)
-        n_frames = 0
-        if n:
-            batch = frames[:n]
-            del frames[:n]  # frames tapped meanwhile (other threads) stay for the next flush
-            pack = FRAME.pack
-            payload = b"".join([pack(t, i, 1 if rx else 0, len(d)) + d for t, i, d, rx in batch])
+        n_frames = len(frames)
+        if n_frames:
+            payload = b"".join(frames[:n_frames])
+            del frames[:n_frames]  # frames tapped meanwhile (other threads) stay for the next flush
             self._buf += HEADER.pack(Kind.FRAMES, len(payload), 0.0)
-            self._buf += payload
-            self._buf_records += 1
-            n_frames = n
+            self._buf += payload  # counted as frames, not as a record
         if not self._buf:
             return
         buf, records = bytes(self._buf), self._buf_records
         self._buf.clear()
         self._buf_records = 0
-        if self._dead or len(self._pending) > self._queue_bytes:
+        if self._dead or self._unsent_bytes > self._queue_bytes:
             self.stats.dropped_records += records
             self.stats.dropped_frames += n_frames
-            if self._pending and not self._dead:
-                self._write(b"")
+            if self._unsent and not self._dead:
+                self._send()
             return
-        self.stats.records += records
-        self.stats.frames += n_frames
-        self.stats.bytes += len(buf)
-        self._write(buf)
+        self._unsent.append([memoryview(buf), records, n_frames])
+        self._unsent_bytes += len(buf)
+        self._send()
 
-    def _write(self, buf: bytes) -> None:
-        data = self._pending + buf if self._pending else buf
+    def _send(self) -> None:
+        """Write as much of the queued batches as the pipe takes (non-blocking unless the
+        descriptor was made blocking)."""
+        unsent = self._unsent
         try:
-            written = os.write(self._fd, data)
+            written = os.writev(self._fd, [b[0] for b in itertools.islice(unsent, IOV_MAX_BATCHES)])
         except BlockingIOError:
-            written = 0
-        except (BrokenPipeError, OSError):
-            self._dead = True
-            self._pending = b""
             return
-        self._pending = data[written:]
+        except OSError:  # the telemetry process is gone: what is queued is lost
+            self._die()
+            return
+        self._unsent_bytes -= written
+        self.stats.bytes += written
+        stats = self.stats
+        while written:
+            batch = unsent[0]
+            size = len(batch[0])
+            if size > written:
+                batch[0] = batch[0][written:]
+                break
+            written -= size
+            unsent.popleft()
+            stats.records += batch[1]
+            stats.frames += batch[2]
+
+    def _die(self) -> None:
+        self._dead = True
+        for _, records, frames in self._unsent:
+            self.stats.dropped_records += records
+            self.stats.dropped_frames += frames
+        self._unsent.clear()
+        self._unsent_bytes = 0
 
     # ------------------------------------------------------------------ control
 
@@ -507,13 +649,19 @@ class Telemetry:
         return out
 
     def _blocking_write(self, data: bytes) -> None:
-        """Write everything pending plus ``data`` (only outside the control loop)."""
+        """Write everything queued plus ``data`` (only outside the control loop)."""
+        if self._dead:
+            return
         os.set_blocking(self._fd, True)
         try:
-            os.write(self._fd, self._pending + data)
-            self._pending = b""
-        except (BrokenPipeError, OSError):
-            self._dead = True
+            while self._unsent and not self._dead:
+                self._send()
+            if not self._dead:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(self._fd, view) :]
+        except OSError:
+            self._die()
         finally:
             if not self._dead:
                 os.set_blocking(self._fd, False)
@@ -528,9 +676,11 @@ class Telemetry:
             self.flush()
             if not self._dead:
                 self._blocking_write(record(Kind.CLOSE, b""))
-                msg = self._wait_status(("closed", "error"), CLOSE_TIMEOUT_S)
-                if msg is not None:
-                    self.stats.agent = msg.get("closed") or {"error": msg.get("error")}
+            if self._dead:  # the end of the pipe tells a live process to finish the log
+                self._close_fd("_fd")
+            msg = self._wait_status(("closed", "error"), CLOSE_TIMEOUT_S)
+            if msg is not None:
+                self.stats.agent = msg.get("closed") or {"error": msg.get("error")}
             if self._proc is not None:
                 self._proc.wait(CLOSE_TIMEOUT_S)
         finally:
@@ -542,6 +692,10 @@ class Telemetry:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _no_joint_names(*values: Any) -> bytes:
+    raise TelemetryError("control samples need the joint names (Telemetry(joint_names=...))")
 
 
 __all__ = ["ParameterRequest", "Telemetry", "TelemetryStats", "git_revision", "versions"]

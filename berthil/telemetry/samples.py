@@ -1,6 +1,8 @@
 """Build the messages of :mod:`berthil.telemetry.schemas` from berthil's own objects.
 
 Numpy arrays become lists (``tolist``: a fraction of a µs each); NaN ages become ``None``.
+(The control sample is packed in binary by the loop and built in the telemetry process:
+:class:`~berthil.telemetry.wire.ControlCodec`.)
 The builders read only what they are given, so the same inputs give the same bytes.
 """
 
@@ -14,7 +16,6 @@ import numpy as np
 
 from berthil.telemetry.schemas import (
     BusHealthSample,
-    ControlSample,
     DrivesSample,
     DriveStatusSample,
     TruthSample,
@@ -32,58 +33,6 @@ def _list(a: Any) -> list[Any]:
 
 def _opt(x: float) -> float | None:
     return None if math.isnan(x) else float(x)
-
-
-def control_sample(
-    *,
-    cycle: int,
-    t_s: float,
-    state: str,
-    q_rad: Any,
-    v_rad_s: Any,
-    x_m: Any,
-    x_r_m: Any,
-    x_d_m: Any,
-    f_ext_n: Any,
-    tau_measured_n_m: Any,
-    tau_gravity_n_m: Any,
-    current_ma: Any,
-    applied_current_ma: Any,
-    current_limit_ma: Any,
-    saturated: Any,
-    c: float,
-    dz: float,
-    f_hat_norm: float,
-    a_hat_norm: float,
-    b_hat_norm: float,
-    k_hat_norm: float,
-    lateness_s: float,
-) -> ControlSample:
-    """A ``…/control`` sample from arrays (numpy or sequences); shapes as in ControlSample."""
-    return ControlSample(
-        cycle=int(cycle),
-        t_s=float(t_s),
-        state=state,
-        q_rad=_list(q_rad),
-        v_rad_s=_list(v_rad_s),
-        x_m=_list(x_m),
-        x_r_m=_list(x_r_m),
-        x_d_m=_list(x_d_m),
-        f_ext_n=_list(f_ext_n),
-        tau_measured_n_m=_list(tau_measured_n_m),
-        tau_gravity_n_m=_list(tau_gravity_n_m),
-        current_ma=np.asarray(current_ma, dtype=float).tolist(),
-        applied_current_ma=np.asarray(applied_current_ma, dtype=float).tolist(),
-        current_limit_ma=np.asarray(current_limit_ma, dtype=float).tolist(),
-        saturated=np.asarray(saturated, dtype=bool).tolist(),
-        c=float(c),
-        dz=float(dz),
-        f_hat_norm=float(f_hat_norm),
-        a_hat_norm=float(a_hat_norm),
-        b_hat_norm=float(b_hat_norm),
-        k_hat_norm=float(k_hat_norm),
-        lateness_s=float(lateness_s),
-    )
 
 
 def drives_sample(
@@ -170,4 +119,4 @@ def truth_sample(cycle: int, t_s: float, truth: GroundTruth) -> TruthSample:
     )
 
 
-__all__ = ["control_sample", "drives_sample", "truth_sample"]
+__all__ = ["drives_sample", "truth_sample"]

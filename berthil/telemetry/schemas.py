@@ -22,11 +22,16 @@ from typing import Any, Literal
 import msgspec
 
 Direction = Literal["rx", "tx"]
-EventKind = Literal["state", "fault", "phase", "info", "warning", "telemetry"]
+EventKind = Literal["state", "stop", "fault", "phase", "info", "warning", "telemetry"]
 
 
 class ControlSample(msgspec.Struct, frozen=True, kw_only=True):
-    """``…/control``: one per control cycle, written by the controller loop."""
+    """``…/control``: one per control cycle, written by the controller loop.
+
+    While ``state`` is ``stopping`` (the joint hold of a controlled stop) the control law
+    does not run: X, X_d, F_ext, the torques, c, DZ and the norms keep the values of the
+    last ``running`` cycle; q, q̇ and the currents are the cycle's own.
+    """
 
     cycle: int
     t_s: float
@@ -42,7 +47,9 @@ class ControlSample(msgspec.Struct, frozen=True, kw_only=True):
     x_d_m: list[float]
     """Desired position X_d [m], (3,)."""
     f_ext_n: list[float]
-    """Sensed external force F_ext (the force the environment applies) [N], (3,)."""
+    """Sensed external force, the paper's F_ext = −(force the environment applies to the
+    hand) = the force the hand exerts on its environment [N], (3,): low-passed, as the
+    law's eqs. (3) and (8) use it (``TruthSample.external_force_n`` is its truth)."""
     tau_measured_n_m: list[float]
     """Joint torques from the calibrated bridges [N·m], (n,)."""
     tau_gravity_n_m: list[float]
@@ -56,15 +63,20 @@ class ControlSample(msgspec.Struct, frozen=True, kw_only=True):
     saturated: list[bool]
     """Drive current limit active, (n,)."""
     c: float
-    """Anti-windup factor c, eq. (17)."""
+    """Anti-windup scheduling factor c, eq. (11) (1: the adaptive law alone)."""
     dz: float
-    """Dead-zone output of the anti-windup compensator, eqs. (10)-(11)."""
+    """Dead-zone output DZ = max(‖F‖ − K_f, 0) of the anti-windup, eq. (10) [N]."""
     f_hat_norm: float
+    """‖f̂‖ [N] (adaptive estimate of eq. (3))."""
     a_hat_norm: float
+    """‖Â‖ (Frobenius) [kg]."""
     b_hat_norm: float
+    """‖B̂‖ (Frobenius) [N·s/m]."""
     k_hat_norm: float
+    """‖K̂‖ (Frobenius) [N·s/m]."""
     lateness_s: float
-    """How late the cycle started against its deadline [s] (0 in lock-step)."""
+    """How late the cycle's SYNC went out against its deadline [s] (the real-time
+    session's deadline monitor; 0 in lock-step)."""
 
 
 class DriveStatusSample(msgspec.Struct, frozen=True, kw_only=True):
@@ -132,7 +144,8 @@ class TruthSample(msgspec.Struct, frozen=True, kw_only=True):
     hand_position_m: list[float]
     hand_velocity_m_s: list[float]
     external_force_n: list[float]
-    """The paper's F_ext: the force the environment applies = −(force on the hand) [N]."""
+    """The paper's F_ext = −(force the environment applies to the hand) [N], (3,)
+    (``GroundTruth.f_ext_paper_n``; the sign of ``ControlSample.f_ext_n``)."""
     payload_mass_kg: float
     q_rad: list[float]
     v_rad_s: list[float]
