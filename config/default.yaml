@@ -174,8 +174,8 @@ telemetry:                    # live telemetry over Zenoh (berthil/telemetry), o
     connect: []               # endpoints to connect to (e.g. a router)
     config_path: null         # a zenoh JSON5 file (config/zenoh/*.json5): replaces mode/listen/connect
     wait_for_subscriber_s: 0.0  # at start, wait up to this long for a subscriber of .../control
-  drives_every_n_cycles: 10   # .../drives (health counters, status bits): every n-th cycle
-  truth_every_n_cycles: 5     # .../truth (emulator ground truth): every n-th cycle
+  drives_every_n_cycles: 20   # .../drives (health counters, status bits): every n-th cycle (a health snapshot takes ~20-30 us)
+  truth_every_n_cycles: 10    # .../truth (emulator ground truth): every n-th cycle (the emulator takes ~15 us per snapshot)
   queue_bytes: 4194304        # loop side: records waiting for the telemetry process; beyond, dropped and counted
   start_timeout_s: 20.0       # the telemetry process must be up (Zenoh open, log created) within this
   params:                     # parameter channel berthil/<robot>/params/<key.path>: OFF by default

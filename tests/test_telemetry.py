@@ -182,8 +182,8 @@ def test_every_message_of_a_run_log_validates_against_its_own_schema(
         attachments = {a.name for a in reader.iter_attachments()}
     running = round(0.3 * 500)
     assert counts[KEYS.control] >= running + round(0.1 * 500)  # running, then the hold
-    assert counts[KEYS.truth] == pytest.approx(counts[KEYS.control] / 5, abs=1)
-    assert counts[KEYS.drives] == pytest.approx(counts[KEYS.control] / 10, abs=1)
+    assert counts[KEYS.truth] == pytest.approx(counts[KEYS.control] / 10, abs=1)
+    assert counts[KEYS.drives] == pytest.approx(counts[KEYS.control] / 20, abs=1)
     assert counts[KEYS.can] > 9 * counts[KEYS.control]
     assert [(e["kind"], e["name"]) for e in events] == [
         ("state", "enabling"),

@@ -1,12 +1,23 @@
 """Benchmark: what publishing and recording cost the control loop at 1 kHz.
 
-A loop paced at 1 kHz by ``MonotonicClock.sleep_until`` runs a realistic synthetic
-cycle's telemetry: one ``…/control`` sample built from numpy arrays, the drives sample
-from a FeedbackSet and a HealthSnapshot, 13 CAN frames through ``frame_tap``, a truth
-sample from a GroundTruth. Measured per cycle: the time the loop spends in the
-telemetry calls (the cost), and how late the loop woke up against its deadline.
+**Synthetic cycle.** A loop paced at 1 kHz by ``MonotonicClock.sleep_until`` runs one
+cycle's telemetry calls with realistic inputs: a ``…/control`` sample from numpy arrays
+and lists (as :class:`~berthil.loop.telemetry.TelemetryObserver` passes them), the
+drives sample from a FeedbackSet and a HealthSnapshot, 13 CAN frames through
+``frame_tap``, a truth sample from a GroundTruth. Measured per cycle: the time the loop
+spends in the telemetry calls (the cost), and how late the loop woke up against its
+deadline.
 
-Variants, interleaved per repeat:
+**Real loop.** The controller loop itself (:class:`~berthil.loop.controller.ControllerLoop`
+on a :class:`~berthil.session.LockstepSession`, default experiment, 1 kHz period), paced
+to 1 kHz of wall-clock time by a last observer that sleeps to the next deadline, with and
+without telemetry (``TelemetryObserver.for_session`` plus the session's frame tap, Zenoh
+and the MCAP log in the telemetry process), interleaved per repeat. Measured per cycle:
+the loop's busy time (from waking to the end of the cycle: session step with emulator
+and bus, estimate, law, safety, observers); the cost of telemetry is the difference of
+the two variants; the time inside the observer is shown too.
+
+Synthetic variants, interleaved per repeat:
 
 * *none*: the same loop without telemetry (wake-up baseline);
 * *process, default rates*: :class:`~berthil.telemetry.facade.Telemetry` as shipped
@@ -38,8 +49,8 @@ from berthil.driver.client import DriverState, FeedbackSet
 from berthil.driver.health import HealthMonitor
 from berthil.emulator.truth import GroundTruth
 from berthil.telemetry.facade import Telemetry
-from berthil.telemetry.samples import control_sample, drives_sample, truth_sample
-from berthil.telemetry.schemas import encode
+from berthil.telemetry.samples import drives_sample, truth_sample
+from berthil.telemetry.schemas import ControlSample, encode
 
 PERIOD_S = 0.001
 JOINTS = ["shoulder_flexion", "shoulder_abduction", "humeral_rotation", "elbow_flexion"]
@@ -71,12 +82,24 @@ def truth(t: float) -> GroundTruth:
     )  # fmt: skip
 
 
-def control(cycle: int, x: np.ndarray, q: np.ndarray) -> Any:
-    return control_sample(
-        cycle=cycle, t_s=cycle * PERIOD_S, state="tracking", q_rad=q, v_rad_s=q, x_m=x,
-        x_r_m=x, x_d_m=x, f_ext_n=x, tau_measured_n_m=q, tau_gravity_n_m=q, current_ma=q,
-        applied_current_ma=q, current_limit_ma=q + 3000.0, saturated=q > 1.0, c=1.0, dz=0.0,
+def control(cycle: int, x: list[float], q: np.ndarray) -> dict[str, Any]:
+    """A cycle's control fields as the loop has them: joint state, torques and applied
+    currents as numpy arrays (feedback, estimator), Cartesian values and commands as lists
+    of floats (controller)."""
+    return dict(
+        cycle=cycle, t_s=cycle * PERIOD_S, state="running", q_rad=q, v_rad_s=q, x_m=x,
+        x_r_m=x, x_d_m=x, f_ext_n=x, tau_measured_n_m=q, tau_gravity_n_m=q,
+        current_ma=[1.0, 2.0, 3.0, 4.0], applied_current_ma=np.array([1, 2, 3, 4]),
+        current_limit_ma=[3000.0] * 4, saturated=q > 1.0, c=1.0, dz=0.0,
         f_hat_norm=1.0, a_hat_norm=1.0, b_hat_norm=1.0, k_hat_norm=1.0, lateness_s=0.0,
+    )  # fmt: skip
+
+
+def control_json(fields: dict[str, Any]) -> bytes:
+    """What the writer-thread design encodes in the loop."""
+    return encode(
+        ControlSample(**{k: v.tolist() if isinstance(v, np.ndarray) else v
+                         for k, v in fields.items()})
     )  # fmt: skip
 
 
@@ -147,7 +170,7 @@ def run_loop(cycles: int, step: Callable[[int], None] | None) -> tuple[list[floa
 
 
 def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[float]]]]:
-    x, q = np.array([0.3, 0.1, -0.2]), np.array([0.05, 0.78, 0.03, -0.76])
+    x, q = [0.3, 0.1, -0.2], np.array([0.05, 0.78, 0.03, -0.76])
     health = HealthMonitor([1, 2, 3, 4])
     frame = b"\x01\x02\x03\x04\x05\x06\x07\x08"
 
@@ -169,6 +192,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
             )
 
             fbs = [feedback(k) for k in range(cycles)]  # the session's, not telemetry's cost
+            fields = [control(k, x, q) for k in range(cycles)]  # the loop has them at hand
 
             def step(k: int) -> None:
                 t = k * PERIOD_S
@@ -176,7 +200,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
                     tel.frame_tap(t, fid, frame, fid > 0x180)
                 tel.publish_drives(fbs[k], lambda: health.snapshot(t))
                 tel.publish_truth(k, t, lambda: truth(t))
-                tel.publish_control(control(k, x, q))
+                tel.publish_control(**fields[k])
 
             try:
                 return run_loop(cycles, step)
@@ -192,6 +216,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
         w = ThreadWriter(cfg, tmp / f"{uuid.uuid4().hex}.mcap")
         keys = w.keys
         fbs = [feedback(k) for k in range(cycles)]
+        fields = [control(k, x, q) for k in range(cycles)]
 
         def step(k: int) -> None:
             t = k * PERIOD_S
@@ -200,7 +225,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
                 w.q.put((keys.can, t, p))
             w.q.put((keys.drives, t, encode(drives_sample(fbs[k], health.snapshot(t), JOINTS))))
             w.q.put((keys.truth, t, encode(truth_sample(k, t, truth(t)))))
-            w.q.put((keys.control, t, encode(control(k, x, q))))
+            w.q.put((keys.control, t, control_json(fields[k])))
 
         try:
             return run_loop(cycles, step)
@@ -222,7 +247,225 @@ def us(values: list[float], p: float) -> float:
     return float(np.percentile(values, p)) * 1e6 if values else float("nan")
 
 
-def run(iterations: int, repeats: int) -> str:
+# --------------------------------------------------------------------------- the real loop
+
+WARM_UP_CYCLES = 200
+
+
+class _Pacer:
+    """Last observer: sleeps to the next 1 kHz deadline; records each cycle's busy time
+    (from waking to this call) and how late it woke."""
+
+    def __init__(self) -> None:
+        self.clock = MonotonicClock()
+        self.t_next = 0.0
+        self.t_wake = 0.0
+        self.busy: list[float] = []
+        self.late: list[float] = []
+
+    def on_cycle(self, loop: object, fb: object, current_ma: object) -> None:
+        now = self.clock.now_s()
+        if self.t_next:
+            self.busy.append(now - self.t_wake)
+        else:
+            self.t_next = now
+        self.t_next += PERIOD_S
+        self.clock.sleep_until(self.t_next)
+        self.t_wake = self.clock.now_s()
+        self.late.append(self.t_wake - self.t_next)
+
+    def on_state(self, *args: object) -> None:
+        pass
+
+
+class _Timed:
+    """Wraps an observer: the time spent in its ``on_cycle``."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.spent: list[float] = []
+
+    def on_cycle(self, loop: object, fb: object, current_ma: object) -> None:
+        t0 = time.perf_counter()
+        self.inner.on_cycle(loop, fb, current_ma)
+        self.spent.append(time.perf_counter() - t0)
+
+    def on_state(self, *args: Any) -> None:
+        self.inner.on_state(*args)
+
+
+def real_loop(cycles: int, telemetry: bool, tmp: Path) -> dict[str, list[float]]:
+    """The controller loop paced at 1 kHz, with or without telemetry (see the docstring)."""
+    import sys
+
+    from berthil.loop.controller import ControllerLoop
+    from berthil.loop.telemetry import TelemetryObserver
+    from berthil.model import ArmModel
+    from berthil.paths import REPO_ROOT
+    from berthil.session import LockstepSession
+
+    sys.path.insert(0, str(REPO_ROOT / "tests"))
+    from loop_helpers import truth_estimator
+
+    port = 17700 + uuid.uuid4().int % 90
+    cfg = load_config(
+        overrides=[
+            "bus.control_rate_hz=1000",
+            "bus.accept_overload=true",
+            f"telemetry.zenoh.listen=[tcp/127.0.0.1:{port}]",
+            f"log.folder={tmp}",
+        ]
+    )
+    model = ArmModel.from_mjcf()
+    with LockstepSession.from_config(cfg) as session:
+        pacer = _Pacer()
+        observers: list[Any] = []
+        tel = None
+        timed = None
+        if telemetry:
+            tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
+            session.add_frame_tap(tel.frame_tap)
+            timed = _Timed(TelemetryObserver.for_session(tel, session))
+            observers.append(timed)
+        loop = ControllerLoop(
+            session, model, cfg, truth_estimator(cfg, session, model),
+            observers=[*observers, pacer],
+        )  # fmt: skip
+        try:
+            loop.run((cycles + WARM_UP_CYCLES) * session.period_s)
+        finally:
+            if tel is not None:
+                tel.close()
+    n = WARM_UP_CYCLES
+    out = {"busy": pacer.busy[n:cycles], "late": pacer.late[n:cycles]}
+    if timed is not None:
+        out["observer"] = timed.spent[n:cycles]
+        out["dropped"] = [float(tel.stats.dropped_records)]  # type: ignore[union-attr]
+    return out
+
+
+def run_real_loop(cycles: int, repeats: int) -> str:
+    got: dict[bool, dict[str, list[float]]] = {
+        False: {"busy": [], "late": []},
+        True: {"busy": [], "late": [], "observer": [], "dropped": []},
+    }
+    medians: dict[bool, list[float]] = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(repeats):
+            for with_tel in (False, True):
+                r = real_loop(cycles, with_tel, Path(d))
+                for k, v in r.items():
+                    got[with_tel][k] += v
+                medians[with_tel].append(us(r["busy"], 50))
+    off, on = got[False], got[True]
+    mean_off, mean_on = (float(np.mean(x["busy"])) * 1e6 for x in (off, on))
+    rows = [
+        "| loop | busy median [us/cycle] | busy mean [us] | busy p99 [us] |"
+        " median of repeats min-max [us] | wake-up late p99 [us] |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for name, x, m, mean in (("without telemetry", off, medians[False], mean_off),
+                             ("with telemetry", on, medians[True], mean_on)):  # fmt: skip
+        rows.append(
+            f"| {name} | {us(x['busy'], 50):.1f} | {mean:.1f} | {us(x['busy'], 99):.1f} |"
+            f" {min(m):.1f}-{max(m):.1f} | {us(x['late'], 99):.1f} |"
+        )
+    obs = on["observer"]
+    cost_med = us(on["busy"], 50) - us(off["busy"], 50)
+    return (
+        "The real loop: `ControllerLoop` on `LockstepSession` (default experiment, 1 kHz period,"
+        " emulator and bus in the same thread), paced to 1 kHz of wall-clock time, without and"
+        " with telemetry (`TelemetryObserver.for_session` + the frame tap; Zenoh on, MCAP log"
+        " on, default rates); *busy* = from waking to the end of the cycle. "
+        f"{repeats} repeats x {cycles} cycles per variant (after {WARM_UP_CYCLES} warm-up"
+        " cycles), interleaved.\n\n"
+        + "\n".join(rows)
+        + f"\n\nCost of telemetry in the real loop: **{cost_med:.1f} us per cycle on median**"
+        f" (busy median with - without), {mean_on - mean_off:.1f} us on mean; inside the"
+        f" observer alone: median {us(obs, 50):.1f} us, mean {float(np.mean(obs)) * 1e6:.1f} us,"
+        f" p99 {us(obs, 99):.1f} us (the frame tap runs inside the session step). Records"
+        f" dropped: {int(sum(on['dropped']))}. Budget (issue 11): 30 us median.\n"
+    )
+
+
+def realtime_late(seconds: float, telemetry: bool, tmp: Path) -> tuple[int, int, float]:
+    """``berthil run``'s loop in real time (500 Hz, emulator thread), with or without
+    telemetry: (late cycles, cycles, lateness p99 [s])."""
+    import sys
+
+    from berthil.loop.controller import ControllerLoop
+    from berthil.loop.telemetry import TelemetryObserver
+    from berthil.model import ArmModel
+    from berthil.paths import REPO_ROOT
+    from berthil.session import LockstepSession, RealtimeSession
+
+    sys.path.insert(0, str(REPO_ROOT / "tests"))
+    from loop_helpers import truth_estimator
+
+    cfg = load_config(
+        overrides=[
+            f"telemetry.zenoh.listen=[tcp/127.0.0.1:{17790 + uuid.uuid4().int % 90}]",
+            f"log.folder={tmp}",
+        ]
+    )
+    model = ArmModel.from_mjcf()
+    with LockstepSession.from_config(cfg) as lockstep:  # the stand-in calibration's truth
+        force = truth_estimator(cfg, lockstep, model)
+    with RealtimeSession.from_config(cfg, emulator="thread") as session:
+        observers: list[Any] = []
+        tel = None
+        if telemetry:
+            tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
+            session.add_frame_tap(tel.frame_tap)
+            observers.append(TelemetryObserver.for_session(tel, session))
+        try:
+            ControllerLoop(session, model, cfg, force, observers=observers).run(seconds)
+        finally:
+            if tel is not None:
+                tel.close()
+        stats = session.deadline_stats()
+    return stats.late_cycles, stats.cycles, stats.lateness_p99_s
+
+
+def run_realtime(seconds: float, repeats: int) -> str:
+    got: dict[bool, list[tuple[int, int, float]]] = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(repeats):
+            for with_tel in (False, True):
+                got[with_tel].append(realtime_late(seconds, with_tel, Path(d)))
+    rows = [
+        "| loop | late cycles (all repeats) | late per repeat | lateness p99 per repeat [ms] |",
+        "|---|---:|---|---|",
+    ]
+    for name, with_tel in (("without telemetry", False), ("with telemetry", True)):
+        r = got[with_tel]
+        late, cycles = sum(x[0] for x in r), sum(x[1] for x in r)
+        rows.append(
+            f"| {name} | {late} of {cycles} ({100 * late / cycles:.2f} %) |"
+            f" {', '.join(str(x[0]) for x in r)} | {', '.join(f'{x[2] * 1e3:.2f}' for x in r)} |"
+        )
+    return (
+        f"Real time: the same loop on a `RealtimeSession` (500 Hz, emulator thread), {repeats}"
+        f" repeats x {seconds:g} s per variant, interleaved; late = SYNC more than 0.5 ms after"
+        " its deadline (the session's deadline monitor).\n\n" + "\n".join(rows) + "\n"
+    )
+
+
+def run(iterations: int, repeats: int, args: Any) -> str:
+    synthetic = run_synthetic(iterations, repeats)
+    loop = run_real_loop(args.loop_cycles, args.loop_repeats) if args.loop_cycles else ""
+    if args.realtime_s > 0:
+        loop += "\n" + run_realtime(args.realtime_s, args.loop_repeats)
+    return (
+        synthetic
+        + ("\n" + loop if loop else "")
+        + "\n"
+        + machine_line("eclipse-zenoh", "mcap", "msgspec", "numpy", "mujoco")
+        + "\n"
+    )
+
+
+def run_synthetic(iterations: int, repeats: int) -> str:
     with tempfile.TemporaryDirectory() as d:
         vs = variants(Path(d))
         cost: dict[str, list[float]] = {k: [] for k in vs}
@@ -237,37 +480,41 @@ def run(iterations: int, repeats: int) -> str:
                     medians[name].append(us(c, 50))
                 time.sleep(0.2)
     rows = [
-        "| variant | cost median [us/cycle] | cost p99 [us] | median of repeats min-max [us] |"
-        " wake-up late median [us] | wake-up late p99 [us] |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| variant | cost median [us/cycle] | cost mean [us] | cost p99 [us] |"
+        " median of repeats min-max [us] | wake-up late median [us] | wake-up late p99 [us] |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name in vs:
         m = medians[name]
         spread = f"{min(m):.1f}-{max(m):.1f}" if m else "-"
         c = cost[name]
         rows.append(
-            f"| {name} | {us(c, 50):.1f} | {us(c, 99):.1f} | {spread} |"
-            f" {us(late[name], 50):.1f} | {us(late[name], 99):.1f} |"
+            f"| {name} | {us(c, 50):.1f} | {float(np.mean(c)) * 1e6:.1f} | {us(c, 99):.1f} |"
+            f" {spread} | {us(late[name], 50):.1f} | {us(late[name], 99):.1f} |"
             if c
-            else f"| {name} | - | - | - | {us(late[name], 50):.1f} | {us(late[name], 99):.1f} |"
+            else f"| {name} | - | - | - | - | {us(late[name], 50):.1f} | {us(late[name], 99):.1f} |"
         )
     doc = (
-        "A 1 kHz loop (MonotonicClock.sleep_until) runs one realistic cycle of telemetry calls:"
-        " a control sample built from numpy arrays, 13 CAN frames through `frame_tap`, the drives"
-        " sample (FeedbackSet + HealthSnapshot) and a truth sample (at the configured rates, or"
-        " every cycle). *cost* = time in the telemetry calls per cycle; *wake-up late* = how late"
-        " the loop woke against its deadline. Before the telemetry calls each cycle does ~60"
-        " small numpy operations (untimed) as a stand-in for the control computations. "
-        f"{repeats} repeats x {iterations} cycles per variant, interleaved; percentiles over all"
-        " cycles, spread = min-max of the per-repeat medians. Budget (issue 11): 30 us median."
+        "Synthetic cycle: a 1 kHz loop (MonotonicClock.sleep_until) runs one realistic cycle of"
+        " telemetry calls: a control sample from numpy arrays and lists (as the loop has them),"
+        " 13 CAN frames through `frame_tap`, the drives sample (FeedbackSet + HealthSnapshot)"
+        " and a truth sample (at the configured rates, or every cycle). *cost* = time in the"
+        " telemetry calls per cycle; *wake-up late* = how late the loop woke against its"
+        " deadline. Before the telemetry calls each cycle does ~60 small numpy operations"
+        f" (untimed) as a stand-in for the control computations. {repeats} repeats x"
+        f" {iterations} cycles per variant, interleaved; percentiles over all cycles, spread ="
+        " min-max of the per-repeat medians."
     )
-    return (
-        doc
-        + "\n\n"
-        + "\n".join(rows)
-        + "\n\n"
-        + machine_line("eclipse-zenoh", "mcap", "msgspec", "numpy")
-        + "\n"
+    return doc + "\n\n" + "\n".join(rows) + "\n"
+
+
+def _arguments(parser: Any) -> None:
+    parser.add_argument(
+        "--loop-cycles", type=int, default=3000, help="real loop: cycles per repeat (0: skip)"
+    )
+    parser.add_argument("--loop-repeats", type=int, default=5, help="real loop: repeats")
+    parser.add_argument(
+        "--realtime-s", type=float, default=0.0, help="also real time: seconds per repeat"
     )
 
 
@@ -279,5 +526,6 @@ if __name__ == "__main__":
             doc=__doc__,
             run=run,
             default_iterations=2000,
+            add_arguments=_arguments,
         )
     )

@@ -113,6 +113,8 @@ class TelemetryObserver:
         self._truth = truth
         self._deadline = deadline
         self._phases = WorldPhases(world) if world is not None else None
+        self._drives_every = telemetry.drives_every_n_cycles
+        self._truth_every = telemetry.truth_every_n_cycles
         self._stop_told: StopReason | None = None
 
     @classmethod
@@ -138,9 +140,11 @@ class TelemetryObserver:
         tel = self.telemetry
         ctl = loop.controller
         est = loop.estimator
-        tel.publish_drives(fb, loop.session.health)
-        if self._truth is not None:
-            tel.publish_truth(fb.cycle, fb.t_s, self._truth)
+        cycle = fb.cycle
+        if not cycle % self._drives_every:
+            tel.publish_drives(fb, loop.session.health)
+        if self._truth is not None and not cycle % self._truth_every:
+            tel.publish_truth(cycle, fb.t_s, self._truth)
         if self._phases is not None:
             self._phases.poll(tel, fb.cycle, fb.t_s)
         a, b, k = ctl.a_hat, ctl.b_hat, ctl.k_hat

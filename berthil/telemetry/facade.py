@@ -3,7 +3,7 @@
 The loop packs each cycle's control values and CAN frames into binary records (one
 ``struct.pack`` each, no JSON: :mod:`berthil.telemetry.wire`), appends them to one
 buffer, and hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`)
-through a non-blocking pipe: one ``os.writev`` every ``BATCH_S`` (5 ms), not one per
+through a non-blocking pipe: one ``os.writev`` every ``BATCH_S`` (20 ms), not one per
 cycle. JSON encoding, Zenoh, MCAP, compression and disk I/O run in that process, so
 they cost the control loop neither GIL time nor a delayed wake-up. Nothing here ever
 blocks the loop: when the pipe is full the batches wait in a bounded queue
@@ -79,10 +79,11 @@ Vector = Sequence[float] | npt.NDArray[Any]
 _F_SETPIPE_SZ = 1031
 PIPE_SIZE_BYTES = 1 << 20
 """Requested pipe capacity (Linux; the default is 64 KiB)."""
-BATCH_S = 0.005
+BATCH_S = 0.02
 """The loop writes its buffer to the pipe at most this often (real time) [s]: a write
-per cycle would put a syscall in every cycle; the telemetry process polls at the same
-period anyway (``agent.POLL_S``). Events, ``flush()`` and ``close()`` write at once."""
+per cycle would put a syscall (~10-40 µs here) in every cycle; at 1 kHz this is one
+write per 20 cycles, and a subscriber sees the samples ~20 ms late (a monitor refreshes
+at ~10 Hz). Events, ``flush()`` and ``close()`` write at once."""
 IOV_MAX_BATCHES = 64
 """At most this many queued batches per ``os.writev``."""
 CLOSE_TIMEOUT_S = 30.0
@@ -213,8 +214,9 @@ class Telemetry:
         )
         self._control_size = self._codec.struct.size if self._codec is not None else 0
         self._states: dict[str, bytes] = {}
-        self._drives_every = tcfg.drives_every_n_cycles
-        self._truth_every = tcfg.truth_every_n_cycles
+        self.frame_tap = self._fast_frame_tap()  # type: ignore[method-assign,assignment]
+        self._drives_every = self.drives_every_n_cycles = tcfg.drives_every_n_cycles
+        self._truth_every = self.truth_every_n_cycles = tcfg.truth_every_n_cycles
         self._status_buf = b""
         self._params: list[ParameterRequest] = []
         self._closed = False
@@ -410,14 +412,26 @@ class Telemetry:
         """Every CAN frame the master sends (``is_rx`` False) or receives; any thread.
 
         ``timestamp_s`` is on the session clock. The frame goes out with the next flush.
-        Classic CAN: a frame with more than 8 data bytes is counted as dropped.
+        Classic CAN: a frame with more than 8 data bytes is counted as dropped. (Each
+        instance replaces this method by an equivalent closure without attribute
+        look-ups: it runs for every frame, ~10 per cycle.)
         """
         if len(data) > MAX_DLC:
             self.stats.dropped_frames += 1
             return
-        self._frames.append(
-            FRAME.pack(timestamp_s, arbitration_id, 1 if is_rx else 0, len(data), data)
-        )
+        self._frames.append(FRAME.pack(timestamp_s, arbitration_id, is_rx, len(data), data))
+
+    def _fast_frame_tap(self) -> Callable[[float, int, bytes, bool], None]:
+        append, pack, stats = self._frames.append, FRAME.pack, self.stats
+
+        def frame_tap(timestamp_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+            n = len(data)
+            if n > MAX_DLC:
+                stats.dropped_frames += 1
+                return
+            append(pack(timestamp_s, arbitration_id, is_rx, n, data))
+
+        return frame_tap
 
     def publish_control(
         self,
@@ -456,17 +470,33 @@ class Telemetry:
         """
         if not self.active:
             return
-        values: list[Any] = [cycle, t_s, self._states.get(state) or self._state_code(state)]
-        ext = values.extend
-        vectors = (q_rad, v_rad_s, x_m, x_r_m, x_d_m, f_ext_n, tau_measured_n_m,
-                   tau_gravity_n_m, current_ma, applied_current_ma, current_limit_ma,
-                   saturated)  # fmt: skip
-        for v in vectors:
-            ext(v.tolist() if v.__class__ is np.ndarray else v)
-        values += (c, dz, f_hat_norm, a_hat_norm, b_hat_norm, k_hat_norm, lateness_s)
+        nd = np.ndarray  # vectors: numpy arrays via tolist (their items are slow to pack)
         try:
-            self._buf += self._pack_control(Kind.CONTROL, self._control_size, t_s, *values)
+            self._buf += self._pack_control(
+                Kind.CONTROL, self._control_size, t_s, cycle, t_s,
+                self._states.get(state) or self._state_code(state),
+                *(q_rad.tolist() if isinstance(q_rad, nd) else q_rad),
+                *(v_rad_s.tolist() if isinstance(v_rad_s, nd) else v_rad_s),
+                *(x_m.tolist() if isinstance(x_m, nd) else x_m),
+                *(x_r_m.tolist() if isinstance(x_r_m, nd) else x_r_m),
+                *(x_d_m.tolist() if isinstance(x_d_m, nd) else x_d_m),
+                *(f_ext_n.tolist() if isinstance(f_ext_n, nd) else f_ext_n),
+                *(tau_measured_n_m.tolist() if isinstance(tau_measured_n_m, nd)
+                  else tau_measured_n_m),
+                *(tau_gravity_n_m.tolist() if isinstance(tau_gravity_n_m, nd)
+                  else tau_gravity_n_m),
+                *(current_ma.tolist() if isinstance(current_ma, nd) else current_ma),
+                *(applied_current_ma.tolist() if isinstance(applied_current_ma, nd)
+                  else applied_current_ma),
+                *(current_limit_ma.tolist() if isinstance(current_limit_ma, nd)
+                  else current_limit_ma),
+                *(saturated.tolist() if isinstance(saturated, nd) else saturated),
+                c, dz, f_hat_norm, a_hat_norm, b_hat_norm, k_hat_norm, lateness_s,
+            )  # fmt: skip
         except (struct.error, TypeError) as exc:
+            vectors = (q_rad, v_rad_s, x_m, x_r_m, x_d_m, f_ext_n, tau_measured_n_m,
+                       tau_gravity_n_m, current_ma, applied_current_ma, current_limit_ma,
+                       saturated)  # fmt: skip
             raise self._control_error(vectors, exc) from exc
         self._buf_records += 1
         if time.perf_counter() >= self._next_write_s:
