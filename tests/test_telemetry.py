@@ -202,3 +202,35 @@ def test_every_message_of_a_run_log_validates_against_its_own_schema(
         "config.yaml", "calibration.json", "bridge_calibration.yaml",
         "gravity_parameters.yaml", "model.xml", "bert2.dbc", "drive_params.yaml",
     }  # fmt: skip
+
+
+def test_a_real_time_run_logs_each_cycles_lateness_from_the_deadline_monitor(
+    tmp_path: Path,
+) -> None:
+    """``lateness_s`` of each control sample is the deadline monitor's lateness of that
+    cycle's SYNC (the first cycle, from the bring-up, has none: 0)."""
+    from loop_helpers import truth_estimator
+
+    from berthil.loop.controller import ControllerLoop
+    from berthil.loop.telemetry import TelemetryObserver
+    from berthil.model import ArmModel
+    from berthil.session import LockstepSession, RealtimeSession
+
+    cfg = telemetry_config(tmp_path, "controller.safety.stop_hold_s=0.1", zenoh=False)
+    model = ArmModel.from_mjcf()
+    with LockstepSession.from_config(cfg) as lockstep:
+        force = truth_estimator(cfg, lockstep, model, n_poses=40)
+    with RealtimeSession.from_config(cfg, emulator="thread") as session:
+        tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
+        try:
+            loop = ControllerLoop(
+                session, model, cfg, force, observers=[TelemetryObserver.for_session(tel, session)]
+            )
+            loop.run(0.3)
+        finally:
+            tel.close()
+        monitored = session.deadline.samples().tolist()
+    logged = [json.loads(p)["lateness_s"] for _, p in read_log(tel.path)[KEYS.control]]  # type: ignore[arg-type]
+    assert len(logged) >= 0.3 * 500
+    assert logged[0] == 0.0 and logged[1:] == monitored[: len(logged) - 1]
+    assert all(x > 0.0 for x in logged[1:])  # a SYNC never goes out before its deadline

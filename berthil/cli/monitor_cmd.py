@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from berthil.errors import ConfigError
     from berthil.log.record import no_controller_message, query_session, wait_for_controller
     from berthil.telemetry.keys import KeySpace
-    from berthil.telemetry.monitor import MonitorState, render
+    from berthil.telemetry.monitor import MonitorState, late_threshold_s, render
     from berthil.telemetry.zsession import open_session, tool_config
 
     if not args.rate_hz > 0.0:
@@ -56,7 +56,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"berthil monitor: {msg}", file=sys.stderr)
             return 1
         answer = query_session(session, keys, 2.0) or {}
-        state = MonitorState(answer.get("session", {}).get("joint_names"))
+        state = MonitorState(
+            answer.get("session", {}).get("joint_names"),
+            late_threshold_s=late_threshold_s(answer.get("config")),
+        )
         handlers = {
             keys.control: state.on_control,
             keys.drives: state.on_drives,

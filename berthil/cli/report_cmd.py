@@ -37,6 +37,10 @@ def run(args: argparse.Namespace) -> int:
     m = json.loads(metrics_path.read_text())
     rms = m["tracking_rms_m"]
     inner = m["demand_tracking_rms_m"]
+    after = m["tracking_rms_norm_after_skip_m"]
+    if after is not None:
+        print(f"tracking RMS |X - X_r| after the first {m['tracking_skip_s']:g} s:"
+              f" {after * 1e3:.2f} mm")  # fmt: skip
     print(
         f"tracking RMS (X - X_r): x {rms['x'] * 1e3:.3f} mm, y {rms['y'] * 1e3:.3f} mm,"
         f" z {rms['z'] * 1e3:.3f} mm; (X - X_d): x {inner['x'] * 1e3:.3f} mm,"

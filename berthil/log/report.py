@@ -34,8 +34,9 @@ of each push window (no numerical derivatives of a noisy signal)::
 
 linear in (M, C, K, M·v0), solved by least squares over the window from the push's
 start to the next push (the release is part of the response), ``running`` cycles only.
-Push windows come from the log's ``phase`` events where the emulator scripted the pushes
-(``force_step#1 start`` ...), else from where the sensed force exceeds a threshold.
+Push windows come from the log's ``phase`` events where the emulator scripted the world
+(``force_step#1 start`` ...: only scripted forces are pushes, a clamp is not), else
+(a log without phases, e.g. of the robot) from where the sensed force exceeds a threshold.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ import yaml
 from berthil.log.read import channel_topics, iter_messages
 from berthil.log.recover import LogError
 from berthil.telemetry.keys import KeySpace
+from berthil.telemetry.monitor import late_threshold_s
 
 FloatArray = npt.NDArray[np.float64]
 AXES = "xyz"
@@ -66,6 +68,9 @@ PUSH_THRESHOLD_MIN_N = 0.1
 """... and at least this force [N]."""
 MIN_PUSH_S = 0.2
 """Shorter force episodes are not fitted [s]."""
+TRACKING_SKIP_S = 5.0
+"""``tracking_rms_norm_after_skip_m`` leaves out the first this long of the run (the
+approach; as ``berthil run``'s summary and the Fig. 4 acceptance) [s]."""
 SETTLED_FRACTION = 0.25
 """The static stiffness is taken over this last fraction of a push ..."""
 SETTLED_DRIFT = 0.05
@@ -298,9 +303,9 @@ def _push_fit(
 ) -> SecondOrderFit:
     fit = fit_second_order(t, eps, u)
     e = eps[settled]
-    mean = float(np.mean(e))
-    if abs(float(e[-1] - e[0])) > SETTLED_DRIFT * abs(mean):
-        return fit  # still moving: no static value
+    mean = float(np.mean(e)) if e.size else 0.0
+    if e.size < 2 or mean == 0.0 or abs(float(e[-1] - e[0])) > SETTLED_DRIFT * abs(mean):
+        return fit  # still moving (or no settled part): no static value
     return dataclasses.replace(fit, static_stiffness_n_per_m=float(np.mean(u[settled])) / mean)
 
 
@@ -318,7 +323,7 @@ def fit_pushes(s: Series, use_truth: bool) -> list[PushFit]:
         )
     else:
         force, hand = s.f_ext_n, s.x_m
-    if any(label.startswith("force_") for label, _, _ in phase_windows(s.events)):
+    if phase_windows(s.events):  # the emulator scripted the world: its pushes, nothing else
         pushes = phase_pushes(s, force)
     else:
         pushes = find_pushes(s.t_s, np.where(s.running[:, None], force, 0.0))
@@ -361,6 +366,10 @@ def _rms(a: FloatArray) -> list[float]:
     return [float(v) for v in np.sqrt(np.mean(a**2, axis=0))] if a.size else []
 
 
+def _rms_norm(err: FloatArray) -> float | None:
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1)))) if err.size else None
+
+
 def _fit_dict(fit: SecondOrderFit) -> dict[str, float | None]:
     static = fit.static_stiffness_n_per_m
     return {
@@ -380,6 +389,7 @@ def metrics(s: Series) -> dict[str, Any]:
     err = (s.x_m - s.x_r_m)[run]
     sat_any = s.saturated.any(axis=1) | (np.abs(s.current_ma) >= s.current_limit_ma).any(axis=1)
     c = s.c[run]
+    late = late_threshold_s(s.config)  # as the session's deadline monitor counts
     out: dict[str, Any] = {
         "samples": len(s.t_s),
         "running_samples": int(s.running.sum()),
@@ -387,6 +397,10 @@ def metrics(s: Series) -> dict[str, Any]:
         "period_s": period,
         "tracking_rms_m": dict(zip(AXES, _rms(err), strict=True)),
         "tracking_rms_norm_m": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
+        "tracking_rms_norm_after_skip_m": _rms_norm(
+            (s.x_m - s.x_r_m)[run & (s.t_s - s.t_s[0] > TRACKING_SKIP_S)]
+        ),
+        "tracking_skip_s": TRACKING_SKIP_S,
         "demand_tracking_rms_m": dict(zip(AXES, _rms((s.x_m - s.x_d_m)[run]), strict=True)),
         "reference_offset_rms_m": dict(zip(AXES, _rms((s.x_d_m - s.x_r_m)[run]), strict=True)),
         "saturation": {
@@ -402,8 +416,10 @@ def metrics(s: Series) -> dict[str, Any]:
             "fraction_below_1": float(np.mean(c < 1.0)),
         },
         "late_cycles": {
-            "count": int(np.sum(s.lateness_s > 0.0)),
+            "count": int(np.sum(s.lateness_s > late)),
+            "threshold_s": late,
             "max_lateness_s": float(s.lateness_s.max()),
+            "lateness_p99_s": float(np.percentile(s.lateness_s, 99)),
         },
         "events": [f"{e['t_s']:.3f} {e['kind']} {e['name']}" for e in s.events],
     }

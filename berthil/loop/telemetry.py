@@ -116,6 +116,7 @@ class TelemetryObserver:
         self._drives_every = telemetry.drives_every_n_cycles
         self._truth_every = telemetry.truth_every_n_cycles
         self._stop_told: StopReason | None = None
+        self._cycle: int | None = None
 
     @classmethod
     def for_session(cls, telemetry: Telemetry, session: Any) -> TelemetryObserver:
@@ -140,7 +141,7 @@ class TelemetryObserver:
         tel = self.telemetry
         ctl = loop.controller
         est = loop.estimator
-        cycle = fb.cycle
+        self._cycle = cycle = fb.cycle
         if not cycle % self._drives_every:
             tel.publish_drives(fb, loop.session.health)
         if self._truth is not None and not cycle % self._truth_every:
@@ -182,4 +183,4 @@ class TelemetryObserver:
             if reason.category is StopCategory.IMMEDIATE:
                 tel.event("fault", reason.cause.value, reason.message, t_s=reason.t_s,
                           cycle=reason.cycle)  # fmt: skip
-        tel.event("state", state.value, "" if reason is None else str(reason))
+        tel.event("state", state.value, "" if reason is None else str(reason), cycle=self._cycle)

@@ -16,8 +16,18 @@ import msgspec
 
 from berthil.telemetry.schemas import ControlSample, DrivesSample, Event, TruthSample
 
-LATE_THRESHOLD_S = 0.0
-"""A cycle with ``lateness_s`` above this counts as late [s]."""
+
+def late_threshold_s(config: Any) -> float:
+    """The lateness above which a cycle is late [s], from a running config (plain dict:
+    ``session.late_threshold_fraction`` of the period, as the session's deadline monitor
+    counts); 0 when the config does not say."""
+    try:
+        return float(config["session"]["late_threshold_fraction"]) / float(
+            config["bus"]["control_rate_hz"]
+        )
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return 0.0
+
 
 _control = msgspec.json.Decoder(ControlSample)
 _drives = msgspec.json.Decoder(DrivesSample)
@@ -28,8 +38,15 @@ _event = msgspec.json.Decoder(Event)
 class MonitorState:
     """The latest of each key, counters over the whole watch (thread-safe)."""
 
-    def __init__(self, joint_names: list[str] | None = None, max_events: int = 8) -> None:
+    def __init__(
+        self,
+        joint_names: list[str] | None = None,
+        max_events: int = 8,
+        late_threshold_s: float = 0.0,
+    ) -> None:
         self._lock = threading.Lock()
+        self.late_threshold_s = late_threshold_s
+        """A cycle whose ``lateness_s`` exceeds this counts as late [s]."""
         self.joint_names = list(joint_names or [])
         self.control: ControlSample | None = None
         self.drives: DrivesSample | None = None
@@ -51,9 +68,9 @@ class MonitorState:
             self.controls += 1
             if self.first_cycle is None:
                 self.first_cycle = s.cycle
-            if s.lateness_s > LATE_THRESHOLD_S:
+            self.max_lateness_s = max(self.max_lateness_s, s.lateness_s)
+            if s.lateness_s > self.late_threshold_s:
                 self.late_cycles += 1
-                self.max_lateness_s = max(self.max_lateness_s, s.lateness_s)
             if any(s.saturated):
                 self.saturated_cycles += 1
 
