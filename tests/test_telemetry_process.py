@@ -34,8 +34,10 @@ def tool_session(cfg: object) -> zenoh.Session:
 
 def test_a_recorder_killed_with_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
     """Real time at 500 Hz; the telemetry process is SIGKILLed 5 s in; ``berthil log
-    recover`` gives a valid file holding every cycle up to at most 1 s before the kill."""
-    cfg = telemetry_config(tmp_path, zenoh=False)
+    recover`` gives a valid file holding every cycle up to at most 1 s before the kill.
+    Chunks are made too large to fill in 5 s: only the periodic flush bounds the loss.
+    The loop goes on; what it handed over is counted as written or dropped."""
+    cfg = telemetry_config(tmp_path, "log.chunk_size_bytes=67108864", zenoh=False)
     tel = Telemetry.from_config(cfg, joint_names=JOINTS, log_path=tmp_path / "killed.mcap")
     assert tel._proc is not None
     period = 0.002
@@ -55,7 +57,10 @@ def test_a_recorder_killed_with_sigkill_loses_at_most_the_last_second(tmp_path: 
             tel.publish_control(**synthetic_control(extra, time.perf_counter()))
     finally:
         tel.close()
-    assert tel.stats.dropped_records > 0
+    stats = tel.stats
+    assert stats.dropped_records > 0
+    assert stats.records + stats.dropped_records == k + 50
+    assert stats.frames + stats.dropped_frames == 13 * k
     killed = tmp_path / "killed.mcap"
     with open(killed, "rb") as f, pytest.raises(Exception):  # noqa: B017  (truncated)
         make_reader(f).get_summary()
