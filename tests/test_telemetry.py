@@ -68,19 +68,24 @@ def test_every_schema_is_named_inlined_and_accepts_its_own_messages() -> None:
 def test_a_control_sample_goes_over_in_binary_and_is_logged_as_its_json(tmp_path: Path) -> None:
     """The loop packs the values (numpy arrays or lists); the telemetry process builds the
     JSON: the same bytes as encoding the ControlSample directly. A vector of the wrong
-    length is an error naming it."""
+    length is an error naming it; a frame longer than classic CAN's 8 bytes is counted."""
     assert ControlSample.__struct_fields__ == CONTROL_FIELDS
     cfg = telemetry_config(tmp_path, zenoh=False)
     tel = Telemetry.from_config(cfg, clock=ManualClock(), joint_names=JOINTS)
     fields = synthetic_control(7, 0.014)
     try:
+        tel.frame_tap(0.014, 0x181, b"\x01\x02", True)
+        tel.frame_tap(0.014, 0x181, bytes(12), True)  # not classic CAN: counted, not logged
         tel.publish_control(**fields)
         tel.publish_control(**{**fields, "cycle": 8, "state": "stopping", "c": 0.25})
         with pytest.raises(TelemetryError, match=r"x_r_m.*2 values, expected 3"):
             tel.publish_control(**{**fields, "x_r_m": [0.1, 0.2]})
     finally:
         tel.close()
-    logged = [p for _, p in read_log(tel.path)[KEYS.control]]  # type: ignore[arg-type]
+    log = read_log(tel.path)  # type: ignore[arg-type]
+    assert [json.loads(p)["data"] for _, p in log[KEYS.can]] == [[1, 2]]
+    assert tel.stats.agent is not None and tel.stats.agent["frames_too_long"] == 1
+    logged = [p for _, p in log[KEYS.control]]
     expected = control_message(fields)
     assert logged[0] == encode(expected)
     assert json.loads(logged[1]) == {

@@ -10,12 +10,14 @@ deadline.
 
 **Real loop.** The controller loop itself (:class:`~berthil.loop.controller.ControllerLoop`
 on a :class:`~berthil.session.LockstepSession`, default experiment, 1 kHz period), paced
-to 1 kHz of wall-clock time by a last observer that sleeps to the next deadline, with and
-without telemetry (``TelemetryObserver.for_session`` plus the session's frame tap, Zenoh
-and the MCAP log in the telemetry process), interleaved per repeat. Measured per cycle:
-the loop's busy time (from waking to the end of the cycle: session step with emulator
-and bus, estimate, law, safety, observers); the cost of telemetry is the difference of
-the two variants; the time inside the observer is shown too.
+to 1 kHz of wall-clock time by a last observer that sleeps to the next deadline, with
+``berthil run``'s telemetry (``TelemetryObserver.for_session`` plus the session's frame
+tap, Zenoh and the MCAP log in the telemetry process) switched on and off in alternating
+blocks of cycles within one run: on this shared machine the load drifts by more than the
+effect between separate runs. Measured per cycle: the loop's busy time (from waking to
+the end of the cycle: session step with emulator and bus, estimate, law, safety,
+observers); the cost of telemetry is the difference of the on and off cycles; the time
+inside the observer is shown too.
 
 Synthetic variants, interleaved per repeat:
 
@@ -278,24 +280,43 @@ class _Pacer:
         pass
 
 
-class _Timed:
-    """Wraps an observer: the time spent in its ``on_cycle``."""
+class _Switched:
+    """Telemetry switched on and off in alternating blocks of cycles within one run: the
+    observer and the frame tap act only while ``on``; records which cycles were on."""
 
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
+    def __init__(self, observer: Any, tap: Any, block: int) -> None:
+        self.observer = observer
+        self.tap = tap
+        self.block = block
+        self.on = False
+        self.n = 0
+        self.on_cycles: list[bool] = []
         self.spent: list[float] = []
+        self.tap_s = 0.0
+        """Time in the frame tap while on [s] (with the timer's own ~0.1 µs per call)."""
+
+    def frame_tap(self, t_s: float, cob_id: int, data: bytes, is_rx: bool) -> None:
+        if self.on:
+            t0 = time.perf_counter()
+            self.tap(t_s, cob_id, data, is_rx)
+            self.tap_s += time.perf_counter() - t0
 
     def on_cycle(self, loop: object, fb: object, current_ma: object) -> None:
-        t0 = time.perf_counter()
-        self.inner.on_cycle(loop, fb, current_ma)
-        self.spent.append(time.perf_counter() - t0)
+        self.on_cycles.append(self.on)
+        if self.on:
+            t0 = time.perf_counter()
+            self.observer.on_cycle(loop, fb, current_ma)
+            self.spent.append(time.perf_counter() - t0)
+        self.n += 1
+        self.on = (self.n // self.block) % 2 == 1
 
     def on_state(self, *args: Any) -> None:
-        self.inner.on_state(*args)
+        self.observer.on_state(*args)
 
 
-def real_loop(cycles: int, telemetry: bool, tmp: Path) -> dict[str, list[float]]:
-    """The controller loop paced at 1 kHz, with or without telemetry (see the docstring)."""
+def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
+    """The controller loop paced at 1 kHz, telemetry on and off in alternating blocks of
+    ``block`` cycles (see the module docstring)."""
     import sys
 
     from berthil.loop.controller import ControllerLoop
@@ -319,72 +340,74 @@ def real_loop(cycles: int, telemetry: bool, tmp: Path) -> dict[str, list[float]]
     model = ArmModel.from_mjcf()
     with LockstepSession.from_config(cfg) as session:
         pacer = _Pacer()
-        observers: list[Any] = []
-        tel = None
-        timed = None
-        if telemetry:
-            tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
-            session.add_frame_tap(tel.frame_tap)
-            timed = _Timed(TelemetryObserver.for_session(tel, session))
-            observers.append(timed)
+        tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
+        switched = _Switched(TelemetryObserver.for_session(tel, session), tel.frame_tap, block)
+        session.add_frame_tap(switched.frame_tap)
         loop = ControllerLoop(
             session, model, cfg, truth_estimator(cfg, session, model),
-            observers=[*observers, pacer],
+            observers=[switched, pacer],
         )  # fmt: skip
         try:
             loop.run((cycles + WARM_UP_CYCLES) * session.period_s)
         finally:
-            if tel is not None:
-                tel.close()
-    n = WARM_UP_CYCLES
-    out = {"busy": pacer.busy[n:cycles], "late": pacer.late[n:cycles]}
-    if timed is not None:
-        out["observer"] = timed.spent[n:cycles]
-        out["dropped"] = [float(tel.stats.dropped_records)]  # type: ignore[union-attr]
-    return out
-
-
-def run_real_loop(cycles: int, repeats: int) -> str:
-    got: dict[bool, dict[str, list[float]]] = {
-        False: {"busy": [], "late": []},
-        True: {"busy": [], "late": [], "observer": [], "dropped": []},
+            tel.close()
+    settle = block // 5  # the first cycles of a block still see the other's after-effects
+    busy = {True: [], False: []}  # type: dict[bool, list[float]]
+    # busy[i] is cycle i+1's (from waking after cycle i to cycle i+1's end)
+    for i, b in enumerate(pacer.busy[WARM_UP_CYCLES:cycles], start=WARM_UP_CYCLES + 1):
+        if i % block >= settle and i < len(switched.on_cycles):
+            busy[switched.on_cycles[i]].append(b)
+    return {
+        "on": busy[True],
+        "off": busy[False],
+        "observer": switched.spent,
+        "tap_per_cycle": [switched.tap_s / max(1, len(switched.spent))],
+        "dropped": [float(tel.stats.dropped_records)],
     }
-    medians: dict[bool, list[float]] = {False: [], True: []}
+
+
+def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
+    on: list[float] = []
+    off: list[float] = []
+    observer: list[float] = []
+    taps: list[float] = []
+    dropped = 0
+    diffs = []
     with tempfile.TemporaryDirectory() as d:
         for _ in range(repeats):
-            for with_tel in (False, True):
-                r = real_loop(cycles, with_tel, Path(d))
-                for k, v in r.items():
-                    got[with_tel][k] += v
-                medians[with_tel].append(us(r["busy"], 50))
-    off, on = got[False], got[True]
-    mean_off, mean_on = (float(np.mean(x["busy"])) * 1e6 for x in (off, on))
+            r = real_loop(cycles, block, Path(d))
+            on += r["on"]
+            off += r["off"]
+            observer += r["observer"]
+            taps += r["tap_per_cycle"]
+            dropped += int(sum(r["dropped"]))
+            diffs.append(us(r["on"], 50) - us(r["off"], 50))
     rows = [
-        "| loop | busy median [us/cycle] | busy mean [us] | busy p99 [us] |"
-        " median of repeats min-max [us] | wake-up late p99 [us] |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| cycles | busy median [us/cycle] | busy mean [us] | busy p99 [us] |",
+        "|---|---:|---:|---:|",
     ]
-    for name, x, m, mean in (("without telemetry", off, medians[False], mean_off),
-                             ("with telemetry", on, medians[True], mean_on)):  # fmt: skip
+    for name, x in (("telemetry off", off), ("telemetry on", on)):
         rows.append(
-            f"| {name} | {us(x['busy'], 50):.1f} | {mean:.1f} | {us(x['busy'], 99):.1f} |"
-            f" {min(m):.1f}-{max(m):.1f} | {us(x['late'], 99):.1f} |"
+            f"| {name} | {us(x, 50):.1f} | {float(np.mean(x)) * 1e6:.1f} | {us(x, 99):.1f} |"
         )
-    obs = on["observer"]
-    cost_med = us(on["busy"], 50) - us(off["busy"], 50)
+    cost_med = us(on, 50) - us(off, 50)
+    cost_mean = (float(np.mean(on)) - float(np.mean(off))) * 1e6
     return (
         "The real loop: `ControllerLoop` on `LockstepSession` (default experiment, 1 kHz period,"
-        " emulator and bus in the same thread), paced to 1 kHz of wall-clock time, without and"
-        " with telemetry (`TelemetryObserver.for_session` + the frame tap; Zenoh on, MCAP log"
-        " on, default rates); *busy* = from waking to the end of the cycle. "
-        f"{repeats} repeats x {cycles} cycles per variant (after {WARM_UP_CYCLES} warm-up"
-        " cycles), interleaved.\n\n"
+        " emulator and bus in the same thread) paced to 1 kHz of wall-clock time, with the"
+        " telemetry of `berthil run` (`TelemetryObserver.for_session` + the frame tap; Zenoh"
+        " on, MCAP log on, default rates) switched on and off in alternating blocks of"
+        f" {block} cycles within each run (the first {block // 5} cycles of a block left out),"
+        " so that both see the same machine; *busy* = from waking to the end of the cycle."
+        f" {repeats} runs x {cycles} cycles.\n\n"
         + "\n".join(rows)
         + f"\n\nCost of telemetry in the real loop: **{cost_med:.1f} us per cycle on median**"
-        f" (busy median with - without), {mean_on - mean_off:.1f} us on mean; inside the"
-        f" observer alone: median {us(obs, 50):.1f} us, mean {float(np.mean(obs)) * 1e6:.1f} us,"
-        f" p99 {us(obs, 99):.1f} us (the frame tap runs inside the session step). Records"
-        f" dropped: {int(sum(on['dropped']))}. Budget (issue 11): 30 us median.\n"
+        f" (busy median on - off; per run {', '.join(f'{x:.1f}' for x in diffs)}),"
+        f" {cost_mean:.1f} us on mean; inside the observer alone: median {us(observer, 50):.1f}"
+        f" us, mean {float(np.mean(observer)) * 1e6:.1f} us, p99 {us(observer, 99):.1f} us; in"
+        f" the frame tap (inside the session step, ~13 frames per cycle, timed per call):"
+        f" {float(np.mean(taps)) * 1e6:.1f} us per cycle. Records dropped: {dropped}. Budget"
+        " (issue 11): 30 us median.\n"
     )
 
 

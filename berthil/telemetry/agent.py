@@ -40,7 +40,7 @@ from berthil.config.telemetry_schema import LogConfig, ZenohConfig
 from berthil.log.writer import SessionWriter
 from berthil.telemetry.keys import KeySpace
 from berthil.telemetry.schemas import SCHEMA_NAMES, CanFrame, ControlSample, Event, encode
-from berthil.telemetry.wire import ControlCodec, Kind, RecordReader, unpack_frames
+from berthil.telemetry.wire import MAX_DLC, ControlCodec, Kind, RecordReader, unpack_frames
 from berthil.telemetry.zsession import controller_config, open_session
 
 READ_SIZE = 1 << 20
@@ -117,6 +117,7 @@ class Agent:
         """Session time of the latest sample (time stamp of the agent's own events) [s]."""
         self.params_forwarded = 0
         self.params_refused = 0
+        self.frames_too_long = 0
         self._codec = ControlCodec(len(start.joint_names)) if start.joint_names else None
         self._topic = {
             Kind.CONTROL: self.keys.control,
@@ -224,6 +225,9 @@ class Agent:
         channel = self.start.channel
         parts = []
         for t, fid, data, rx in unpack_frames(payload):
+            if len(data) > MAX_DLC:  # cut to 8 bytes on the way: not a frame to log
+                self._frame_too_long(fid, len(data))
+                continue
             if writer is not None:
                 p = writer.frame_payload(t, fid, data, rx)
                 writer.write_frame_payload(t, p)
@@ -232,6 +236,14 @@ class Agent:
             parts.append(p)
         if parts:
             self._publish(self.keys.can, b'{"frames":[' + b",".join(parts) + b"]}")
+
+    def _frame_too_long(self, fid: int, dlc: int) -> None:
+        self.frames_too_long += 1
+        if self.frames_too_long == 1:
+            ev = Event(t_s=self.last_t_s, cycle=None, kind="warning", name="frame too long",
+                       detail=f"id 0x{fid:03x} with {dlc} data bytes (classic CAN: 8) is not"
+                       " logged; later ones are counted (frames_too_long)")  # fmt: skip
+            self._events.append(encode(ev))
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """Wait (real time) until ``…/control`` has a matching subscriber."""
@@ -261,6 +273,7 @@ class Agent:
             "published": self.published,
             "params_forwarded": self.params_forwarded,
             "params_refused": self.params_refused,
+            "frames_too_long": self.frames_too_long,
         }
         try:
             if self.writer is not None:

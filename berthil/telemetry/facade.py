@@ -122,7 +122,7 @@ class TelemetryStats:
     """Samples and events dropped: the queue was full, or the telemetry process died
     (then also everything still queued for it)."""
     dropped_frames: int = 0
-    """CAN frames dropped with them (and frames longer than 8 data bytes)."""
+    """CAN frames dropped with them."""
     agent: dict[str, Any] | None = None
     """The telemetry process's own figures at close (published, messages, frames, path)."""
 
@@ -200,8 +200,9 @@ class Telemetry:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.robot = tcfg.robot
         self.stats = TelemetryStats()
-        self._frames: list[bytes] = []
-        self._buf = bytearray()
+        self._frames: list[tuple[float, int, bytes, bool]] = []
+        self._records: list[bytes] = []
+        """Records of the current batch (joined at the flush)."""
         self._buf_records = 0
         self._next_write_s = 0.0
         self._unsent: collections.deque[list[Any]] = collections.deque()
@@ -214,7 +215,6 @@ class Telemetry:
         )
         self._control_size = self._codec.struct.size if self._codec is not None else 0
         self._states: dict[str, bytes] = {}
-        self.frame_tap = self._fast_frame_tap()  # type: ignore[method-assign,assignment]
         self._drives_every = self.drives_every_n_cycles = tcfg.drives_every_n_cycles
         self._truth_every = self.truth_every_n_cycles = tcfg.truth_every_n_cycles
         self._status_buf = b""
@@ -230,6 +230,8 @@ class Telemetry:
         self.log_on = lcfg.enabled
         self.active = self.zenoh_on or self.log_on
         """False when both Zenoh and the log are off: every call is a no-op."""
+        tap = _frame_tap(self._frames.append) if self.active else _ignore_frame
+        self.frame_tap = tap  # type: ignore[method-assign,assignment]
         start_wall = now if now is not None else datetime.now(timezone.utc)
         self.path: Path | None = None
         if self.log_on:
@@ -411,27 +413,13 @@ class Telemetry:
     def frame_tap(self, timestamp_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> None:
         """Every CAN frame the master sends (``is_rx`` False) or receives; any thread.
 
-        ``timestamp_s`` is on the session clock. The frame goes out with the next flush.
-        Classic CAN: a frame with more than 8 data bytes is counted as dropped. (Each
-        instance replaces this method by an equivalent closure without attribute
-        look-ups: it runs for every frame, ~10 per cycle.)
+        ``timestamp_s`` is on the session clock; ``data`` is immutable (bytes). The frame
+        is packed and sent with the next flush (one tuple per frame here: this runs ~10
+        times per cycle). Classic CAN: a frame with more than 8 data bytes is not logged
+        but counted (the telemetry process's ``frames_too_long``). (Each instance replaces
+        this method by an equivalent closure without attribute look-ups.)
         """
-        if len(data) > MAX_DLC:
-            self.stats.dropped_frames += 1
-            return
-        self._frames.append(FRAME.pack(timestamp_s, arbitration_id, is_rx, len(data), data))
-
-    def _fast_frame_tap(self) -> Callable[[float, int, bytes, bool], None]:
-        append, pack, stats = self._frames.append, FRAME.pack, self.stats
-
-        def frame_tap(timestamp_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> None:
-            n = len(data)
-            if n > MAX_DLC:
-                stats.dropped_frames += 1
-                return
-            append(pack(timestamp_s, arbitration_id, is_rx, n, data))
-
-        return frame_tap
+        self._frames.append((timestamp_s, arbitration_id, data, is_rx))
 
     def publish_control(
         self,
@@ -472,7 +460,7 @@ class Telemetry:
             return
         nd = np.ndarray  # vectors: numpy arrays via tolist (their items are slow to pack)
         try:
-            self._buf += self._pack_control(
+            record = self._pack_control(
                 Kind.CONTROL, self._control_size, t_s, cycle, t_s,
                 self._states.get(state) or self._state_code(state),
                 *(q_rad.tolist() if isinstance(q_rad, nd) else q_rad),
@@ -498,6 +486,7 @@ class Telemetry:
                        tau_gravity_n_m, current_ma, applied_current_ma, current_limit_ma,
                        saturated)  # fmt: skip
             raise self._control_error(vectors, exc) from exc
+        self._records.append(record)
         self._buf_records += 1
         if time.perf_counter() >= self._next_write_s:
             self.flush()
@@ -581,9 +570,16 @@ class Telemetry:
         return list(self._session_info["session"]["joint_names"])
 
     def _add(self, kind: Kind, payload: bytes, t_s: float) -> None:
-        self._buf += HEADER.pack(kind, len(payload), t_s)
-        self._buf += payload
+        self._records.append(HEADER.pack(kind, len(payload), t_s) + payload)
         self._buf_records += 1
+
+    def _pack_classic(self, batch: list[tuple[float, int, bytes, bool]]) -> tuple[bytes, int]:
+        """The frames payload of the classic CAN frames of ``batch`` (the others counted as
+        dropped) and their number."""
+        ok = [f for f in batch if len(f[2]) <= MAX_DLC]
+        self.stats.dropped_frames += len(batch) - len(ok)
+        pack = FRAME.pack
+        return b"".join([pack(t, i, rx, len(d), d) for t, i, d, rx in ok]), len(ok)
 
     @property
     def queued_records(self) -> int:
@@ -598,14 +594,19 @@ class Telemetry:
         frames = self._frames
         n_frames = len(frames)
         if n_frames:
-            payload = b"".join(frames[:n_frames])
+            batch = frames[:n_frames]
             del frames[:n_frames]  # frames tapped meanwhile (other threads) stay for the next flush
-            self._buf += HEADER.pack(Kind.FRAMES, len(payload), 0.0)
-            self._buf += payload  # counted as frames, not as a record
-        if not self._buf:
+            pack = FRAME.pack
+            try:  # a frame longer than 8 bytes keeps its dlc: the telemetry process drops it
+                payload = b"".join([pack(t, i, rx, len(d), d) for t, i, d, rx in batch])
+            except struct.error:  # longer than 255 bytes: not even its dlc fits
+                payload, n_frames = self._pack_classic(batch)
+            self._records.append(HEADER.pack(Kind.FRAMES, len(payload), 0.0))
+            self._records.append(payload)  # counted as frames, not as a record
+        if not self._records:
             return
-        buf, records = bytes(self._buf), self._buf_records
-        self._buf.clear()
+        buf, records = b"".join(self._records), self._buf_records
+        self._records.clear()
         self._buf_records = 0
         if self._dead or self._unsent_bytes > self._queue_bytes:
             self.stats.dropped_records += records
@@ -722,6 +723,19 @@ class Telemetry:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _frame_tap(
+    append: Callable[[tuple[float, int, bytes, bool]], None],
+) -> Callable[[float, int, bytes, bool], None]:
+    def frame_tap(timestamp_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        append((timestamp_s, arbitration_id, data, is_rx))
+
+    return frame_tap
+
+
+def _ignore_frame(timestamp_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+    """The frame tap of an inactive Telemetry (nothing would ever send the frames)."""
 
 
 def _no_joint_names(*values: Any) -> bytes:

@@ -111,17 +111,11 @@ def record(kind: Kind, payload: bytes, t_s: float = 0.0) -> bytes:
     return HEADER.pack(kind, len(payload), t_s) + payload
 
 
-def pack_frame(t_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> bytes:
-    """One frames-record entry (``data``: at most :data:`MAX_DLC` bytes)."""
-    if len(data) > MAX_DLC:
-        raise ValueError(f"a classic CAN frame has at most 8 data bytes, got {len(data)}")
-    return FRAME.pack(t_s, arbitration_id, 1 if is_rx else 0, len(data), data)
-
-
 def unpack_frames(payload: bytes) -> Iterator[tuple[float, int, bytes, bool]]:
-    """The frames of a frames payload, in order."""
+    """The frames of a frames payload, in order (a frame sent with more than 8 data bytes
+    comes back with its 8 first bytes padded to its dlc with zeros: its length tells)."""
     for t, fid, flags, dlc, data in FRAME.iter_unpack(payload):
-        yield t, fid, data[:dlc], bool(flags & 1)
+        yield t, fid, data[:dlc] if dlc <= MAX_DLC else data.ljust(dlc, b"\0"), bool(flags & 1)
 
 
 class RecordReader:
@@ -163,7 +157,6 @@ __all__ = [
     "ControlCodec",
     "Kind",
     "RecordReader",
-    "pack_frame",
     "record",
     "unpack_frames",
 ]
