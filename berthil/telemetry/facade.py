@@ -1,11 +1,12 @@
 """What the controller loop calls: :class:`Telemetry`, publisher and recorder in one.
 
-The loop packs each cycle's control values and CAN frames into binary records (one
-``struct.pack`` each, no JSON: :mod:`berthil.telemetry.wire`), appends them to one
-buffer, and hands that buffer to the telemetry process (:mod:`berthil.telemetry.agent`)
-through a non-blocking pipe: one ``os.writev`` every ``BATCH_S`` (20 ms), not one per
-cycle. JSON encoding, Zenoh, MCAP, compression and disk I/O run in that process, so
-they cost the control loop neither GIL time nor a delayed wake-up. Nothing here ever
+The loop packs each cycle's control values into one binary record (one ``struct.pack``,
+no JSON: :mod:`berthil.telemetry.wire`); the frame tap keeps each CAN frame as a tuple,
+packed with the others at the flush. Every ``BATCH_S`` (20 ms) the batch goes to the
+telemetry process (:mod:`berthil.telemetry.agent`) through a non-blocking pipe: one
+``os.writev``, not one write per cycle. JSON encoding, Zenoh, MCAP, compression and
+disk I/O run in that process, so they cost the control loop neither GIL time nor a
+delayed wake-up. Nothing here ever
 blocks the loop: when the pipe is full the batches wait in a bounded queue
 (``telemetry.queue_bytes``); beyond it whole batches are dropped and counted
 (:attr:`TelemetryStats.dropped_records`), and so are the batches still queued when the
