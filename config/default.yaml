@@ -173,14 +173,30 @@ calibration:                  # bridge calibration, φ identification, external 
     regressor: axial          # W(q): axial (6 terms + constant, exact for centres of mass on the link axes), monomial (12 + 1), general (36 + 1, any mass distribution)
     rls_forgetting_factor: 1.0    # λ in (0, 1]; 1 = no forgetting
     rls_initial_covariance: 1.0e+6 # P0 = this x I
+    seed: 3                   # draws the excitation waypoints and the held-out validation poses
+    waypoints: 20             # the excitation trajectory: slow minimum-jerk moves through this many random poses (margin_deg inside the limits), at rest at each
+    max_speed_deg_per_s: 40.0 # peak joint speed of its moves
+    samples_per_waypoint: 50  # at each waypoint, once at rest: this many cycles, one RLS update each (the arm at rest: no inertial torque in the gauges)
+    validation_poses: 8       # held-out poses visited after the trajectory, not used for the fit
+    max_condition_number: 1000.0  # refuse a stacked regressor conditioned worse than this
   external_force:             # T_ext = Dz(T_meas - φ W(q)), F_ext = J_SVD^-T T_ext (berthil/calibration/external.py)
-    dead_zone_n_m: [0.02, 0.02, 0.01, 0.01]  # per-joint dead-zone half width (eq. (10) form)
+    dead_zone_n_m: [0.01, 0.01, 0.005, 0.005]  # per-joint dead-zone half width (eq. (10) form); tuned with tools/compare_force_inverses.py: no force reported untouched, F_ext within 0.21 N at the 20 pushes (0.02: 0.40 N)
     inverse: svd              # svd (the paper's), pinv (plain pseudo-inverse) or damped
-    min_singular_value_m_per_rad: 0.01  # svd: directions of J with a smaller singular value are dropped
+    min_singular_value_m_per_rad: 0.01  # svd: directions of J with a smaller singular value are dropped (|elbow| below ~4°, where a push along the arm is not measurable); tools/compare_force_inverses.py: 0.02 drops directions at poses 10° from straight once a push bends the elbow by 3°
     damping_m_per_rad: 0.02   # damped: rho of J^T (J J^T + rho^2 I)^-1
   hold:                       # joint-space hold of the procedures: tau = G(q) + J^T (0,0,m g) + K (q* - q) - D q'
-    stiffness_n_m_per_rad: [60.0, 60.0, 30.0, 30.0]
-    damping_n_m_s_per_rad: [3.0, 3.0, 1.5, 1.5]
+    stiffness_n_m_per_rad: [80.0, 80.0, 50.0, 50.0]  # a 10 N push at the hand deflects the elbow ~3.5°
+    damping_n_m_s_per_rad: [5.0, 5.0, 2.5, 2.5]      # about critically damped on the model's inertias: settles in ~0.3 s
+  procedure:                  # how berthil calibrate / identify run the arm (berthil/calibration/procedure.py)
+    max_speed_deg_per_s: 40.0 # peak joint speed of the minimum-jerk moves between held poses
+    settle_speed_deg_per_s: 0.2   # at rest: over the last settle_cycles cycles every joint's angle range / their duration is at most this (0.01° over 50 ms; the drives' velocity is quantised at one encoder count per period, 1.4°/s)
+    settle_cycles: 25         # the window of consecutive ok cycles judged
+    settle_timeout_s: 3.0     # error (no reading) when the arm has not come to rest within this
+    average_cycles: 100       # control cycles averaged per held reading
+    max_retries: 2            # a reading with feedback not ok (held, degraded) is repeated at most this often, then an error
+    max_tracking_error_deg: 10.0  # stop (error) when a joint is further than this from its target
+    stop_hold_s: 0.5          # at the end, on an error or Ctrl-C: hold this long, then 0 mA and disable
+    operator_wait_s: 15.0     # real arm with --yes: assume the operator hung / took off a weight after this long
 
 session:                      # how the arm is run (berthil/session); lock-step needs none of it
   late_threshold_fraction: 0.25  # real time: a cycle whose SYNC goes out more than this fraction of the control period after its deadline is late (0.5 ms at 500 Hz)

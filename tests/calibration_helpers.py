@@ -14,7 +14,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from berthil.calibration import BridgeFitSettings, HeldReading, model_torque_n_m
-from berthil.config import load_config
+from berthil.config import BerthilConfig, load_config
 from berthil.drives import DriveSet
 from berthil.model import ArmModel
 from berthil.paths import ARM_MODEL_PATH
@@ -69,4 +69,38 @@ def synthetic_readings(
             noise = noise_sigma_counts * rng.standard_normal((n_samples, 4))
             counts = np.rint(offset + scale * tau + noise)
             out.append(HeldReading.from_samples(p, m, np.tile(q, (n_samples, 1)), counts))
+    return out
+
+
+#: Lean procedure settings for the tests against the lock-step emulator (one weight, four
+#: poses, short windows, faster moves): a calibration in ~10 s of arm time instead of 35.
+LEAN_PROCEDURE = (
+    "calibration.weights_kg=[2.0]",
+    "calibration.poses.count=4",
+    "calibration.procedure.average_cycles=20",
+    "calibration.procedure.max_speed_deg_per_s=90",
+    "calibration.procedure.stop_hold_s=0.05",
+    "calibration.identification.waypoints=8",
+    "calibration.identification.validation_poses=3",
+    "calibration.identification.max_speed_deg_per_s=90",
+    "calibration.identification.samples_per_waypoint=20",
+)
+
+
+def plant_gravity_n_m(cfg: BerthilConfig, q_rad: FloatArray) -> FloatArray:
+    """The emulated plant's own gravity torque (its model error included) at poses
+    ``q_rad`` (n, 4) [N·m], (n, 4): MuJoCo's bias force at zero velocity — what the
+    gauges read at rest with nothing touching the hand."""
+    import mujoco
+
+    from berthil.emulator.plant import ArmPlant
+
+    plant = ArmPlant(cfg.emulator, DriveSet.load(), 1.0 / cfg.bus.control_rate_hz)
+    data = mujoco.MjData(plant.mj_model)
+    out = np.empty((len(q_rad), 4))
+    for k, q in enumerate(q_rad):
+        data.qpos[:] = q
+        data.qvel[:] = 0.0
+        mujoco.mj_forward(plant.mj_model, data)
+        out[k] = data.qfrc_bias
     return out

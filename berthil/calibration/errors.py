@@ -63,6 +63,76 @@ class RankDeficientError(DegenerateDataError):
         super().__init__(reason)
 
 
+class ProcedureError(CalibrationError):
+    """Running the arm for a calibration went wrong; the arm was held, then stopped.
+
+    Attributes:
+        joint: the joint concerned (model name), or ``None``.
+        reason: what happened.
+    """
+
+    def __init__(self, reason: str, joint: str | None = None) -> None:
+        self.joint = joint
+        self.reason = reason
+        prefix = f"joint {joint}: " if joint is not None else ""
+        super().__init__(prefix + reason)
+
+
+class TargetOutsideLimitsError(ProcedureError):
+    """A target pose is not the configured margin inside a joint's limits (nothing moved)."""
+
+
+class TrackingError(ProcedureError):
+    """A joint fell further behind its target than allowed (blocked, overloaded)."""
+
+
+class SettleTimeoutError(ProcedureError):
+    """The arm did not come to rest within the allowed time."""
+
+
+class NotAtRestError(ProcedureError):
+    """The arm moved during every attempt at a reading window."""
+
+
+class ArmFaultError(ProcedureError):
+    """The drives left ENABLED during the procedure (drive fault, bus error, stopped).
+
+    Attributes:
+        cycle: the feedback's cycle index.
+        faults: the client's latched faults, as text.
+    """
+
+    def __init__(self, reason: str, *, cycle: int, faults: tuple[str, ...]) -> None:
+        self.cycle = cycle
+        self.faults = faults
+        super().__init__(reason)
+
+
+class DegradedFeedbackError(ProcedureError):
+    """Every attempt at a reading had a cycle whose feedback was held (not fresh).
+
+    Attributes:
+        attempts: how many windows were tried.
+    """
+
+    def __init__(self, reason: str, *, attempts: int) -> None:
+        self.attempts = attempts
+        super().__init__(reason)
+
+
+class IllConditionedError(DegenerateDataError):
+    """The stacked regressor of eq. (19) has full rank but a condition number above the
+    configured limit: φ would amplify the measurement noise.
+
+    Attributes:
+        condition_number: the condition number found.
+    """
+
+    def __init__(self, reason: str, condition_number: float) -> None:
+        self.condition_number = condition_number
+        super().__init__(reason)
+
+
 class CalibrationFileError(CalibrationError):
     """A result file is missing, malformed, or does not belong to this robot / calibration.
 

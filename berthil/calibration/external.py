@@ -375,14 +375,27 @@ class ExternalForceEstimator:
         self, method: ForceInverse, *, damping_m_per_rad: float | None = None
     ) -> ExternalForceEstimator:
         """The same estimator with another Jacobian inverse (for comparisons)."""
+        return self.replace(method=method, damping_m_per_rad=damping_m_per_rad)
+
+    def replace(
+        self,
+        *,
+        method: ForceInverse | None = None,
+        dead_zone_n_m: Sequence[float] | None = None,
+        min_singular_value_m_per_rad: float | None = None,
+        damping_m_per_rad: float | None = None,
+    ) -> ExternalForceEstimator:
+        """The same calibration and φ with other estimation settings (None: keep)."""
         return ExternalForceEstimator(
             scale_counts_per_n_m=[1.0 / k for k in self._scale_inv],
             offset_counts=self._offset,
             phi=self._phi,
             regressor=self._regressor,
-            dead_zone_n_m=self._dz,
-            method=method,
-            min_singular_value_m_per_rad=self._sigma_min,
+            dead_zone_n_m=self._dz if dead_zone_n_m is None else dead_zone_n_m,
+            method=self._method if method is None else method,
+            min_singular_value_m_per_rad=self._sigma_min
+            if min_singular_value_m_per_rad is None
+            else min_singular_value_m_per_rad,
             damping_m_per_rad=self._rho if damping_m_per_rad is None else damping_m_per_rad,
         )
 

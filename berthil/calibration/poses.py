@@ -202,7 +202,7 @@ def select_calibration_poses(
         if start_q_rad is None
         else np.asarray(start_q_rad, dtype=np.float64)
     )
-    order = _nearest_neighbour_tour(grid[chosen], start)
+    order = nearest_neighbour_tour(grid[chosen], start)
     idx = [chosen[k] for k in order]
     return CalibrationPoses(
         joint_names=model.joint_names,
@@ -213,11 +213,12 @@ def select_calibration_poses(
     )
 
 
-def _nearest_neighbour_tour(points: FloatArray, start: FloatArray) -> list[int]:
-    """Visiting order: always the closest (max-norm: the slowest joint) unvisited point."""
+def nearest_neighbour_tour(points: FloatArray, start: npt.ArrayLike) -> list[int]:
+    """Visiting order of ``points`` (n, 4) from ``start`` (4,): always the closest
+    unvisited point in the max-norm (the slowest joint sets a move's duration)."""
     left = list(range(points.shape[0]))
     order: list[int] = []
-    here = start
+    here = np.asarray(start, dtype=np.float64)
     while left:
         k = min(left, key=lambda i: float(np.max(np.abs(points[i] - here))))
         order.append(k)

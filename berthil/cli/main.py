@@ -12,8 +12,10 @@ from collections.abc import Sequence
 
 from berthil.cli import (
     bus_cmd,
+    calibrate_cmd,
     config_cmd,
     emulate_cmd,
+    identify_cmd,
     log_cmd,
     model_cmd,
     monitor_cmd,
@@ -33,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     config_cmd.register(sub)
     bus_cmd.register(sub)
     emulate_cmd.register(sub)
+    calibrate_cmd.register(sub)
+    identify_cmd.register(sub)
     log_cmd.register(sub)
     record_cmd.register(sub)
     monitor_cmd.register(sub)

@@ -56,12 +56,58 @@ class BridgeFitConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ProcedureConfig:
+    """How ``berthil calibrate`` and ``identify`` run the arm (berthil.calibration.procedure)."""
+
+    max_speed_deg_per_s: float = field(
+        metadata=bounds(gt=0.0, le=180.0, doc="peak joint speed of the minimum-jerk moves")
+    )
+    settle_speed_deg_per_s: float = field(
+        metadata=bounds(gt=0.0, le=30.0, doc="at rest: angle range / window time below this")
+    )
+    settle_cycles: int = field(
+        metadata=bounds(ge=2, le=10000, doc="the window of ok cycles judged at rest")
+    )
+    settle_timeout_s: float = field(
+        metadata=bounds(gt=0.0, le=60.0, doc="error when the arm has not settled by then")
+    )
+    average_cycles: int = field(metadata=bounds(ge=2, le=100000, doc="cycles per held reading"))
+    max_retries: int = field(
+        metadata=bounds(ge=0, le=100, doc="repeats of a reading whose feedback was not ok")
+    )
+    max_tracking_error_deg: float = field(
+        metadata=bounds(gt=0.0, le=90.0, doc="stop when a joint is further from its target")
+    )
+    stop_hold_s: float = field(
+        metadata=bounds(ge=0.0, le=10.0, doc="on the way out: hold this long, then disable")
+    )
+    operator_wait_s: float = field(
+        metadata=bounds(ge=0.0, le=600.0, doc="non-interactive: the operator's time per weight")
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class IdentificationConfig:
-    """φ of eq. (19) by recursive least squares (berthil.calibration.rls)."""
+    """φ of eq. (19) by recursive least squares (berthil.calibration.rls) on an excitation
+    trajectory (berthil.calibration.identification)."""
 
     regressor: Literal["axial", "monomial", "general"]
     rls_forgetting_factor: float = field(metadata=bounds(gt=0.0, le=1.0, doc="λ; 1 = none"))
     rls_initial_covariance: float = field(metadata=bounds(gt=0.0, le=1e12, doc="P0 = this x I"))
+    seed: int = field(metadata=bounds(ge=0, doc="draws the waypoints and validation poses"))
+    waypoints: int = field(metadata=bounds(ge=2, le=1000, doc="poses the trajectory stops at"))
+    max_speed_deg_per_s: float = field(
+        metadata=bounds(gt=0.0, le=180.0, doc="peak joint speed along the trajectory")
+    )
+    samples_per_waypoint: int = field(
+        metadata=bounds(ge=1, le=100000, doc="RLS samples (cycles) at rest at each waypoint")
+    )
+    validation_poses: int = field(
+        metadata=bounds(ge=1, le=1000, doc="held-out poses, visited after the fit's data")
+    )
+    max_condition_number: float = field(
+        metadata=bounds(gt=1.0, le=1e12, doc="refuse a worse conditioned stacked regressor")
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +146,7 @@ class CalibrationConfig:
     identification: IdentificationConfig
     external_force: ExternalForceConfig
     hold: HoldConfig
+    procedure: ProcedureConfig
 
     def validate(self, make_error: MakeErrorFn) -> None:
         if not self.results_dir:

@@ -1,0 +1,204 @@
+"""What ``berthil calibrate`` and ``berthil identify`` share: which session runs the arm,
+who hangs the weights, the progress bar, and the stats lines of the summary.
+
+Sessions (``--mode``, and the bus in the config):
+
+* default: the in-process emulator in lock-step (:class:`~berthil.session.LockstepSession`
+  on ``bus.channel``, python-can ``virtual``); weights through the emulator's world;
+* ``--mode realtime``: the emulator in a thread, paced in real time
+  (:class:`~berthil.session.RealtimeSession`, ``emulator="thread"``);
+* ``--external`` or a bus that is not ``virtual`` (a hardware profile, e.g.
+  ``-c config/hardware/socketcan_can0.yaml``): the drives are already on the bus — the
+  robot, or ``berthil emulate`` in another process; real time, and a person hangs the
+  weights, guided step by step (``--yes``: assume each step is done after
+  ``calibration.procedure.operator_wait_s``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from berthil.cli.common import add_config_options
+
+if TYPE_CHECKING:
+    from rich.console import Console
+    from rich.progress import Progress as RichProgress
+    from rich.progress import TaskID
+
+    from berthil.calibration.procedure import ArmStats, Progress, WeightOperator
+    from berthil.config import BerthilConfig
+    from berthil.model import ArmModel
+    from berthil.session.base import Session
+
+
+def add_session_options(parser: argparse.ArgumentParser, *, operator: bool) -> None:
+    """``-c``, ``--set``, ``--mode``, ``--external`` (and ``--yes`` for the operator)."""
+    add_config_options(parser)
+    parser.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep (default): the in-process emulator, deterministic, faster than real"
+        " time; realtime: the emulator in a thread, paced by the clock",
+    )
+    parser.add_argument(
+        "--external",
+        action="store_true",
+        help="the drives are already on the bus (the robot, or `berthil emulate` in another"
+        " process): real time, no emulator here; implied by a bus other than virtual",
+    )
+    if operator:
+        parser.add_argument(
+            "-y",
+            "--yes",
+            action="store_true",
+            help="external drives: do not wait for Enter, assume each weight change is done"
+            " after calibration.procedure.operator_wait_s (for scripts)",
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ArmSession:
+    """The session a command runs, and what it knows about it.
+
+    Attributes:
+        session: the session (not started).
+        kind: ``lockstep``, ``realtime`` (emulator thread) or ``external``.
+        emulator_seed: the in-process emulator's seed; None for external drives.
+        description: one line for the console.
+    """
+
+    session: Session
+    kind: str
+    emulator_seed: int | None
+    description: str
+
+    @property
+    def simulated(self) -> bool:
+        """The emulator runs in this process (weights through its world)."""
+        return self.kind != "external"
+
+    def operator(self, args: argparse.Namespace, cfg: BerthilConfig) -> WeightOperator:
+        """Who hangs the weights: the emulator's world, or a person at this terminal."""
+        from berthil.calibration.procedure import PromptOperator, WorldOperator
+
+        s: Any = self.session
+        if self.kind == "lockstep":
+            return WorldOperator.of_world(s.world)
+        if self.kind == "realtime":
+            return WorldOperator(lambda: _locked_world(s.arm))
+        return PromptOperator(
+            wait_s=cfg.calibration.procedure.operator_wait_s,
+            assume_done=bool(getattr(args, "yes", False)),
+        )
+
+
+@contextmanager
+def _locked_world(arm: Any) -> Iterator[Any]:
+    """The world of an emulator that runs in its own thread, under its lock."""
+    with arm.locked() as emulator:
+        yield emulator.world
+
+
+def open_arm_session(args: argparse.Namespace, cfg: BerthilConfig) -> ArmSession:
+    """The session ``--mode`` / ``--external`` / the bus ask for (module docstring)."""
+    from berthil.session import LockstepSession, RealtimeSession
+
+    bus = cfg.bus
+    where = f"{bus.interface}:{bus.channel}"
+    if args.external or bus.interface != "virtual":
+        return ArmSession(
+            RealtimeSession.from_config(cfg, emulator="external"),
+            "external",
+            None,
+            f"drives on {where} (external), real time",
+        )
+    seed = cfg.emulator.seed
+    if args.mode == "realtime":
+        return ArmSession(
+            RealtimeSession.from_config(cfg, emulator="thread"),
+            "realtime",
+            seed,
+            f"emulated arm (seed {seed}) in a thread on {where}, real time",
+        )
+    return ArmSession(
+        LockstepSession.from_config(cfg),
+        "lockstep",
+        seed,
+        f"emulated arm (seed {seed}) in lock-step on {where}",
+    )
+
+
+def load_model(cfg: BerthilConfig) -> ArmModel:
+    from berthil.model import ArmModel
+    from berthil.paths import resolve
+
+    return ArmModel.from_mjcf(resolve(cfg.model.mjcf_path))
+
+
+def console() -> Console:
+    import sys
+
+    from rich.console import Console
+
+    return Console() if sys.stdout.isatty() else Console(width=120)
+
+
+class ProgressBar:
+    """A rich progress bar fed by the procedures' :class:`Progress` reports (one bar per
+    task, the description shows the latest report and its detail)."""
+
+    def __init__(self, out: Console) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+        from rich.progress import Progress as RichProgress
+
+        self._bar: RichProgress = RichProgress(
+            TextColumn("{task.fields[task]:<9}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.description}"),
+            TimeElapsedColumn(),
+            console=out,
+            transient=not out.is_terminal,
+        )
+        self._tasks: dict[str, TaskID] = {}
+
+    def __enter__(self) -> ProgressBar:
+        self._bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._bar.stop()
+
+    def __call__(self, p: Progress) -> None:
+        text = p.description
+        d = p.detail
+        if "parameter_change" in d:
+            text += (
+                f", RLS ‖Δφ‖ {d['parameter_change']:.1e}, residual {d['residual_rms_n_m']:.3f} N·m"
+            )
+        task = self._tasks.get(p.task)
+        if task is None:
+            task = self._bar.add_task(text, total=p.total, task=p.task)
+            self._tasks[p.task] = task
+        self._bar.update(task, completed=p.completed, total=p.total, description=text)
+
+
+def stats_lines(stats: ArmStats, joint_names: tuple[str, ...], period_s: float) -> list[str]:
+    """The arm's side of the summary: cycles, saturations, degraded cycles, retries."""
+    import math
+
+    sat = ", ".join(
+        f"{n} {int(c)}" for n, c in zip(joint_names, stats.saturated_cycles, strict=True)
+    )
+    track = ", ".join(f"{math.degrees(x):.2f}" for x in stats.max_tracking_error_rad)
+    return [
+        f"cycles: {stats.cycles} ({stats.cycles * period_s:.1f} s of control time);"
+        f" current saturated (cycles per joint): {sat}",
+        f"feedback: {stats.degraded_cycles} degraded cycles, {stats.retries} readings"
+        f" repeated; largest tracking error [deg]: {track}",
+    ]
