@@ -27,6 +27,7 @@ from berthil.calibration.calibrate import calibrate_bridges
 from berthil.calibration.errors import (
     ArmFaultError,
     DegradedFeedbackError,
+    IllConditionedError,
     NotAtRestError,
     SettleTimeoutError,
     TargetOutsideLimitsError,
@@ -116,6 +117,18 @@ def test_identification_refuses_an_excitation_that_does_not_determine_phi(
             identify_gravity(arm, bridge, session.cfg.calibration)
 
 
+def test_identification_refuses_an_ill_conditioned_excitation(model: ArmModel) -> None:
+    """Six waypoints of seed 3 determine every term, but barely (condition ~3e5)."""
+    with held(model, "calibration.identification.waypoints=6") as (session, arm):
+        truth = session.truth()
+        bridge = _true_bridge_record(
+            model, truth.bridge_scale_counts_per_n_m, truth.bridge_offset_counts
+        )
+        with pytest.raises(IllConditionedError, match="condition number") as e:
+            identify_gravity(arm, bridge, session.cfg.calibration)
+    assert e.value.condition_number > 1000.0
+
+
 def _true_bridge_record(
     model: ArmModel, scale: np.ndarray, offset: np.ndarray
 ) -> BridgeCalibrationRecord:
@@ -143,7 +156,7 @@ def test_targets_outside_the_margin_are_refused_before_anything_moves(model: Arm
     with held(model) as (session, arm):
         q = np.radians([10.0, 43.0, 0.0, -30.0])  # abduction 2° from its +45° limit
         with pytest.raises(TargetOutsideLimitsError) as e:
-            _calibrate(session, arm, [np.degrees(q), *NEAR_START_DEG[:2]])
+            _calibrate(session, arm, [*NEAR_START_DEG[:2], np.degrees(q)])  # checked first
         assert arm.stats.cycles == 0
     assert e.value.joint == "shoulder_abduction"
 
