@@ -10,6 +10,11 @@ import pytest
 EDGE_MODULES = ("can", "zenoh", "mcap", "mujoco", "cantools", "canopen")
 PURE = (
     "berthil.calibration",
+    "berthil.calibration.procedure",
+    "berthil.calibration.calibrate",
+    "berthil.calibration.identify",
+    "berthil.calibration.force_check",
+    "berthil.calibration.plots",
     "berthil.control",
     "berthil.control.hold",
     "berthil.config",

@@ -5,6 +5,7 @@ operators, and the identification's rank check. Short runs near the start pose."
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import threading
@@ -218,6 +219,29 @@ def test_a_drive_fault_stops_the_procedure(model: ArmModel) -> None:
         assert np.all(session.truth().applied_current_ma == 0.0)
 
 
+def test_a_fault_while_holding_on_the_way_out_is_raised_not_swallowed(model: ArmModel) -> None:
+    with lean_session() as session:
+        with (
+            pytest.raises(ArmFaultError, match="EMCY"),
+            HeldArm.start(session, model, session.cfg.calibration),
+        ):
+            session.arm.faults.drive_fault(2)
+        assert session.client.state is DriverState.FAULT
+
+
+def test_a_fault_on_the_way_out_does_not_replace_the_error_leaving(
+    model: ArmModel, caplog: pytest.LogCaptureFixture
+) -> None:
+    with (  # noqa: PT012
+        lean_session() as session,
+        pytest.raises(KeyError, match="the run's own error"),
+        HeldArm.start(session, model, session.cfg.calibration),
+    ):
+        session.arm.faults.drive_fault(2)
+        raise KeyError("the run's own error")
+    assert "while holding the arm on the way out" in caplog.text and "EMCY" in caplog.text
+
+
 def test_current_saturation_is_counted_per_joint(model: ArmModel) -> None:
     with held(model, "calibration.procedure.max_tracking_error_deg=45") as (session, arm):
         session.world.push([0.0, 0.0, -40.0], duration_s=0.2)  # ~ 20 N·m on the shoulder
@@ -297,3 +321,29 @@ def test_prompt_operator_non_interactive_waits_its_time() -> None:
     op.begin(WeightChange(0.0, 2.0, 0, 4))
     assert "hang 2 kg at the hand (assumed done in 2 s)" in out.getvalue()
     assert not op.done(1.99) and op.done(2.0)
+
+
+def test_in_real_time_the_world_operator_works_under_the_emulator_lock(model: ArmModel) -> None:
+    """``--mode realtime``: the emulator runs in its own thread; the weights go through
+    its lock, and the arm is held in real time meanwhile."""
+    import argparse
+
+    from berthil.cli.arm_session import open_arm_session
+
+    cfg = load_config([], [*LEAN_PROCEDURE])
+    args = argparse.Namespace(mode="realtime", external=False, yes=False)
+    arm_session = open_arm_session(args, cfg)
+    assert arm_session.kind == "realtime" and arm_session.emulator_seed == cfg.emulator.seed
+    op = arm_session.operator(args, cfg)
+    session = arm_session.session
+    with contextlib.closing(session), HeldArm.start(session, model, cfg.calibration) as arm:
+        op.begin(WeightChange(0.0, 1.0, 0, 1))
+        arm.payload_kg = 1.0
+        arm.hold_for(0.1)
+        hung = session.arm.truth_now().payload_mass_kg  # type: ignore[attr-defined]
+        assert op.close() == 0.0
+        arm.payload_kg = 0.0
+        arm.hold_for(0.05)
+        off = session.arm.truth_now().payload_mass_kg  # type: ignore[attr-defined]
+        assert arm.stats.max_tracking_error_rad.max() < math.radians(2.0)
+    assert (hung, off) == (1.0, 0.0)

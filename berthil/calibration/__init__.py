@@ -9,7 +9,13 @@ external torque and force (paper, section IV.A). Pure: numpy and the arm model.
 * :mod:`~berthil.calibration.rls` — φ by recursive least squares, batch reference;
 * :mod:`~berthil.calibration.external` — T_ext and F_ext per control cycle;
 * :mod:`~berthil.calibration.results` — the result files and :func:`load_calibration`,
-  what the controller calls at start.
+  what the controller calls at start;
+* the procedures, run on any :class:`~berthil.session.Session` (the session is given;
+  import them from their modules): :mod:`~berthil.calibration.procedure` (the held arm,
+  moves, settling, readings, the weight operators), :mod:`~berthil.calibration.calibrate`
+  (:func:`calibrate_bridges`), :mod:`~berthil.calibration.identify`
+  (:func:`identify_gravity`), :mod:`~berthil.calibration.force_check` (known pushes);
+  :mod:`~berthil.calibration.plots` draws the PNGs (matplotlib, imported when it draws).
 """
 
 from __future__ import annotations

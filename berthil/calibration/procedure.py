@@ -42,6 +42,7 @@ MuJoCo import here).
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import threading
@@ -72,6 +73,7 @@ if TYPE_CHECKING:
     from berthil.session.base import Session
 
 FloatArray = npt.NDArray[np.float64]
+_log = logging.getLogger(__name__)
 
 #: ``DriverState.ENABLED.value`` (compared by value: importing the driver pulls python-can).
 _ENABLED = "enabled"
@@ -179,7 +181,6 @@ class HeldArm:
         model: the arm model (G(q), J(q), limits).
         hold: the hold law.
         settings: how to run the arm.
-        joint_names: for messages (default the model's).
     """
 
     def __init__(
@@ -220,8 +221,10 @@ class HeldArm:
         arm = cls(session, first, model, hold, settings)
         try:
             yield arm
-        finally:
-            arm.stop()
+        except BaseException as exc:
+            arm.stop(leaving=exc)
+            raise
+        arm.stop()
 
     # ------------------------------------------------------------------ state
 
@@ -455,20 +458,43 @@ class HeldArm:
 
     # ------------------------------------------------------------------ the way out
 
-    def stop(self) -> None:
+    def stop(self, *, leaving: BaseException | None = None) -> None:
         """Hold ``stop_hold_s`` (if the drives are still enabled), then ``session.stop()``
-        (0 mA, enable off). Safe twice; errors while holding are not raised over the
-        error that is leaving (the stop always goes out)."""
+        (0 mA, enable off). Safe twice.
+
+        Args:
+            leaving: the exception the run is leaving with, if any (an error, Ctrl-C). A
+                failure while holding or stopping is then logged (warning, with its
+                traceback) instead of replacing it; without one it is raised (after the
+                stop went out).
+        """
         if self._stopped:
             return
         self._stopped = True
         try:
             if self._fb.state.value == _ENABLED and self.settings.stop_hold_s > 0.0:
                 self.hold_for(self.settings.stop_hold_s)
-        except CalibrationError:
-            pass  # a fault while holding on the way out: the stop below still goes out
+        except Exception as exc:
+            if leaving is None:
+                raise
+            _log.warning(
+                "while holding the arm on the way out (leaving with %r): %s",
+                leaving,
+                exc,
+                exc_info=True,
+            )
         finally:
-            self.session.stop()
+            try:
+                self.session.stop()
+            except Exception as exc:
+                if leaving is None:
+                    raise
+                _log.warning(
+                    "while stopping the drives on the way out (leaving with %r): %s",
+                    leaving,
+                    exc,
+                    exc_info=True,
+                )
 
 
 # --------------------------------------------------------------------------- operators
