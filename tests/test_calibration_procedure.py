@@ -347,3 +347,39 @@ def test_in_real_time_the_world_operator_works_under_the_emulator_lock(model: Ar
         off = session.arm.truth_now().payload_mass_kg  # type: ignore[attr-defined]
         assert arm.stats.max_tracking_error_rad.max() < math.radians(2.0)
     assert (hung, off) == (1.0, 0.0)
+
+
+def test_a_requested_stop_interrupts_between_two_cycles_and_holds(model: ArmModel) -> None:
+    """The commands' Ctrl-C: the handler only raises a flag; the held arm stops at the
+    next cycle boundary, holds stop_hold_s and disables (the client is never left in the
+    middle of a cycle)."""
+    cfg = load_config([], [*LEAN_PROCEDURE, "calibration.procedure.stop_hold_s=0.1"])
+    flag = threading.Event()
+    with LockstepSession.from_config(cfg) as session:
+        with (  # noqa: PT012 (the interrupt must leave HeldArm.start's block)
+            pytest.raises(KeyboardInterrupt),
+            HeldArm.start(session, model, cfg.calibration, stop_requested=flag.is_set) as arm,
+        ):
+            arm.hold_for(0.02)
+            flag.set()
+            arm.hold_for(1.0)
+        assert arm.stats.cycles == 10 + 1 + 50  # 0.02 s, the cycle that saw it, the hold
+        assert session.client.state is DriverState.STOPPED
+
+
+def test_ctrl_c_in_the_commands_raises_a_flag_then_a_second_one_interrupts() -> None:
+    import signal
+
+    from berthil.cli.arm_session import ctrl_c_between_cycles
+
+    before = signal.getsignal(signal.SIGINT)
+    with ctrl_c_between_cycles() as requested:
+        assert not requested()
+        try:
+            signal.raise_signal(signal.SIGINT)  # no exception here: between cycles
+        except KeyboardInterrupt:
+            pytest.fail("the first Ctrl-C must only raise the flag")
+        assert requested()
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is before

@@ -181,6 +181,10 @@ class HeldArm:
         model: the arm model (G(q), J(q), limits).
         hold: the hold law.
         settings: how to run the arm.
+        stop_requested: polled after every cycle; when it returns true the run raises
+            ``KeyboardInterrupt`` there, between two cycles (the commands' Ctrl-C handler:
+            an interrupt that lands inside the drive client's cycle would leave it
+            half-way, and the arm could not be held on the way out).
     """
 
     def __init__(
@@ -190,6 +194,8 @@ class HeldArm:
         model: ArmModel,
         hold: JointHold,
         settings: ProcedureSettings,
+        *,
+        stop_requested: Callable[[], bool] | None = None,
     ) -> None:
         self.session = session
         self.model = model
@@ -205,6 +211,8 @@ class HeldArm:
         self._target = np.array(first.q_rad, dtype=np.float64)
         self._payload_kg = 0.0
         self._stopped = False
+        self._stopping = False
+        self._stop_requested = stop_requested
 
     @classmethod
     @contextmanager
@@ -213,12 +221,14 @@ class HeldArm:
         session: Session,
         model: ArmModel,
         config: CalibrationConfig,
+        *,
+        stop_requested: Callable[[], bool] | None = None,
     ) -> Iterator[HeldArm]:
         """Start ``session`` and hold the arm where it is; on leaving, :meth:`stop`."""
         hold = JointHold(model, session.drives, HoldGains.from_config(config.hold))
         settings = ProcedureSettings.from_config(config)
         first = session.start()
-        arm = cls(session, first, model, hold, settings)
+        arm = cls(session, first, model, hold, settings, stop_requested=stop_requested)
         try:
             yield arm
         except BaseException as exc:
@@ -263,6 +273,7 @@ class HeldArm:
         Raises:
             ArmFaultError: the client left ENABLED (drive fault, bus error, stop).
             TrackingError: a joint is further than the limit from its target.
+            KeyboardInterrupt: ``stop_requested()`` became true.
         """
         fb = self._fb
         cmd = self.hold.command(
@@ -291,6 +302,8 @@ class HeldArm:
                     f"{fb.cycle}: blocked, overloaded or a wrong model",
                     joint=self._names[worst],
                 )
+        if self._stop_requested is not None and not self._stopping and self._stop_requested():
+            raise KeyboardInterrupt
         return fb
 
     def _check_enabled(self, fb: FeedbackSet, when: str) -> None:
@@ -471,6 +484,7 @@ class HeldArm:
         if self._stopped:
             return
         self._stopped = True
+        self._stopping = True
         try:
             if self._fb.state.value == _ENABLED and self.settings.stop_hold_s > 0.0:
                 self.hold_for(self.settings.stop_hold_s)

@@ -17,7 +17,7 @@ Sessions (``--mode``, and the bus in the config):
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -131,6 +131,29 @@ def open_arm_session(args: argparse.Namespace, cfg: BerthilConfig) -> ArmSession
         seed,
         f"emulated arm (seed {seed}) in lock-step on {where}",
     )
+
+
+@contextmanager
+def ctrl_c_between_cycles() -> Iterator[Callable[[], bool]]:
+    """While inside: Ctrl-C (SIGINT) only raises a flag, which ``HeldArm`` polls after
+    each cycle (``stop_requested``) and turns into ``KeyboardInterrupt`` there, so the
+    drive client is never left half-way through a cycle and the arm can be held on the
+    way out. A second Ctrl-C raises at once."""
+    import signal
+    import threading
+
+    requested = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        if requested.is_set():
+            raise KeyboardInterrupt
+        requested.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield requested.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def load_model(cfg: BerthilConfig) -> ArmModel:

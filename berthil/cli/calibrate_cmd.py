@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from berthil.cli.arm_session import (
         ProgressBar,
         console,
+        ctrl_c_between_cycles,
         load_model,
         open_arm_session,
         stats_lines,
@@ -59,8 +60,9 @@ def run(args: argparse.Namespace) -> int:
     operator = arm_session.operator(args, cfg)
     try:
         with (
+            ctrl_c_between_cycles() as stop_requested,
             closing(arm_session.session) as session,
-            HeldArm.start(session, model, cfg.calibration) as arm,
+            HeldArm.start(session, model, cfg.calibration, stop_requested=stop_requested) as arm,
             ProgressBar(out) as bar,
         ):
             run_ = calibrate_bridges(arm, operator, cfg.calibration, progress=bar)

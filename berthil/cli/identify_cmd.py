@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from berthil.cli.arm_session import (
         ProgressBar,
         console,
+        ctrl_c_between_cycles,
         load_model,
         open_arm_session,
         stats_lines,
@@ -70,8 +71,9 @@ def run(args: argparse.Namespace) -> int:
         )
     try:
         with (
+            ctrl_c_between_cycles() as stop_requested,
             closing(arm_session.session) as session,
-            HeldArm.start(session, model, cfg.calibration) as arm,
+            HeldArm.start(session, model, cfg.calibration, stop_requested=stop_requested) as arm,
             ProgressBar(out) as bar,
         ):
             ident = identify_gravity(arm, bridge, cfg.calibration, progress=bar)
