@@ -18,6 +18,10 @@ class CalibrationError(BerthilError):
     """Root of the errors of :mod:`berthil.calibration`."""
 
 
+def _with_joint(reason: str, joint: str | None) -> str:
+    return f"joint {joint}: {reason}" if joint is not None else reason
+
+
 class DegenerateDataError(CalibrationError):
     """The data cannot determine what is asked of it: no fit is made.
 
@@ -29,8 +33,7 @@ class DegenerateDataError(CalibrationError):
     def __init__(self, reason: str, joint: str | None = None) -> None:
         self.joint = joint
         self.reason = reason
-        prefix = f"joint {joint}: " if joint is not None else ""
-        super().__init__(prefix + reason)
+        super().__init__(_with_joint(reason, joint))
 
 
 class AllPosesAlikeError(DegenerateDataError):
@@ -74,8 +77,7 @@ class ProcedureError(CalibrationError):
     def __init__(self, reason: str, joint: str | None = None) -> None:
         self.joint = joint
         self.reason = reason
-        prefix = f"joint {joint}: " if joint is not None else ""
-        super().__init__(prefix + reason)
+        super().__init__(_with_joint(reason, joint))
 
 
 class TargetOutsideLimitsError(ProcedureError):

@@ -20,7 +20,7 @@ import argparse
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from berthil.cli.common import add_config_options
 
@@ -28,8 +28,9 @@ if TYPE_CHECKING:
     from rich.console import Console
     from rich.progress import Progress as RichProgress
     from rich.progress import TaskID
+    from rich.table import Table
 
-    from berthil.calibration.procedure import ArmStats, Progress, WeightOperator
+    from berthil.calibration.procedure import ArmStats, HeldArm, Progress, WeightOperator
     from berthil.config import BerthilConfig
     from berthil.model import ArmModel
     from berthil.session.base import Session
@@ -209,6 +210,60 @@ class ProgressBar:
             task = self._bar.add_task(text, total=p.total, task=p.task)
             self._tasks[p.task] = task
         self._bar.update(task, completed=p.completed, total=p.total, description=text)
+
+
+R = TypeVar("R")
+
+INTERRUPTED = 130
+"""Exit status after Ctrl-C (128 + SIGINT)."""
+
+
+def run_held(
+    arm_session: ArmSession,
+    model: ArmModel,
+    cfg: BerthilConfig,
+    out: Console,
+    procedure: Callable[[HeldArm, ProgressBar], R],
+) -> tuple[R, float] | None:
+    """Run ``procedure(arm, progress_bar)`` on the session, the arm held throughout.
+
+    Ctrl-C is acted on between two cycles (:func:`ctrl_c_between_cycles`); leaving holds
+    the arm, then disables it, and closes the session.
+
+    Returns:
+        the procedure's result and the wall time it took [s], or None after Ctrl-C
+        (the message is printed).
+    """
+    from contextlib import closing
+
+    from berthil.calibration.procedure import HeldArm
+    from berthil.clock import MonotonicClock
+
+    wall = MonotonicClock()
+    t0 = wall.now_s()
+    try:
+        with (
+            ctrl_c_between_cycles() as stop_requested,
+            closing(arm_session.session) as session,
+            HeldArm.start(session, model, cfg.calibration, stop_requested=stop_requested) as arm,
+            ProgressBar(out) as bar,
+        ):
+            result = procedure(arm, bar)
+    except KeyboardInterrupt:
+        out.print("interrupted: the arm was held, then disabled; nothing written")
+        return None
+    return result, wall.now_s() - t0
+
+
+def summary_table(title: str, columns: tuple[str, ...]) -> Table:
+    """A rich table whose first column (the joint) is left-aligned, the others right."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=title)
+    for k, col in enumerate(columns):
+        table.add_column(escape(col), justify="left" if k == 0 else "right")
+    return table
 
 
 def stats_lines(stats: ArmStats, joint_names: tuple[str, ...], period_s: float) -> list[str]:

@@ -23,53 +23,46 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from contextlib import closing
     from datetime import datetime, timezone
 
     from rich.markup import escape
-    from rich.table import Table
 
     from berthil.calibration.calibrate import calibrate_bridges
     from berthil.calibration.errors import CalibrationFileError
     from berthil.calibration.plots import plot_bridge_fit
-    from berthil.calibration.procedure import HeldArm
     from berthil.calibration.results import (
         ResultPaths,
         load_gravity_parameters,
         write_bridge_calibration,
     )
     from berthil.cli.arm_session import (
-        ProgressBar,
+        INTERRUPTED,
         console,
-        ctrl_c_between_cycles,
         load_model,
         open_arm_session,
+        run_held,
         stats_lines,
+        summary_table,
     )
     from berthil.cli.common import load_config_from_args
-    from berthil.clock import MonotonicClock
 
     cfg = load_config_from_args(args)
     out = console()
     model = load_model(cfg)
     paths = ResultPaths.from_config(cfg.calibration)
-    wall = MonotonicClock()
-    t0 = wall.now_s()
     arm_session = open_arm_session(args, cfg)
     out.print(f"berthil calibrate: {escape(arm_session.description)}")
     operator = arm_session.operator(args, cfg)
-    try:
-        with (
-            ctrl_c_between_cycles() as stop_requested,
-            closing(arm_session.session) as session,
-            HeldArm.start(session, model, cfg.calibration, stop_requested=stop_requested) as arm,
-            ProgressBar(out) as bar,
-        ):
-            run_ = calibrate_bridges(arm, operator, cfg.calibration, progress=bar)
-    except KeyboardInterrupt:
-        out.print("interrupted: the arm was held, then disabled; nothing written")
-        return 130
-    wall_s = wall.now_s() - t0
+    done = run_held(
+        arm_session,
+        model,
+        cfg,
+        out,
+        lambda arm, bar: calibrate_bridges(arm, operator, cfg.calibration, progress=bar),
+    )
+    if done is None:
+        return INTERRUPTED
+    run_, wall_s = done
     record = run_.record(
         robot=model.robot_name,
         created_utc=datetime.now(timezone.utc),
@@ -84,15 +77,16 @@ def run(args: argparse.Namespace) -> int:
         + (f" (emulator seed {arm_session.emulator_seed})" if arm_session.simulated else ""),
     )
 
-    table = Table(title=f"bridge calibration {record.calibration_id}")
-    for col in (
-        "joint",
-        "scale [counts/(N·m)]",
-        "offset [counts]",
-        "residual RMS [counts]",
-        "max |Δτ| [N·m]",
-    ):
-        table.add_column(escape(col), justify="left" if col == "joint" else "right")
+    table = summary_table(
+        f"bridge calibration {record.calibration_id}",
+        (
+            "joint",
+            "scale [counts/(N·m)]",
+            "offset [counts]",
+            "residual RMS [counts]",
+            "max |Δτ| [N·m]",
+        ),
+    )
     for name, j in run_.fit.joints.items():
         table.add_row(
             name,

@@ -24,31 +24,28 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from contextlib import closing
     from datetime import datetime, timezone
 
     import numpy as np
     from rich.markup import escape
-    from rich.table import Table
 
     from berthil.calibration.identify import identify_gravity
     from berthil.calibration.plots import plot_identification
-    from berthil.calibration.procedure import HeldArm
     from berthil.calibration.results import (
         ResultPaths,
         load_bridge_calibration,
         write_gravity_parameters,
     )
     from berthil.cli.arm_session import (
-        ProgressBar,
+        INTERRUPTED,
         console,
-        ctrl_c_between_cycles,
         load_model,
         open_arm_session,
+        run_held,
         stats_lines,
+        summary_table,
     )
     from berthil.cli.common import load_config_from_args
-    from berthil.clock import MonotonicClock
 
     cfg = load_config_from_args(args)
     out = console()
@@ -57,8 +54,6 @@ def run(args: argparse.Namespace) -> int:
     bridge = load_bridge_calibration(
         paths.bridge_calibration, robot=model.robot_name, joint_names=model.joint_names
     )
-    wall = MonotonicClock()
-    t0 = wall.now_s()
     arm_session = open_arm_session(args, cfg)
     out.print(
         f"berthil identify: {escape(arm_session.description)}; bridge calibration"
@@ -69,18 +64,16 @@ def run(args: argparse.Namespace) -> int:
             f"[yellow]warning:[/yellow] the bridge calibration was made with emulator seed"
             f" {bridge.source.emulator_seed}, this emulator has seed {arm_session.emulator_seed}"
         )
-    try:
-        with (
-            ctrl_c_between_cycles() as stop_requested,
-            closing(arm_session.session) as session,
-            HeldArm.start(session, model, cfg.calibration, stop_requested=stop_requested) as arm,
-            ProgressBar(out) as bar,
-        ):
-            ident = identify_gravity(arm, bridge, cfg.calibration, progress=bar)
-    except KeyboardInterrupt:
-        out.print("interrupted: the arm was held, then disabled; nothing written")
-        return 130
-    wall_s = wall.now_s() - t0
+    done = run_held(
+        arm_session,
+        model,
+        cfg,
+        out,
+        lambda arm, bar: identify_gravity(arm, bridge, cfg.calibration, progress=bar),
+    )
+    if done is None:
+        return INTERRUPTED
+    ident, wall_s = done
     val = ident.validation
     batch = ident.batch
     record = ident.record(
@@ -97,15 +90,16 @@ def run(args: argparse.Namespace) -> int:
         title=f"φ identification {record.identification_id} (calibration {bridge.calibration_id})",
     )
 
-    table = Table(title=f"φ identification {record.identification_id}")
-    for col in (
-        "joint",
-        "fit residual RMS [N·m]",
-        "held-out RMS [N·m]",
-        "held-out RMS [% of max |G|]",
-        "max |G| [N·m]",
-    ):
-        table.add_column(escape(col), justify="left" if col == "joint" else "right")
+    table = summary_table(
+        f"φ identification {record.identification_id}",
+        (
+            "joint",
+            "fit residual RMS [N·m]",
+            "held-out RMS [N·m]",
+            "held-out RMS [% of max |G|]",
+            "max |G| [N·m]",
+        ),
+    )
     for i, name in enumerate(model.joint_names):
         table.add_row(
             name,
