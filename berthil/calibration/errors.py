@@ -18,6 +18,10 @@ class CalibrationError(BerthilError):
     """Root of the errors of :mod:`berthil.calibration`."""
 
 
+def _with_joint(reason: str, joint: str | None) -> str:
+    return f"joint {joint}: {reason}" if joint is not None else reason
+
+
 class DegenerateDataError(CalibrationError):
     """The data cannot determine what is asked of it: no fit is made.
 
@@ -29,8 +33,7 @@ class DegenerateDataError(CalibrationError):
     def __init__(self, reason: str, joint: str | None = None) -> None:
         self.joint = joint
         self.reason = reason
-        prefix = f"joint {joint}: " if joint is not None else ""
-        super().__init__(prefix + reason)
+        super().__init__(_with_joint(reason, joint))
 
 
 class AllPosesAlikeError(DegenerateDataError):
@@ -60,6 +63,75 @@ class RankDeficientError(DegenerateDataError):
     def __init__(self, reason: str, rank: int, n_terms: int) -> None:
         self.rank = rank
         self.n_terms = n_terms
+        super().__init__(reason)
+
+
+class ProcedureError(CalibrationError):
+    """Running the arm for a calibration went wrong; the arm was held, then stopped.
+
+    Attributes:
+        joint: the joint concerned (model name), or ``None``.
+        reason: what happened.
+    """
+
+    def __init__(self, reason: str, joint: str | None = None) -> None:
+        self.joint = joint
+        self.reason = reason
+        super().__init__(_with_joint(reason, joint))
+
+
+class TargetOutsideLimitsError(ProcedureError):
+    """A target pose is not the configured margin inside a joint's limits (nothing moved)."""
+
+
+class TrackingError(ProcedureError):
+    """A joint fell further behind its target than allowed (blocked, overloaded)."""
+
+
+class SettleTimeoutError(ProcedureError):
+    """The arm did not come to rest within the allowed time."""
+
+
+class NotAtRestError(ProcedureError):
+    """The arm moved during every attempt at a reading window."""
+
+
+class ArmFaultError(ProcedureError):
+    """The drives left ENABLED during the procedure (drive fault, bus error, stopped).
+
+    Attributes:
+        cycle: the feedback's cycle index.
+        faults: the client's latched faults, as text.
+    """
+
+    def __init__(self, reason: str, *, cycle: int, faults: tuple[str, ...]) -> None:
+        self.cycle = cycle
+        self.faults = faults
+        super().__init__(reason)
+
+
+class DegradedFeedbackError(ProcedureError):
+    """Every attempt at a reading had a cycle whose feedback was held (not fresh).
+
+    Attributes:
+        attempts: how many windows were tried.
+    """
+
+    def __init__(self, reason: str, *, attempts: int) -> None:
+        self.attempts = attempts
+        super().__init__(reason)
+
+
+class IllConditionedError(DegenerateDataError):
+    """The stacked regressor of eq. (19) has full rank but a condition number above the
+    configured limit: φ would amplify the measurement noise.
+
+    Attributes:
+        condition_number: the condition number found.
+    """
+
+    def __init__(self, reason: str, condition_number: float) -> None:
+        self.condition_number = condition_number
         super().__init__(reason)
 
 
