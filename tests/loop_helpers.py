@@ -189,6 +189,7 @@ def write_truth_results(cfg: BerthilConfig, directory: Path) -> None:
         GravityFitSummary,
         ResultPaths,
         bridge_record_from_fit,
+        emulated_plant_id,
         gravity_record,
         write_bridge_calibration,
         write_gravity_parameters,
@@ -227,7 +228,7 @@ def write_truth_results(cfg: BerthilConfig, directory: Path) -> None:
     now = datetime.now(timezone.utc)
     bridge = bridge_record_from_fit(
         fit, robot=model.robot_name, created_utc=now, emulator_seed=cfg.emulator.seed,
-        weights_kg=cfg.calibration.weights_kg,
+        weights_kg=cfg.calibration.weights_kg, emulator_plant_id=emulated_plant_id(cfg.emulator),
     )  # fmt: skip
     phi = np.array(est._phi)
     gravity = gravity_record(
@@ -237,6 +238,7 @@ def write_truth_results(cfg: BerthilConfig, directory: Path) -> None:
         calibration=bridge,
         created_utc=now,
         emulator_seed=cfg.emulator.seed,
+        emulator_plant_id=emulated_plant_id(cfg.emulator),
         fit=GravityFitSummary(
             n_samples=200, rank=AXIAL.n_terms, condition_number=1.0, forgetting_factor=1.0,
             residual_rms_n_m=(0.0,) * 4, n_validation_poses=0, validation_rms_n_m=(0.0,) * 4,

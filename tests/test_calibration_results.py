@@ -85,9 +85,9 @@ def _write_both(arm: ArmModel, directory: Path, seed: int = 1, regressor=AXIAL):
 def test_round_trip_and_what_the_controller_loads(arm: ArmModel, tmp_path: Path) -> None:
     paths, bridge, gravity = _write_both(arm, tmp_path)
     raw = yaml.safe_load(paths.bridge_calibration.read_text())
-    assert raw["schema_version"] == 1 and raw["robot"] == "bert2_left_arm"
+    assert raw["schema_version"] == 2 and raw["robot"] == "bert2_left_arm"
     assert raw["created_utc"] == "2026-12-13T12:00:00Z"  # a string, not a YAML timestamp
-    assert raw["source"] == {"emulator_seed": 1}
+    assert raw["source"] == {"emulator_seed": 1, "emulator_plant_id": None}
     assert list(raw["joints"]) == list(arm.joint_names)
     assert set(raw["joints"]["humeral_rotation"]) >= {"scale_counts_per_n_m", "offset_counts"}
     loaded = load_bridge_calibration(
@@ -128,7 +128,7 @@ def _rewrite(path: Path, **changes) -> None:
 @pytest.mark.parametrize(
     ("change", "match"),
     [
-        ({"schema_version": 2}, "schema version 2"),
+        ({"schema_version": 1}, "schema version 1"),
         ({"robot": "bert2_right_arm"}, "written for robot 'bert2_right_arm'"),
         ({"kind": "something"}, "kind 'something'"),
         ({"joints__shoulder_flexion__offset_counts": 0.0}, "edited after it was written"),

@@ -58,15 +58,22 @@ class BridgeCalibrationRun:
     duration_s: float
 
     def record(
-        self, *, robot: str, created_utc: datetime, emulator_seed: int | None
+        self,
+        *,
+        robot: str,
+        created_utc: datetime,
+        emulator_seed: int | None,
+        emulator_plant_id: str | None = None,
     ) -> BridgeCalibrationRecord:
-        """The content of ``bridge_calibration.yaml`` for this run."""
+        """The content of ``bridge_calibration.yaml`` for this run (``emulator_plant_id``:
+        :func:`~berthil.calibration.results.emulated_plant_id` against the emulator)."""
         return bridge_record_from_fit(
             self.fit,
             robot=robot,
             created_utc=created_utc,
             emulator_seed=emulator_seed,
             weights_kg=self.weights_kg,
+            emulator_plant_id=emulator_plant_id,
         )
 
 

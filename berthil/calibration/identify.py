@@ -246,6 +246,7 @@ class IdentificationRun:
         calibration: BridgeCalibrationRecord,
         created_utc: datetime,
         emulator_seed: int | None,
+        emulator_plant_id: str | None = None,
     ) -> GravityParametersRecord:
         """The content of ``gravity_parameters.yaml``: φ (RLS), its standard errors (batch
         reference), the regressor, the calibration it was measured with, the summary."""
@@ -257,6 +258,7 @@ class IdentificationRun:
             created_utc=created_utc,
             emulator_seed=emulator_seed,
             fit=self.summary(),
+            emulator_plant_id=emulator_plant_id,
         )
 
 

@@ -1,7 +1,8 @@
 """The result files the controller loads: the bridge calibration and φ of eq. (19).
 
 Both are YAML with a schema version, the robot's name, the date (UTC), where the data
-came from (``source.emulator_seed``: the emulator's seed, null on the real robot), the
+came from (``source``: against the emulator its seed and :func:`emulated_plant_id`, both
+null on the real robot), the
 numbers with their standard errors and a fit summary. Default location
 ``results/`` under the repository root (``calibration.results_dir``, gitignored)::
 
@@ -12,12 +13,12 @@ numbers with their standard errors and a fit summary. Default location
 
 ``bridge_calibration.yaml``::
 
-    schema_version: 1
+    schema_version: 2
     kind: bridge_calibration
     robot: bert2_left_arm
     created_utc: '2026-12-13T12:00:00Z'
     calibration_id: 9c1e...          # content hash: φ files name the calibration they used
-    source: {emulator_seed: 7}
+    source: {emulator_seed: 7, emulator_plant_id: 3f0a...}
     joints:
       shoulder_flexion:
         scale_counts_per_n_m: 672.4
@@ -37,7 +38,11 @@ naming the file and the command to run — a missing or malformed file, another 
 version, another robot, other joints, a file edited after it was written (its content
 hash no longer matches), a φ of another regressor than the code's, and a φ identified
 with another calibration than the current one (``berthil identify`` after every
-``berthil calibrate``).
+``berthil calibrate``). Against the emulator, a run that passes its
+:func:`emulated_plant_id` to :func:`load_calibration` also refuses results made on
+another emulated arm (another seed draws other bridge scales and offsets; another
+``model_error`` is another gravity), so a run never controls one emulated arm with the
+calibration of another.
 """
 
 from __future__ import annotations
@@ -61,14 +66,15 @@ from berthil.calibration.errors import CalibrationFileError
 from berthil.calibration.external import ExternalForceEstimator, ForceInverse
 from berthil.calibration.regressor import GravityRegressor, regressor_by_name
 from berthil.config.calibration_schema import CalibrationConfig, ExternalForceConfig
+from berthil.config.emulator_schema import EmulatorConfig
 from berthil.config.loader import read_yaml
-from berthil.config.typed import convert
+from berthil.config.typed import convert, to_plain
 from berthil.errors import BerthilError, ConfigError
 from berthil.paths import resolve
 
 FloatArray = npt.NDArray[np.float64]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 CALIBRATE_COMMAND = "berthil calibrate"
 IDENTIFY_COMMAND = "berthil identify"
 BRIDGE_KIND = "bridge_calibration"
@@ -108,9 +114,43 @@ class ResultPaths:
 
 @dataclass(frozen=True, slots=True)
 class SourceRecord:
-    """Where the data came from: ``emulator_seed`` against the emulator, else null."""
+    """Where the data came from: against the emulator its seed and
+    :func:`emulated_plant_id`; both null on the real robot."""
 
     emulator_seed: int | None
+    emulator_plant_id: str | None
+
+
+PLANT_DEFINING_KEYS = ("seed", "timestep_s", "drive", "model_error", "sensors")
+"""The ``emulator`` config values that make one emulated arm differ from another for its
+calibration (not the world, the faults or the run mode)."""
+
+
+def emulated_plant_id(emulator: EmulatorConfig) -> str:
+    """A short content hash of what defines an emulated arm (:data:`PLANT_DEFINING_KEYS`):
+    the seed draws the true bridge scales, offsets and the noise, ``model_error`` sets the
+    plant's masses, ``drive`` its friction."""
+    plain = {key: to_plain(getattr(emulator, key)) for key in PLANT_DEFINING_KEYS}
+    text = json.dumps(plain, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def check_emulated_source(source: SourceRecord, plant_id: str, path: Path, command: str) -> None:
+    """Refuse a result file made on another emulated arm than ``plant_id``.
+
+    Raises:
+        CalibrationFileError: naming the file and ``command``.
+    """
+    if source.emulator_plant_id != plant_id:
+        where = (
+            "on the real robot"
+            if source.emulator_seed is None
+            else f"on another emulated arm (seed {source.emulator_seed},"
+            f" plant {source.emulator_plant_id})"
+        )
+        raise CalibrationFileError(
+            path, f"made {where}; this emulated arm is plant {plant_id}", command
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -316,6 +356,7 @@ def bridge_record_from_fit(
     created_utc: datetime,
     emulator_seed: int | None,
     weights_kg: Sequence[float],
+    emulator_plant_id: str | None = None,
 ) -> BridgeCalibrationRecord:
     """The file content for a fit (with its content hash)."""
     record = BridgeCalibrationRecord(
@@ -324,7 +365,7 @@ def bridge_record_from_fit(
         robot=robot,
         created_utc=format_utc(created_utc),
         calibration_id="",
-        source=SourceRecord(emulator_seed=emulator_seed),
+        source=SourceRecord(emulator_seed=emulator_seed, emulator_plant_id=emulator_plant_id),
         joints=dict(fit.joints),
         fit=BridgeFitSummary(
             n_poses=fit.n_poses,
@@ -378,6 +419,7 @@ def gravity_record(
     created_utc: datetime,
     emulator_seed: int | None,
     fit: GravityFitSummary,
+    emulator_plant_id: str | None = None,
 ) -> GravityParametersRecord:
     """The file content for an identified φ (with its content hash)."""
     phi_a = np.asarray(phi, dtype=np.float64)
@@ -394,7 +436,7 @@ def gravity_record(
         identification_id="",
         calibration_id=calibration.calibration_id,
         calibration_created_utc=calibration.created_utc,
-        source=SourceRecord(emulator_seed=emulator_seed),
+        source=SourceRecord(emulator_seed=emulator_seed, emulator_plant_id=emulator_plant_id),
         regressor=RegressorRecord(name=regressor.name, terms=regressor.term_names),
         phi_n_m={n: tuple(row) for n, row in zip(names, phi_a.tolist(), strict=True)},
         phi_standard_error_n_m={n: tuple(row) for n, row in zip(names, se_a.tolist(), strict=True)},
@@ -497,7 +539,11 @@ def make_estimator(
 
 
 def load_calibration(
-    config: CalibrationConfig, *, robot: str, joint_names: Sequence[str]
+    config: CalibrationConfig,
+    *,
+    robot: str,
+    joint_names: Sequence[str],
+    emulated_plant: str | None = None,
 ) -> LoadedCalibration:
     """Load ``bridge_calibration.yaml`` and ``gravity_parameters.yaml`` from
     ``calibration.results_dir`` and check them (what the controller calls at start).
@@ -506,6 +552,8 @@ def load_calibration(
         config: the ``calibration`` config section.
         robot: the model's robot name (``ArmModel.robot_name``).
         joint_names: the model's joint names, in order.
+        emulated_plant: the :func:`emulated_plant_id` of the emulated arm the results are
+            for (None: the real robot, or no check).
 
     Raises:
         CalibrationFileError: a file is missing or refused; the message names the
@@ -513,6 +561,14 @@ def load_calibration(
     """
     paths = ResultPaths.from_config(config)
     bridge = load_bridge_calibration(paths.bridge_calibration, robot=robot, joint_names=joint_names)
+    if emulated_plant is not None:
+        check_emulated_source(
+            bridge.source, emulated_plant, paths.bridge_calibration, CALIBRATE_COMMAND
+        )
     gravity = load_gravity_parameters(paths.gravity_parameters, calibration=bridge)
+    if emulated_plant is not None:
+        check_emulated_source(
+            gravity.source, emulated_plant, paths.gravity_parameters, IDENTIFY_COMMAND
+        )
     estimator = make_estimator(bridge, gravity, config.external_force)
     return LoadedCalibration(bridge, gravity, estimator)

@@ -71,12 +71,15 @@ class ArmSession:
         kind: ``lockstep``, ``realtime`` (emulator thread) or ``external``.
         emulator_seed: the in-process emulator's seed; None for external drives.
         description: one line for the console.
+        emulator_plant_id: the in-process emulator's
+            :func:`~berthil.calibration.results.emulated_plant_id`; None for external drives.
     """
 
     session: Session
     kind: str
     emulator_seed: int | None
     description: str
+    emulator_plant_id: str | None = None
 
     @property
     def simulated(self) -> bool:
@@ -107,6 +110,7 @@ def _locked_world(arm: Any) -> Iterator[Any]:
 
 def open_arm_session(args: argparse.Namespace, cfg: BerthilConfig) -> ArmSession:
     """The session ``--mode`` / ``--external`` / the bus ask for (module docstring)."""
+    from berthil.calibration.results import emulated_plant_id
     from berthil.session import LockstepSession, RealtimeSession
 
     bus = cfg.bus
@@ -125,12 +129,14 @@ def open_arm_session(args: argparse.Namespace, cfg: BerthilConfig) -> ArmSession
             "realtime",
             seed,
             f"emulated arm (seed {seed}) in a thread on {where}, real time",
+            emulated_plant_id(cfg.emulator),
         )
     return ArmSession(
         LockstepSession.from_config(cfg),
         "lockstep",
         seed,
         f"emulated arm (seed {seed}) in lock-step on {where}",
+        emulated_plant_id(cfg.emulator),
     )
 
 

@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         robot=model.robot_name,
         created_utc=datetime.now(timezone.utc),
         emulator_seed=arm_session.emulator_seed,
+        emulator_plant_id=arm_session.emulator_plant_id,
     )
     write_bridge_calibration(paths.bridge_calibration, record)
     plot_bridge_fit(

@@ -29,10 +29,13 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from rich.markup import escape
 
+    from berthil.calibration.errors import CalibrationFileError
     from berthil.calibration.identify import identify_gravity
     from berthil.calibration.plots import plot_identification
     from berthil.calibration.results import (
+        CALIBRATE_COMMAND,
         ResultPaths,
+        check_emulated_source,
         load_bridge_calibration,
         write_gravity_parameters,
     )
@@ -59,11 +62,18 @@ def run(args: argparse.Namespace) -> int:
         f"berthil identify: {escape(arm_session.description)}; bridge calibration"
         f" {bridge.calibration_id} ({bridge.created_utc})"
     )
-    if arm_session.simulated and bridge.source.emulator_seed != arm_session.emulator_seed:
-        out.print(
-            f"[yellow]warning:[/yellow] the bridge calibration was made with emulator seed"
-            f" {bridge.source.emulator_seed}, this emulator has seed {arm_session.emulator_seed}"
-        )
+    if arm_session.emulator_plant_id is not None:
+        # the torques of one emulated arm measured with the bridges of another are wrong
+        try:
+            check_emulated_source(
+                bridge.source,
+                arm_session.emulator_plant_id,
+                paths.bridge_calibration,
+                CALIBRATE_COMMAND,
+            )
+        except CalibrationFileError:
+            arm_session.session.close()
+            raise
     done = run_held(
         arm_session,
         model,
@@ -80,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         calibration=bridge,
         created_utc=datetime.now(timezone.utc),
         emulator_seed=arm_session.emulator_seed,
+        emulator_plant_id=arm_session.emulator_plant_id,
     )
     summary = record.fit
     write_gravity_parameters(paths.gravity_parameters, record)

@@ -2,7 +2,9 @@
 
 With no arguments: the default experiment (``controller.trajectory``: the Fig. 4
 circle) against the in-process emulator in lock-step, for ``controller.duration_s``.
-It loads the calibration result files (``berthil calibrate``, ``berthil identify``),
+It loads the calibration result files (``berthil calibrate``, ``berthil identify``) —
+against the emulator, when there are none for this emulated arm (its seed and plant,
+:func:`~berthil.calibration.results.emulated_plant_id`), it runs both first and says so —
 checks the reference path against the joint limits before enabling anything, runs the
 loop (:class:`~berthil.loop.controller.ControllerLoop`) with a live status, records the
 session (telemetry and MCAP log, :mod:`berthil.telemetry`), stops cleanly (hold, then
@@ -141,7 +143,8 @@ class _LiveStatus:
 
 def run(args: argparse.Namespace) -> int:
     from berthil.calibration import load_calibration
-    from berthil.calibration.results import ResultPaths
+    from berthil.calibration.errors import CalibrationFileError
+    from berthil.calibration.results import ResultPaths, emulated_plant_id
     from berthil.errors import ConfigError
     from berthil.loop.controller import ControllerLoop, LoopState
     from berthil.loop.safety import StopCause
@@ -157,9 +160,32 @@ def run(args: argparse.Namespace) -> int:
     if not duration > 0.0:
         raise ConfigError("--duration-s", "duration_s", f"must be > 0, got {duration}")
     model = ArmModel.from_mjcf(resolve(cfg.model.mjcf_path))
-    calibration = load_calibration(
-        cfg.calibration, robot=model.robot_name, joint_names=model.joint_names
-    )
+    emulated = args.mode == "lockstep" or args.emulator == "thread"
+    plant = emulated_plant_id(cfg.emulator) if emulated else None
+    try:
+        calibration = load_calibration(
+            cfg.calibration,
+            robot=model.robot_name,
+            joint_names=model.joint_names,
+            emulated_plant=plant,
+        )
+    except CalibrationFileError as exc:
+        if plant is None:  # the robot: a person hangs the weights (berthil calibrate)
+            raise
+        print(
+            f"no calibration results for this emulated arm ({exc.path.name}: {exc.reason}):"
+            " running `berthil calibrate` and `berthil identify` first",
+            flush=True,
+        )
+        code = _calibrate_and_identify(args)
+        if code != 0:
+            return code
+        calibration = load_calibration(
+            cfg.calibration,
+            robot=model.robot_name,
+            joint_names=model.joint_names,
+            emulated_plant=plant,
+        )
     session: LockstepSession | RealtimeSession
     if args.mode == "lockstep":
         session = LockstepSession.from_config(cfg)
@@ -228,6 +254,18 @@ def run(args: argparse.Namespace) -> int:
         StopCause.OPERATOR,
     )
     return 0 if ok else 1
+
+
+def _calibrate_and_identify(args: argparse.Namespace) -> int:
+    """``berthil calibrate`` then ``berthil identify`` on the in-process emulator in
+    lock-step, with this run's config layers (same seed, same plant)."""
+    from berthil.cli import calibrate_cmd, identify_cmd
+
+    common = {"config": args.config, "overrides": args.overrides, "mode": "lockstep"}
+    code = calibrate_cmd.run(argparse.Namespace(**common, external=False, yes=True))
+    if code != 0:
+        return code
+    return identify_cmd.run(argparse.Namespace(**common, external=False))
 
 
 def _yaml_file(path: Any) -> Any:
