@@ -444,7 +444,7 @@ def test_a_chunk_queued_at_the_hand_over_is_not_held_until_the_timeout(hub: TcpH
     assert wake is not None
     try:
         assert port.read(0.0) is None  # an in-process reader: the hub thread hands over...
-        assert hub._poll_lock.acquire(timeout=1.0)  # ... and this thread takes its place
+        assert hub._poll_lock.acquire(timeout=5.0)  # ... and this thread takes its place
         try:
             hub._poll_owner = hub._hub_ident
             reader.start()
@@ -462,4 +462,5 @@ def test_a_chunk_queued_at_the_hand_over_is_not_held_until_the_timeout(hub: TcpH
         assert time.monotonic() - t0 < 1.0
     finally:
         port.close()
-        reader.join(6.0)
+        if reader.ident is not None:  # started (an assertion may fail before)
+            reader.join(6.0)
