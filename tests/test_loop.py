@@ -222,10 +222,10 @@ class _NanAfter:
         self.session = session
         self.t_s = t_s
 
-    def estimate(self, *args: object, **kwargs: object) -> object:
-        est = self.real.estimate(*args, **kwargs)  # type: ignore[attr-defined]
+    def estimate_list(self, *args: object, **kwargs: object) -> object:
+        est = self.real.estimate_list(*args, **kwargs)  # type: ignore[attr-defined]
         if self.session.time_s >= self.t_s:  # type: ignore[attr-defined]
-            return est._replace(f_ext_n=np.array([np.nan, 0.0, 0.0]))
+            return est._replace(f_ext_n=[math.nan, 0.0, 0.0])
         return est
 
 

@@ -92,6 +92,9 @@ def test_a_joint_is_checked_once_it_has_been_inside_its_margin(arm: ArmModel) ->
     assert "shoulder_abduction" in reason.message
     mon.reset()
     assert mon.check_state(feedback(q_out), zero) is None  # a new run arms afresh
+    assert mon.check_state(feedback(q_in), zero) is None
+    reason = mon.check_state(feedback(q_out), zero)  # and checks once inside again
+    assert reason is not None and reason.cause is StopCause.JOINT_LIMIT
 
 
 @pytest.mark.parametrize("bad", [math.nan, 200.0])
@@ -103,6 +106,23 @@ def test_a_non_finite_or_too_large_force_estimate_stops(arm: ArmModel, bad: floa
     nan_q[2] = math.nan
     reason = mon.check_state(feedback(nan_q), [0.0, 0.0, 0.0])
     assert reason is not None and reason.cause is StopCause.ESTIMATE
+
+
+@pytest.mark.parametrize(("field", "index", "bad"), [("q_rad", 0, math.inf),
+    ("v_rad_s", 3, math.nan), ("v_rad_s", 1, -math.inf)])  # fmt: skip
+def test_non_finite_feedback_stops(arm: ArmModel, field: str, index: int, bad: float) -> None:
+    mon = monitor(arm)
+    q, v = arm.neutral_pose_rad.copy(), np.zeros(4)
+    (q if field == "q_rad" else v)[index] = bad
+    reason = mon.check_state(feedback(q, v_rad_s=v), [0.0, 0.0, 0.0])
+    assert reason is not None and reason.cause is StopCause.ESTIMATE
+    assert "non-finite feedback" in reason.message
+
+
+def test_finite_feedback_whose_sum_overflows_is_not_called_non_finite(arm: ArmModel) -> None:
+    mon = monitor(arm)
+    v = np.array([1e308, 1e308, 0.0, 0.0])  # the hand-speed check is the one that stops this
+    assert mon.check_state(feedback(arm.neutral_pose_rad, v_rad_s=v), [0.0, 0.0, 0.0]) is None
 
 
 def test_speed_and_estimate_bounds(arm: ArmModel) -> None:
@@ -121,11 +141,20 @@ def test_speed_and_estimate_bounds(arm: ArmModel) -> None:
         ("f_hat", [0.0, 0.0, 500.0]),
         ("k_hat", [[2000.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
         ("a_hat", [[math.nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+        ("b_hat", [[0.0, 0.0, 0.0], [0.0, 0.0, math.inf], [0.0, 0.0, 0.0]]),
+        ("b_hat", [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1e4, 0.0]]),
     ):
         ctl.reset(fb.q_rad)
         setattr(ctl, name, value)
         reason = mon.check_control(fb, ctl)
         assert reason is not None and reason.cause is StopCause.ESTIMATE, name
+        assert {"f_hat": "‖f̂‖", "k_hat": "‖K̂‖", "a_hat": "‖Â‖", "b_hat": "‖B̂‖"}[name] in (
+            reason.message
+        )
+    ctl.reset(fb.q_rad)
+    ctl.xdot_m_per_s = [math.nan, 0.0, 0.0]
+    reason = mon.check_control(fb, ctl)
+    assert reason is not None and reason.cause is StopCause.SPEED
 
 
 def test_finite_currents_guard() -> None:

@@ -1,15 +1,28 @@
 """Benchmark: the whole controller loop, lock-step and real time, against the plant alone.
 
-* ``lock-step loop``: :class:`~berthil.loop.controller.ControllerLoop` on a
+Variants, each repeat interleaved with the others (the machine is shared; compare rows of
+one run):
+
+* ``loop``: :class:`~berthil.loop.controller.ControllerLoop` on a
   :class:`~berthil.session.LockstepSession` (drive client, virtual CAN bus, emulated
   drives, MuJoCo, state estimate, control law, safety) on the default experiment, at a
-  1 kHz control period: cycles per second of wall-clock time, measured between the 200th
-  and the last cycle of each repeat;
+  1 kHz control period, no observer but the benchmark's clock: cycles per second of
+  wall-clock time over the *running* cycles (from the 200th to the last before the stop;
+  the stop's hold cycles run another law and are left out);
+* ``loop + summary and status line``: with ``berthil run``'s per-cycle statistics
+  (:class:`~berthil.loop.summary.RunStatistics`) and its status line (plain text: not a
+  terminal);
+* ``loop + berthil run's observers``: also the telemetry observer and the session log
+  (:class:`~berthil.loop.telemetry.TelemetryObserver`, frame tap, telemetry process;
+  Zenoh off, the log in a temporary folder);
+* ``lock-step session alone``: the same session with fixed commands, no controller;
 * ``plant alone``: ``ArmSimulation.step_period`` at the same period (as
-  ``tools/bench_plant.py``), interleaved with the loop repeats;
-* ``real time`` (``--realtime-s S``): the loop on a
-  :class:`~berthil.session.RealtimeSession` at 500 Hz with the emulator in a thread for S
-  seconds: late cycles (the session's deadline monitor).
+  ``tools/bench_plant.py``);
+* ``breakdown``: the second and the third variant again with each part of the cycle
+  timed (``perf_counter`` around each call; the timers' own cost is stated).
+
+``--realtime-s S`` adds a run on a :class:`~berthil.session.RealtimeSession` at 500 Hz
+with the emulator in a thread for S seconds: late cycles (the session's deadline monitor).
 
 The calibration is the stand-in the tests use (the emulator's true bridges and φ fitted
 to its gravity), through the same estimator the result files give.
@@ -22,61 +35,191 @@ to its gravity), through the same estimator the result files give.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
+import io
 import statistics
 import sys
+import tempfile
 import time
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from benchlib import machine_line, write_section
 
+from berthil.cli.run_cmd import _LiveStatus
 from berthil.config import load_config
+from berthil.control.trajectory import trajectory_from_config
 from berthil.emulator import ArmSimulation
-from berthil.loop.controller import ControllerLoop
+from berthil.loop.controller import ControllerLoop, LoopState
+from berthil.loop.summary import RunStatistics
+from berthil.loop.telemetry import TelemetryObserver
 from berthil.model import ArmModel
 from berthil.paths import REPO_ROOT
 from berthil.session import LockstepSession, RealtimeSession
+from berthil.telemetry.facade import Telemetry
 
 sys.path.insert(0, str(REPO_ROOT / "tests"))
 from loop_helpers import truth_estimator
 
 FAST = ["bus.control_rate_hz=1000", "bus.accept_overload=true"]
 WARM_UP_CYCLES = 200
+LOOP = "loop"
+SUMMARY = "loop + summary and status line"
+RUN = "loop + berthil run's observers (+ telemetry and log)"
+PARTS = (
+    "model terms (ctl.observe: X, J, G, dG/dq, M)",
+    "state estimate (estimator.update)",
+    "safety (3 checks)",
+    "trajectory (X_r sample)",
+    "control law (ctl.step)",
+    "observer: summary (RunStatistics)",
+    "observer: status line",
+    "observer: telemetry (TelemetryObserver)",
+    "session.step (+ telemetry frame tap)",
+)
 
 
 class _CycleClock:
-    """Observer: wall-clock time of cycle WARM_UP_CYCLES and of the last cycle."""
+    """Observer: wall-clock time of running cycle WARM_UP_CYCLES and of the last running
+    cycle; switches ``timers`` on from the former to the latter."""
 
-    def __init__(self) -> None:
+    def __init__(self, timers: _Timers | None = None) -> None:
         self.n = 0
         self.t_first = 0.0
         self.t_last = 0.0
+        self.timers = timers
 
-    def on_cycle(self, loop: object, fb: object, current_ma: object) -> None:
+    def on_cycle(self, loop: ControllerLoop, fb: object, current_ma: object) -> None:
+        if loop.state is not LoopState.RUNNING:
+            return
         self.n += 1
-        if self.n == WARM_UP_CYCLES:
-            self.t_first = time.perf_counter()
         self.t_last = time.perf_counter()
+        if self.n == WARM_UP_CYCLES:
+            self.t_first = self.t_last
+            if self.timers is not None:
+                self.timers.on = True
 
-    def on_state(self, *args: object) -> None:
-        pass
+    def on_state(self, loop: object, state: LoopState, reason: object) -> None:
+        if state is not LoopState.RUNNING and self.timers is not None:
+            self.timers.on = False
+
+    @property
+    def cycles(self) -> int:
+        return self.n - WARM_UP_CYCLES
 
     @property
     def rate_hz(self) -> float:
-        return (self.n - WARM_UP_CYCLES) / (self.t_last - self.t_first)
+        return self.cycles / (self.t_last - self.t_first)
 
 
-def lockstep_rate(cycles: int) -> float:
-    cfg = load_config(overrides=FAST)
+class _Timers:
+    """Wall-clock time spent in wrapped calls while ``on`` [s], per label."""
+
+    def __init__(self) -> None:
+        self.on = False
+        self.total: dict[str, float] = {}
+
+    def wrap(self, obj: object, name: str, label: str) -> None:
+        call: Callable[..., Any] = getattr(obj, name)
+        self.total.setdefault(label, 0.0)
+        total, clock = self.total, time.perf_counter
+
+        def timed(*args: object) -> object:
+            t = clock()
+            out = call(*args)
+            if self.on:
+                total[label] += clock() - t
+            return out
+
+        setattr(obj, name, timed)
+
+
+def _loop_rate(variant: str, cycles: int, timed: bool = False) -> tuple[float, dict[str, float]]:
+    """Running cycles per second of one variant, and (``timed``) µs per cycle of each part."""
+    overrides = [*FAST, "telemetry.zenoh.enabled=false"]
     model = ArmModel.from_mjcf()
-    with LockstepSession.from_config(cfg) as session:
-        clock = _CycleClock()
-        loop = ControllerLoop(
-            session, model, cfg, truth_estimator(cfg, session, model), observers=[clock]
-        )
-        gc.collect()
-        loop.run(cycles * session.period_s)
-    return clock.rate_hz
+    with tempfile.TemporaryDirectory() as folder:
+        cfg = load_config(overrides=[*overrides, f"log.folder={folder}"])
+        with LockstepSession.from_config(cfg) as session:
+            tel = None
+            observers: list[Any] = []
+            limits = session.drives.current_limit_ma.tolist()
+            if variant in (SUMMARY, RUN):
+                stats = RunStatistics(limits)
+                observers = [stats, _LiveStatus(stats, enabled=True)]
+            if variant == RUN:
+                tel = Telemetry.from_config(
+                    cfg, clock=session.clock, joint_names=model.joint_names, seed=cfg.emulator.seed
+                )
+                session.add_frame_tap(tel.frame_tap)
+                observers.insert(1, TelemetryObserver(tel, limits, session.truth))
+            timers = _Timers() if timed else None
+            clock = _CycleClock(timers)
+            force = truth_estimator(cfg, session, model)
+            trajectory = None
+            if timers is not None:  # given, so that its sample can be timed (no path check)
+                q0 = np.deg2rad(np.array(cfg.emulator.initial_position_deg))
+                trajectory = trajectory_from_config(
+                    cfg.controller.trajectory, model.position_ee_in_base(q0).tolist()
+                )
+            loop = ControllerLoop(
+                session, model, cfg, force, observers=[*observers, clock], trajectory=trajectory
+            )
+            if timers is not None and trajectory is not None:
+                _instrument(timers, loop, observers, trajectory)
+            try:
+                gc.collect()
+                with contextlib.redirect_stdout(io.StringIO()):  # the status line's lines
+                    loop.run(cycles * session.period_s)
+            finally:
+                if tel is not None:
+                    tel.close()
+    parts = {}
+    if timers is not None:
+        parts = {k: v / clock.cycles * 1e6 for k, v in timers.total.items()}
+        parts["cycle"] = 1e6 / clock.rate_hz
+    return clock.rate_hz, parts
+
+
+def _instrument(
+    timers: _Timers, loop: ControllerLoop, observers: Sequence[Any], trajectory: object
+) -> None:
+    (terms, estimate, safety, traj, law, summary, status, telemetry, session) = PARTS
+    timers.wrap(loop.controller, "observe", terms)
+    timers.wrap(loop.estimator, "update", estimate)
+    for check in ("check_feedback", "check_state", "check_control"):
+        timers.wrap(loop.safety, check, safety)
+    timers.wrap(trajectory, "sample", traj)
+    timers.wrap(loop.controller, "step", law)
+    for obs in observers:
+        label = {RunStatistics: summary, _LiveStatus: status, TelemetryObserver: telemetry}
+        timers.wrap(obs, "on_cycle", label[type(obs)])
+    timers.wrap(loop.session, "step", session)
+
+
+def _timer_cost_us(n: int = 20000) -> float:
+    """What one wrapped call adds [µs] (a wrapped no-op against the bare no-op)."""
+
+    class Target:
+        def call(self) -> None:
+            pass
+
+    target = Target()
+    bare = target.call
+    start = time.perf_counter()
+    for _ in range(n):
+        bare()
+    t_bare = time.perf_counter() - start
+    timers = _Timers()
+    timers.on = True
+    timers.wrap(target, "call", "x")
+    wrapped = target.call
+    start = time.perf_counter()
+    for _ in range(n):
+        wrapped()
+    return (time.perf_counter() - start - t_bare) / n * 1e6
 
 
 def session_rate(cycles: int) -> float:
@@ -127,36 +270,74 @@ def realtime_run(seconds: float) -> dict[str, float]:
     }
 
 
+def _row(name: str, rates: Sequence[float], digits: int = 0) -> str:
+    med = statistics.median(rates)
+    return f"| {name} | {med:,.0f} | {min(rates):,.0f}-{max(rates):,.0f} | {1e6 / med:.{digits}f} |"
+
+
 def run(cycles: int, repeats: int, realtime_s: float) -> str:
-    lockstep_rate(WARM_UP_CYCLES + 100)  # warm up
+    _loop_rate(LOOP, WARM_UP_CYCLES + 100)  # warm up
     plant_rate(500)
-    loops, sessions, plants = [], [], []
+    rates: dict[str, list[float]] = {LOOP: [], SUMMARY: [], RUN: [], "session": [], "plant": []}
+    parts: dict[str, dict[str, list[float]]] = {SUMMARY: {}, RUN: {}}
     for _ in range(repeats):
-        loops.append(lockstep_rate(cycles))
-        sessions.append(session_rate(cycles))
-        plants.append(plant_rate(cycles))
-    loop_med, plant_med = statistics.median(loops), statistics.median(plants)
-    sess_med = statistics.median(sessions)
+        for variant in (LOOP, SUMMARY, RUN):
+            rates[variant].append(_loop_rate(variant, cycles)[0])
+        rates["session"].append(session_rate(cycles))
+        rates["plant"].append(plant_rate(cycles))
+        for variant in (SUMMARY, RUN):
+            for k, v in _loop_rate(variant, cycles, timed=True)[1].items():
+                parts[variant].setdefault(k, []).append(v)
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    loop_us, sess_us = 1e6 / med[LOOP], 1e6 / med["session"]
+    part = {var: {k: statistics.median(v) for k, v in p.items()} for var, p in parts.items()}
+    for p in part.values():
+        p["rest"] = p["cycle"] - sum(p.get(k, 0.0) for k in PARTS)
+        p["controller"] = sum(p[k] for k in PARTS[:5])
+        p["observers"] = sum(p.get(k, 0.0) for k in PARTS[5:8])
+    wrap_us = _timer_cost_us()
+
+    def cells(key: str) -> str:
+        return " | ".join(f"{part[v][key]:.1f}" if key in part[v] else "-" for v in (SUMMARY, RUN))
+
     lines = [
         "The whole controller loop: drive client, python-can virtual bus, emulated drives and "
         "MuJoCo, state estimate, control law, safety (`ControllerLoop` on `LockstepSession`, "
-        "default experiment, 1 kHz period), against the same session with fixed commands and "
-        "`ArmSimulation.step_period` alone at the same period; "
-        f"{repeats} repeats x {cycles} cycles, interleaved; median and min-max.",
+        "default experiment, 1 kHz period; the running cycles after the 200th), with and "
+        "without `berthil run`'s observers, against the same session with fixed commands and "
+        f"`ArmSimulation.step_period` alone at the same period; {repeats} repeats x {cycles} "
+        "cycles, every variant once per repeat, interleaved; median and min-max.",
         "",
         "| variant | median [cycles/s] | min-max [cycles/s] | median [us/cycle] |",
         "|---|---:|---:|---:|",
-        f"| lock-step loop | {loop_med:,.0f} | {min(loops):,.0f}-{max(loops):,.0f} "
-        f"| {1e6 / loop_med:.0f} |",
-        f"| lock-step session alone (fixed commands) | {sess_med:,.0f} "
-        f"| {min(sessions):,.0f}-{max(sessions):,.0f} | {1e6 / sess_med:.0f} |",
-        f"| plant alone | {plant_med:,.0f} | {min(plants):,.0f}-{max(plants):,.0f} "
-        f"| {1e6 / plant_med:.1f} |",
+        _row(f"lock-step {LOOP}", rates[LOOP]),
+        _row(f"lock-step {SUMMARY}", rates[SUMMARY]),
+        _row(f"lock-step {RUN}", rates[RUN]),
+        _row("lock-step session alone (fixed commands)", rates["session"]),
+        _row("plant alone", rates["plant"], 1),
         "",
-        f"Loop / plant: **{loop_med / plant_med:.3f}x** (target >= 0.12x, set when the plant "
-        "ran 25,000 cycles/s: ~3000 loop cycles/s); the controller's share of a loop cycle "
-        f"(estimate, law, safety): {1e6 / loop_med - 1e6 / sess_med:.0f} us of "
-        f"{1e6 / loop_med:.0f} us.",
+        f"Loop / plant: **{med[LOOP] / med['plant']:.3f}x** (target >= 0.12x, set when the "
+        "plant ran 25,000 cycles/s: ~3000 loop cycles/s); with the summary and status line "
+        f"{med[SUMMARY] / med['plant']:.3f}x, with every observer of `berthil run` "
+        f"{med[RUN] / med['plant']:.3f}x. The session alone is "
+        f"{med['session'] / med['plant']:.3f}x of the plant: the most a loop on this session "
+        "could reach with a controller that cost nothing. The controller side of the bare "
+        f"loop (loop minus session alone): {loop_us - sess_us:.0f} us of {loop_us:.0f} us.",
+        "",
+        "Where a cycle goes: the second and the third variant run again with every part "
+        f"timed, interleaved with the rest, median of the {repeats} repeats [us/cycle]; each "
+        f"timed call adds ~{wrap_us:.2f} us (10-11 calls per cycle), in the whole cycle and "
+        "in the rest. With the telemetry process running, the parts of the cycle compete with "
+        "it for the machine's two cores.",
+        "",
+        f"| part | {SUMMARY} | {RUN} |",
+        "|---|---:|---:|",
+        *(f"| {k} | {cells(k)} |" for k in PARTS),
+        f"| loop's own code, the clock observer, the timers (the rest) | {cells('rest')} |",
+        f"| **controller side** (terms, estimate, safety, trajectory, law) "
+        f"| **{part[SUMMARY]['controller']:.1f}** | {part[RUN]['controller']:.1f} |",
+        f"| observers | {cells('observers')} |",
+        f"| whole cycle (timed run) | {cells('cycle')} |",
     ]
     if realtime_s > 0.0:
         rt = realtime_run(realtime_s)

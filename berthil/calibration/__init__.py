@@ -42,6 +42,7 @@ from berthil.calibration.errors import (
 from berthil.calibration.external import (
     ExternalForceEstimate,
     ExternalForceEstimator,
+    ExternalForceValues,
     ForceInverse,
     dead_zone,
     force_from_torque,
@@ -93,6 +94,7 @@ __all__ = [
     "DegenerateDataError",
     "ExternalForceEstimate",
     "ExternalForceEstimator",
+    "ExternalForceValues",
     "ForceInverse",
     "GravityParametersRecord",
     "GravityRegressor",

@@ -304,6 +304,24 @@ class ExternalForceEstimate(NamedTuple):
     n_dropped: int
 
 
+class ExternalForceValues(NamedTuple):
+    """One cycle's estimate as Python floats (:meth:`ExternalForceEstimator.estimate_list`).
+
+    Attributes:
+        torque_measured_n_m, torque_gravity_n_m, torque_external_n_m: T_meas, T_G = φ·W(q),
+            T_ext, 4 floats each [N·m], joint order.
+        f_ext_n: the paper's F_ext = J_SVD⁻ᵀ T_ext = −(force on the hand), 3 floats [N],
+            base frame.
+        n_dropped: directions the SVD inverse dropped.
+    """
+
+    torque_measured_n_m: list[float]
+    torque_gravity_n_m: list[float]
+    torque_external_n_m: list[float]
+    f_ext_n: list[float]
+    n_dropped: int
+
+
 class ExternalForceEstimator:
     """Bridge counts + pose + Jacobian → external torque and force, once per cycle.
 
@@ -420,6 +438,48 @@ class ExternalForceEstimator:
         q = np.asarray(q_rad, dtype=np.float64).reshape(4).tolist()
         return np.array(self.gravity_torque_list(q))
 
+    def estimate_list(
+        self,
+        q_rad: Sequence[float],
+        bridge_counts: Sequence[float],
+        jacobian: Sequence[Sequence[float]],
+        known_torque_n_m: Sequence[float] | None = None,
+    ) -> ExternalForceValues:
+        """:meth:`estimate` on Python floats, for the control loop (no numpy call).
+
+        Args:
+            q_rad: joint angles [rad], 4 floats (``q.tolist()``).
+            bridge_counts: raw bridge readings [counts], 4 numbers.
+            jacobian: J(q), 3 rows of 4 floats [m/rad] (base frame).
+            known_torque_n_m: body-own torques besides gravity, as for :meth:`estimate`.
+        """
+        c0, c1, c2, c3 = bridge_counts
+        o, k = self._offset, self._scale_inv
+        m0, m1, m2, m3 = t_meas = [
+            (c0 - o[0]) * k[0], (c1 - o[1]) * k[1], (c2 - o[2]) * k[2], (c3 - o[3]) * k[3]
+        ]  # fmt: skip
+        w = self._regressor.evaluate_list(q_rad)
+        p0, p1, p2, p3 = self._phi
+        g0, g1, g2, g3 = t_g = [
+            sum(map(mul, p0, w)), sum(map(mul, p1, w)), sum(map(mul, p2, w)), sum(map(mul, p3, w))
+        ]  # fmt: skip
+        if known_torque_n_m is not None:
+            k0, k1, k2, k3 = known_torque_n_m
+            g0, g1, g2, g3 = g0 + k0, g1 + k1, g2 + k2, g3 + k3
+        w0, w1, w2, w3 = self._dz
+        # T_ext = Dz(T_meas − T_G − T_known), the dead zone of eq. (10) per joint
+        x = m0 - g0
+        e0 = x - w0 if x > w0 else (x + w0 if x < -w0 else 0.0)
+        x = m1 - g1
+        e1 = x - w1 if x > w1 else (x + w1 if x < -w1 else 0.0)
+        x = m2 - g2
+        e2 = x - w2 if x > w2 else (x + w2 if x < -w2 else 0.0)
+        x = m3 - g3
+        e3 = x - w3 if x > w3 else (x + w3 if x < -w3 else 0.0)
+        t_ext = [e0, e1, e2, e3]
+        sol = force_from_torque(jacobian, t_ext, self._method, self._sigma_min, self._rho)
+        return ExternalForceValues(t_meas, t_g, t_ext, list(sol.force_n), sol.n_dropped)
+
     def estimate(
         self,
         q_rad: npt.ArrayLike,
@@ -440,29 +500,36 @@ class ExternalForceEstimator:
                 (the controller loop passes the link's inertial and Coriolis torques),
                 4 values [N·m]; None: none.
         """
-        q = np.asarray(q_rad, dtype=np.float64).tolist()
-        counts = np.asarray(bridge_counts, dtype=np.float64).tolist()
         jac = np.asarray(jacobian, dtype=np.float64).tolist()
-        t_meas = self.measured_torque_list(counts)
-        t_g = self.gravity_torque_list(q)
-        t_body = t_g
-        if known_torque_n_m is not None:
-            k0, k1, k2, k3 = known_torque_n_m
-            t_body = [t_g[0] + k0, t_g[1] + k1, t_g[2] + k2, t_g[3] + k3]
-        dz = self._dz
-        t_ext = [dead_zone(t_meas[i] - t_body[i], dz[i]) for i in range(4)]
-        sol = force_from_torque(jac, t_ext, self._method, self._sigma_min, self._rho)
-        f = sol.force_n
-        r2 = 0.0
-        for i in range(4):
-            e = t_ext[i] - (jac[0][i] * f[0] + jac[1][i] * f[1] + jac[2][i] * f[2])
-            r2 += e * e
+        v = self.estimate_list(
+            np.asarray(q_rad, dtype=np.float64).tolist(),
+            np.asarray(bridge_counts, dtype=np.float64).tolist(),
+            jac,
+            known_torque_n_m,
+        )
+        f = v.f_ext_n
         return ExternalForceEstimate(
-            torque_measured_n_m=np.array(t_meas),
-            torque_gravity_n_m=np.array(t_g),
-            torque_external_n_m=np.array(t_ext),
+            torque_measured_n_m=np.array(v.torque_measured_n_m),
+            torque_gravity_n_m=np.array(v.torque_gravity_n_m),
+            torque_external_n_m=np.array(v.torque_external_n_m),
             f_ext_n=np.array(f),
             force_on_hand_in_base_n=np.array((-f[0], -f[1], -f[2])),
-            unexplained_torque_n_m=math.sqrt(r2),
-            n_dropped=sol.n_dropped,
+            unexplained_torque_n_m=unexplained_torque(jac, v.torque_external_n_m, f),
+            n_dropped=v.n_dropped,
         )
+
+
+def unexplained_torque(
+    jacobian: Sequence[Sequence[float]], torque_n_m: Sequence[float], force_n: Sequence[float]
+) -> float:
+    """‖T − Jᵀ F‖ [N·m]: the part of the joint torques T (4) that the force F (3) at the
+    hand does not explain, J 3 rows of 4 [m/rad]."""
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = jacobian
+    t0, t1, t2, t3 = torque_n_m
+    f0, f1, f2 = force_n
+    return math.sqrt(
+        (t0 - a0 * f0 - b0 * f1 - c0 * f2) ** 2
+        + (t1 - a1 * f0 - b1 * f1 - c1 * f2) ** 2
+        + (t2 - a2 * f0 - b2 * f1 - c2 * f2) ** 2
+        + (t3 - a3 * f0 - b3 * f1 - c3 * f2) ** 2
+    )

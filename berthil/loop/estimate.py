@@ -38,7 +38,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from berthil.calibration.external import ExternalForceEstimator
+from berthil.calibration.external import ExternalForceEstimator, unexplained_torque
 from berthil.driver.types import FeedbackSet
 from berthil.model import ArmModel, CycleTerms
 
@@ -56,12 +56,15 @@ class StateEstimator:
         compensate_link_dynamics: subtract the link's inertial and Coriolis torques.
         acceleration_cutoff_hz: low-pass of the differenced velocity [Hz] (> 0).
 
-    Attributes after :meth:`update` (base frame, joint order):
-        q_rad, v_rad_s: float64 arrays (4,) [rad], [rad/s].
+    Attributes after :meth:`update` (base frame, joint order; lists are fresh each cycle):
+        q_rad, v_rad_s: the feedback's float64 arrays (4,) [rad], [rad/s].
         f_ext_raw_n: the unfiltered F_ext [N], 3 floats.
         f_ext_n: the filtered F_ext the law uses [N], 3 floats.
-        torque_measured_n_m, torque_gravity_n_m, torque_external_n_m: arrays (4,) [N·m].
-        unexplained_torque_n_m: ‖T_ext − Jᵀ F_ext‖ [N·m].
+        torque_measured_n_m, torque_gravity_n_m, torque_external_n_m: 4 floats each [N·m].
+        unexplained_torque_n_m: ‖T_ext − Jᵀ F_ext‖ [N·m] (computed when read).
+
+    Scalar Python on the model terms of the cycle (:class:`~berthil.model.CycleTerms`,
+    shared with the law): one pinocchio call of its own (``rnea``), no numpy arithmetic.
     """
 
     def __init__(
@@ -84,13 +87,13 @@ class StateEstimator:
         self.period_s = float(period_s)
         self.compensate_link_dynamics = compensate_link_dynamics
         self._beta = 1.0 - math.exp(-2.0 * math.pi * acceleration_cutoff_hz * period_s)
-        self._armature = np.diag(np.array(model.pinocchio_model.armature, dtype=np.float64))
+        self._armature = [float(x) for x in model.pinocchio_model.armature]
         self._terms = CycleTerms(model)
-        self._v_prev: FloatArray | None = None
-        self.qdd_rad_s2: FloatArray = np.zeros(4)
-        """The low-passed joint acceleration [rad/s²], (4,)."""
-        self.torque_dynamics_n_m: FloatArray = np.zeros(4)
-        """The link's dynamic torques subtracted [N·m], (4,) (zero when not compensated)."""
+        self._v_prev: list[float] | None = None
+        self.qdd_rad_s2: list[float] = [0.0] * 4
+        """The low-passed joint acceleration [rad/s²], 4 floats."""
+        self.torque_dynamics_n_m: list[float] = [0.0] * 4
+        """The link's dynamic torques subtracted [N·m], 4 floats (zero when not compensated)."""
         self._alpha = (
             1.0 - math.exp(-2.0 * math.pi * f_ext_cutoff_hz * period_s)
             if f_ext_cutoff_hz > 0.0
@@ -100,15 +103,21 @@ class StateEstimator:
         self.v_rad_s: FloatArray = np.zeros(4)
         self.f_ext_raw_n: list[float] = [0.0, 0.0, 0.0]
         self.f_ext_n: list[float] = [0.0, 0.0, 0.0]
-        self.torque_measured_n_m: FloatArray = np.zeros(4)
-        self.torque_gravity_n_m: FloatArray = np.zeros(4)
-        self.torque_external_n_m: FloatArray = np.zeros(4)
-        self.unexplained_torque_n_m = 0.0
+        self.torque_measured_n_m: list[float] = [0.0] * 4
+        self.torque_gravity_n_m: list[float] = [0.0] * 4
+        self.torque_external_n_m: list[float] = [0.0] * 4
+        self._jac: list[list[float]] = [[0.0] * 4 for _ in range(3)]
+
+    @property
+    def unexplained_torque_n_m(self) -> float:
+        """‖T_ext − Jᵀ F_ext‖ of the last update (raw F_ext) [N·m]: what no force at the
+        hand explains (contact elsewhere, model error)."""
+        return unexplained_torque(self._jac, self.torque_external_n_m, self.f_ext_raw_n)
 
     def reset(self) -> None:
         """Filters back to rest: F_ext 0 N, q̈ 0 (the start of a run)."""
         self.f_ext_n = [0.0, 0.0, 0.0]
-        self.qdd_rad_s2 = np.zeros(4)
+        self.qdd_rad_s2 = [0.0] * 4
         self._v_prev = None
 
     def update(self, fb: FeedbackSet, terms: CycleTerms | None = None) -> None:
@@ -125,16 +134,27 @@ class StateEstimator:
             terms.update(q)  # always: a caller may refill one array in place each cycle
         known = None
         if self.compensate_link_dynamics:
-            if self._v_prev is not None:
-                self.qdd_rad_s2 = self.qdd_rad_s2 + self._beta * (
-                    (v - self._v_prev) / self.period_s - self.qdd_rad_s2
-                )
-            self._v_prev = v
-            link_inertia = np.array(terms.mass) - self._armature
-            self.torque_dynamics_n_m = link_inertia @ self.qdd_rad_s2 + np.array(terms.coriolis(v))
-            known = self.torque_dynamics_n_m.tolist()
-        est = self.force.estimate(q, fb.bridge_counts, terms.jac, known_torque_n_m=known)
-        raw = est.f_ext_n.tolist()
+            a0, a1, a2, a3 = self.qdd_rad_s2
+            vl = v.tolist()
+            prev = self._v_prev
+            if prev is not None:
+                b, t = self._beta, self.period_s
+                a0 += b * ((vl[0] - prev[0]) / t - a0)
+                a1 += b * ((vl[1] - prev[1]) / t - a1)
+                a2 += b * ((vl[2] - prev[2]) / t - a2)
+                a3 += b * ((vl[3] - prev[3]) / t - a3)
+                self.qdd_rad_s2 = [a0, a1, a2, a3]
+            self._v_prev = vl
+            # (M − I_a) q̈ + V q̇ = rnea(q, q̇, q̈) − G − I_a q̈
+            tau = terms.inverse_dynamics(v, np.array(self.qdd_rad_s2))
+            g, ia = terms.g, self._armature
+            known = self.torque_dynamics_n_m = [
+                tau[0] - g[0] - ia[0] * a0, tau[1] - g[1] - ia[1] * a1,
+                tau[2] - g[2] - ia[2] * a2, tau[3] - g[3] - ia[3] * a3,
+            ]  # fmt: skip
+        jac = terms.jac
+        est = self.force.estimate_list(q.tolist(), fb.bridge_counts.tolist(), jac, known)
+        raw = est.f_ext_n
         a = self._alpha
         f = self.f_ext_n
         self.f_ext_n = [f[0] + a * (raw[0] - f[0]), f[1] + a * (raw[1] - f[1]),
@@ -145,4 +165,4 @@ class StateEstimator:
         self.torque_measured_n_m = est.torque_measured_n_m
         self.torque_gravity_n_m = est.torque_gravity_n_m
         self.torque_external_n_m = est.torque_external_n_m
-        self.unexplained_torque_n_m = est.unexplained_torque_n_m
+        self._jac = jac

@@ -91,9 +91,10 @@ class StopReason:
         return f"{kind} at t = {self.t_s:.3f} s: {self.message}"
 
 
-def _norm(rows: Sequence[Sequence[float]]) -> float:
-    """Frobenius norm of a nested list (NaN propagates)."""
-    return math.sqrt(sum(x * x for row in rows for x in row))
+def _norm3x3(rows: Sequence[Sequence[float]]) -> float:
+    """Frobenius norm of 3 rows of 3 floats (NaN propagates; ±inf gives inf)."""
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    return math.sqrt(a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i)
 
 
 class SafetyMonitor:
@@ -103,6 +104,9 @@ class SafetyMonitor:
         config: ``controller.safety``.
         lower_rad, upper_rad: joint limits [rad], joint order.
         joint_names: names for the messages.
+
+    Every check runs every cycle on Python floats; the common case (nothing wrong) costs
+    a few comparisons, the messages are built only when a check fails.
     """
 
     def __init__(
@@ -118,10 +122,12 @@ class SafetyMonitor:
         self._lower = [float(x) + margin for x in lower_rad]
         self._upper = [float(x) - margin for x in upper_rad]
         self._armed = [False] * len(self._lower)
+        self._all_armed = False
 
     def reset(self) -> None:
         """A new run: every joint's limit check waits until the joint is inside the margin."""
         self._armed = [False] * len(self._lower)
+        self._all_armed = False
 
     def check_feedback(self, fb: FeedbackSet) -> StopReason | None:
         """Immediate causes: the client latched a fault or left ENABLED."""
@@ -151,10 +157,35 @@ class SafetyMonitor:
         """
         q = fb.q_rad.tolist()
         v = fb.v_rad_s.tolist()
-        if not all(math.isfinite(x) for x in q + v):
+        # A sum is finite only if every term is (NaN and ±inf propagate); finite values
+        # whose sum overflows are told apart by the element-wise check.
+        if not math.isfinite(sum(q) + sum(v)) and not all(map(math.isfinite, q + v)):
             return StopReason(
                 StopCause.ESTIMATE, fb.cycle, fb.t_s, f"non-finite feedback q = {q}, q̇ = {v}"
             )
+        for x, lo, hi in zip(q, self._lower, self._upper, strict=True):
+            if not lo <= x <= hi:
+                reason = self._limits(fb, q)
+                if reason is not None:
+                    return reason
+                break
+        else:  # every joint inside its margin: every one armed
+            if not self._all_armed:
+                self._armed = [True] * len(self._armed)
+                self._all_armed = True
+        f0, f1, f2 = f_ext_n
+        f = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        if not f <= self.config.f_ext_bound_n:  # NaN too
+            return StopReason(
+                StopCause.ESTIMATE,
+                fb.cycle,
+                fb.t_s,
+                f"|F_ext| = {f:.1f} N beyond {self.config.f_ext_bound_n:g} N (or non-finite)",
+            )
+        return None
+
+    def _limits(self, fb: FeedbackSet, q: list[float]) -> StopReason | None:
+        """Some joint is outside its margin: arm those inside, stop for an armed one outside."""
         armed = self._armed
         for i, x in enumerate(q):
             inside = self._lower[i] <= x <= self._upper[i]
@@ -170,20 +201,13 @@ class SafetyMonitor:
                     f" {math.degrees(lim):.2f}° ({self.config.joint_limit_margin_deg:g}° inside"
                     " its limit)",
                 )
-        f = math.sqrt(sum(x * x for x in f_ext_n))
-        if not f <= self.config.f_ext_bound_n:  # NaN too
-            return StopReason(
-                StopCause.ESTIMATE,
-                fb.cycle,
-                fb.t_s,
-                f"|F_ext| = {f:.1f} N beyond {self.config.f_ext_bound_n:g} N (or non-finite)",
-            )
         return None
 
     def check_control(self, fb: FeedbackSet, ctl: ComplianceController) -> StopReason | None:
         """Controlled causes seen by the law: Cartesian speed, the adaptive estimates."""
         c = self.config
-        speed = math.sqrt(sum(x * x for x in ctl.xdot_m_per_s))
+        x0, x1, x2 = ctl.xdot_m_per_s
+        speed = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         if not speed <= c.cartesian_speed_limit_m_per_s:
             return StopReason(
                 StopCause.SPEED,
@@ -192,11 +216,23 @@ class SafetyMonitor:
                 f"hand speed {speed * 1e3:.0f} mm/s beyond"
                 f" {c.cartesian_speed_limit_m_per_s * 1e3:.0f} mm/s",
             )
+        f0, f1, f2 = ctl.f_hat
+        f_hat = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        a_hat = _norm3x3(ctl.a_hat)
+        b_hat = _norm3x3(ctl.b_hat)
+        k_hat = _norm3x3(ctl.k_hat)
+        if (
+            f_hat <= c.f_hat_bound_n
+            and a_hat <= c.a_hat_bound_kg
+            and b_hat <= c.b_hat_bound_n_s_per_m
+            and k_hat <= c.k_hat_bound_n_s_per_m
+        ):  # NaN fails every comparison
+            return None
         for name, value, bound in (
-            ("‖f̂‖", math.sqrt(sum(x * x for x in ctl.f_hat)), c.f_hat_bound_n),
-            ("‖Â‖", _norm(ctl.a_hat), c.a_hat_bound_kg),
-            ("‖B̂‖", _norm(ctl.b_hat), c.b_hat_bound_n_s_per_m),
-            ("‖K̂‖", _norm(ctl.k_hat), c.k_hat_bound_n_s_per_m),
+            ("‖f̂‖", f_hat, c.f_hat_bound_n),
+            ("‖Â‖", a_hat, c.a_hat_bound_kg),
+            ("‖B̂‖", b_hat, c.b_hat_bound_n_s_per_m),
+            ("‖K̂‖", k_hat, c.k_hat_bound_n_s_per_m),
         ):
             if not value <= bound:
                 return StopReason(
@@ -205,7 +241,7 @@ class SafetyMonitor:
                     fb.t_s,
                     f"{name} = {value:.4g} beyond {bound:g} (or non-finite)",
                 )
-        return None
+        return None  # not reached: the comparisons above are the same
 
 
 def finite_currents(current_ma: Sequence[float]) -> bool:

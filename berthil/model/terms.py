@@ -43,13 +43,30 @@ class CycleTerms:
     Owns one pinocchio ``Data``: one instance per thread.
     """
 
-    __slots__ = ("_data", "_fid", "_model", "_one_pass", "dg", "g", "jac", "mass", "q", "x")
+    __slots__ = (
+        "_armature",
+        "_data",
+        "_fid",
+        "_model",
+        "_one_pass",
+        "dg",
+        "g",
+        "jac",
+        "mass",
+        "q",
+        "x",
+    )
 
     def __init__(self, arm: ArmModel) -> None:
         self._model = arm.pinocchio_model
         self._data = self._model.createData()
         self._fid = arm.end_effector_frame_id
         self._one_pass = gravity_derivative_pass_fills_kinematics(self._model)
+        armature = [float(x) for x in self._model.armature]
+        # I_a that inverse_dynamics adds itself where rnea leaves it out (older pinocchio)
+        self._armature: list[float] | None = (
+            armature if any(armature) and not rnea_includes_armature(self._model) else None
+        )
         self.x: list[float] = [0.0] * 3
         self.jac: list[list[float]] = [[0.0] * 4 for _ in range(3)]
         self.g: list[float] = [0.0] * 4
@@ -88,6 +105,26 @@ class CycleTerms:
             [m03, m13, m23, m33],
         ]
 
+    def inverse_dynamics(self, v_rad_s: FloatArray, a_rad_s2: FloatArray) -> list[float]:
+        """M(q) q̈ + V(q, q̇) q̇ + G(q) at the last :meth:`update`'s q [N·m], 4 floats.
+
+        One recursive Newton-Euler pass (``pinocchio.rnea``); M with the rotor armature, as
+        :attr:`mass` (joint damping and friction not in).
+
+        Args:
+            v_rad_s: q̇, float64 array (4,) [rad/s].
+            a_rad_s2: q̈, float64 array (4,) [rad/s²].
+        """
+        if self.q is None:
+            raise ValueError("CycleTerms.inverse_dynamics needs update(q) first")
+        tau: list[float] = pin.rnea(self._model, self._data, self.q, v_rad_s, a_rad_s2).tolist()
+        ia = self._armature
+        if ia is not None:
+            a0, a1, a2, a3 = a_rad_s2.tolist()
+            return [tau[0] + ia[0] * a0, tau[1] + ia[1] * a1, tau[2] + ia[2] * a2,
+                    tau[3] + ia[3] * a3]  # fmt: skip
+        return tau
+
     def coriolis(self, v_rad_s: FloatArray) -> list[float]:
         """V(q, q̇) q̇ at the last :meth:`update`'s q [N·m], 4 floats (joint damping not in)."""
         if self.q is None:
@@ -95,6 +132,25 @@ class CycleTerms:
         nle = pin.nonLinearEffects(self._model, self._data, self.q, v_rad_s).tolist()
         g = self.g
         return [nle[0] - g[0], nle[1] - g[1], nle[2] - g[2], nle[3] - g[3]]
+
+
+def rnea_includes_armature(model: pin.Model) -> bool:
+    """Whether ``pinocchio.rnea`` adds the rotor armature ``I_a q̈`` (pinocchio 3 does).
+
+    Probed once at a configuration inside the limits against ``crba`` (which has it) and
+    ``nonLinearEffects``: rnea(q, q̇, q̈) = M(q) q̈ + nle(q, q̇).
+    """
+    lower, upper = model.lowerPositionLimit, model.upperPositionLimit
+    q = lower + 0.4 * (upper - lower)
+    rng = np.random.default_rng(0)
+    v = rng.uniform(-1.0, 1.0, model.nv)
+    a = rng.uniform(-1.0, 1.0, model.nv)
+    data = model.createData()
+    mass = pin.crba(model, data, q).copy()
+    mass = np.triu(mass) + np.triu(mass, 1).T
+    expected = mass @ a + pin.nonLinearEffects(model, data, q, v)
+    tau = pin.rnea(model, data, q, v, a)
+    return bool(np.allclose(tau, expected, rtol=1e-9, atol=1e-12))
 
 
 def gravity_derivative_pass_fills_kinematics(model: pin.Model) -> bool:
