@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from operator import truediv
+from typing import NamedTuple
 
 from berthil.driver.types import FeedbackSet
 from berthil.loop.controller import ControllerLoop, LoopState
@@ -23,8 +24,7 @@ RMS_SKIP_S = 5.0
 LATE_EVERY_N_CYCLES = 100
 
 
-@dataclass(frozen=True, slots=True)
-class Status:
+class Status(NamedTuple):
     """The live status of a run (one cycle's view).
 
     Attributes:
@@ -69,27 +69,36 @@ class RunStatistics:
         self.cycles += 1
         running = loop.state is LoopState.RUNNING
         ctl = loop.controller
-        x, x_r = ctl.x_m, loop.x_r_m
-        err = math.sqrt(sum((a - b) ** 2 for a, b in zip(x, x_r, strict=True))) if running else 0.0
-        f = loop.estimator.f_ext_n
-        f_norm = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-        frac = max(abs(i) / lim for i, lim in zip(current_ma, self._limit, strict=True))
+        c = ctl.c
         if running:
+            (x0, x1, x2), (r0, r1, r2) = ctl.x_m, loop.x_r_m
+            d0, d1, d2 = x0 - r0, x1 - r1, x2 - r2
+            sq = d0 * d0 + d1 * d1 + d2 * d2
+            err = math.sqrt(sq)
             self.running_cycles += 1
             if loop.t_run_s > RMS_SKIP_S:
-                self._sq_error_sum += err * err
+                self._sq_error_sum += sq
                 self._sq_error_n += 1
-            self.max_error_m = max(self.max_error_m, err)
-            self.c_one_cycles += ctl.c == 1.0
-            self.min_c = min(self.min_c, ctl.c)
+            if err > self.max_error_m:
+                self.max_error_m = err
+            self.c_one_cycles += c == 1.0
+            if c < self.min_c:
+                self.min_c = c
             self.saturated_cycles += ctl.saturated
-        self.max_f_ext_n = max(self.max_f_ext_n, f_norm)
-        self.max_current_fraction = max(self.max_current_fraction, frac)
+        else:
+            err = 0.0
+        f0, f1, f2 = loop.estimator.f_ext_n
+        f_norm = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        if len(current_ma) != len(self._limit):
+            raise ValueError(f"{len(current_ma)} currents for {len(self._limit)} drives")
+        frac = max(map(truediv, map(abs, current_ma), self._limit))
+        if f_norm > self.max_f_ext_n:
+            self.max_f_ext_n = f_norm
+        if frac > self.max_current_fraction:
+            self.max_current_fraction = frac
         if self.cycles % LATE_EVERY_N_CYCLES == 0:
             self._read_late(loop)
-        self.last = Status(
-            loop.t_run_s, loop.state.value, err, f_norm, ctl.c, frac, self.late_cycles
-        )
+        self.last = Status(loop.t_run_s, loop.state.value, err, f_norm, c, frac, self.late_cycles)
 
     def on_state(self, loop: ControllerLoop, state: LoopState, reason: StopReason | None) -> None:
         self.states.append((loop.t_run_s, state.value, reason))
