@@ -17,7 +17,9 @@ one run):
   Zenoh off, the log in a temporary folder);
 * ``lock-step session alone``: the same session with fixed commands, no controller;
 * ``plant alone``: ``ArmSimulation.step_period`` at the same period (as
-  ``tools/bench_plant.py``);
+  ``tools/bench_plant.py``), 10,000 steps right before and right after the loop variants of
+  each repeat: the ratios are taken per repeat against the mean of the two, so that a
+  change in the machine's load between repeats hits both sides of a ratio alike;
 * ``breakdown``: the second and the third variant again with each part of the cycle
   timed (``perf_counter`` around each call; the timers' own cost is stated).
 
@@ -65,6 +67,7 @@ from loop_helpers import truth_estimator
 
 FAST = ["bus.control_rate_hz=1000", "bus.accept_overload=true"]
 WARM_UP_CYCLES = 200
+PLANT_STEPS = 10_000
 LOOP = "loop"
 SUMMARY = "loop + summary and status line"
 RUN = "loop + berthil run's observers (+ telemetry and log)"
@@ -277,18 +280,28 @@ def _row(name: str, rates: Sequence[float], digits: int = 0) -> str:
 
 def run(cycles: int, repeats: int, realtime_s: float) -> str:
     _loop_rate(LOOP, WARM_UP_CYCLES + 100)  # warm up
-    plant_rate(500)
+    plant_rate(PLANT_STEPS)
     rates: dict[str, list[float]] = {LOOP: [], SUMMARY: [], RUN: [], "session": [], "plant": []}
+    ratios: dict[str, list[float]] = {LOOP: [], SUMMARY: [], RUN: [], "session": []}
     parts: dict[str, dict[str, list[float]]] = {SUMMARY: {}, RUN: {}}
     for _ in range(repeats):
+        before = plant_rate(PLANT_STEPS)
         for variant in (LOOP, SUMMARY, RUN):
             rates[variant].append(_loop_rate(variant, cycles)[0])
         rates["session"].append(session_rate(cycles))
-        rates["plant"].append(plant_rate(cycles))
+        plant = 0.5 * (before + plant_rate(PLANT_STEPS))
+        rates["plant"].append(plant)
+        for variant in ratios:
+            ratios[variant].append(rates[variant][-1] / plant)
         for variant in (SUMMARY, RUN):
             for k, v in _loop_rate(variant, cycles, timed=True)[1].items():
                 parts[variant].setdefault(k, []).append(v)
     med = {k: statistics.median(v) for k, v in rates.items()}
+    ratio = {k: statistics.median(v) for k, v in ratios.items()}
+
+    def spread(key: str) -> str:
+        return f"{min(ratios[key]):.3f}-{max(ratios[key]):.3f}"
+
     loop_us, sess_us = 1e6 / med[LOOP], 1e6 / med["session"]
     part = {var: {k: statistics.median(v) for k, v in p.items()} for var, p in parts.items()}
     for p in part.values():
@@ -316,13 +329,14 @@ def run(cycles: int, repeats: int, realtime_s: float) -> str:
         _row("lock-step session alone (fixed commands)", rates["session"]),
         _row("plant alone", rates["plant"], 1),
         "",
-        f"Loop / plant: **{med[LOOP] / med['plant']:.3f}x** (target >= 0.12x, set when the "
-        "plant ran 25,000 cycles/s: ~3000 loop cycles/s); with the summary and status line "
-        f"{med[SUMMARY] / med['plant']:.3f}x, with every observer of `berthil run` "
-        f"{med[RUN] / med['plant']:.3f}x. The session alone is "
-        f"{med['session'] / med['plant']:.3f}x of the plant: the most a loop on this session "
-        "could reach with a controller that cost nothing. The controller side of the bare "
-        f"loop (loop minus session alone): {loop_us - sess_us:.0f} us of {loop_us:.0f} us.",
+        "Ratios to the plant, per repeat (median, min-max over the repeats): "
+        f"**loop {ratio[LOOP]:.3f}x** ({spread(LOOP)}; target >= 0.12x, set when the plant ran "
+        f"25,000 cycles/s: ~3000 loop cycles/s); with the summary and status line "
+        f"{ratio[SUMMARY]:.3f}x ({spread(SUMMARY)}); with every observer of `berthil run` "
+        f"{ratio[RUN]:.3f}x ({spread(RUN)}). The session alone is {ratio['session']:.3f}x "
+        f"({spread('session')}): the most a loop on this session could reach with a "
+        "controller that cost nothing. The controller side of the bare loop (loop minus "
+        f"session alone, medians): {loop_us - sess_us:.0f} us of {loop_us:.0f} us.",
         "",
         "Where a cycle goes: the second and the third variant run again with every part "
         f"timed, interleaved with the rest, median of the {repeats} repeats [us/cycle]; each "

@@ -93,7 +93,7 @@ class CycleTerms:
             pin.computeJointJacobians(model, data, q_rad)  # oMi and data.J at q
             self.g = pin.computeGeneralizedGravity(model, data, q_rad).tolist()
         self.x = pin.updateFramePlacement(model, data, fid).translation.tolist()
-        self.jac = pin.getFrameJacobian(model, data, fid, _LWA).tolist()[:3]
+        self.jac = pin.getFrameJacobian(model, data, fid, _LWA)[:3].tolist()
         # M is symmetric; older pinocchio releases fill only its upper triangle.
         (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = pin.crba(
             model, data, q_rad
