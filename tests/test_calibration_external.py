@@ -3,6 +3,8 @@ convention end to end against the emulated arm (physics + sensors, no bus)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from calibration_helpers import TRUE_OFFSET, TRUE_SCALE
@@ -18,7 +20,7 @@ from berthil.calibration import (
     force_from_torque,
 )
 from berthil.calibration.derivation import random_poses
-from berthil.calibration.external import force_from_torque_reference
+from berthil.calibration.external import force_from_torque_reference, force_if_well_conditioned
 from berthil.config import load_config
 from berthil.control.hold import HoldGains, JointHold
 from berthil.drives import DriveSet
@@ -76,6 +78,52 @@ def test_closed_form_inverses_equal_numpy(
             assert abs(fast.min_singular_value_m_per_rad - s[-1]) <= tol
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.lists(st.floats(-3.0, -0.2), min_size=3, max_size=3),
+    st.lists(st.floats(-5.0, 5.0), min_size=4, max_size=4),
+    st.sampled_from([0.0, SIGMA_MIN, 0.05]),
+)
+def test_the_well_conditioned_shortcut_is_the_svd_inverse_where_nothing_is_dropped(
+    seed: int, log_s: list[float], torque: list[float], sigma_min: float
+) -> None:
+    s = sorted((0.6 * 10.0**x for x in log_s), reverse=True)
+    if sigma_min > 0.0 and abs(s[-1] - sigma_min) < 1e-6 * sigma_min:
+        return  # on the threshold itself either decision is right
+    j = _jacobian(seed, s).tolist()
+    fast = force_if_well_conditioned(j, torque, sigma_min)
+    full = force_from_torque(j, torque, ForceInverse.SVD, sigma_min)
+    if s[-1] > sigma_min:
+        assert fast is not None and full.n_dropped == 0
+        scale = max(max(abs(x) for x in full.force_n), 1.0)
+        assert np.allclose(fast, full.force_n, rtol=0.0, atol=1e-9 * scale)
+    else:
+        assert fast is None and full.n_dropped > 0
+
+
+@pytest.mark.parametrize("method", list(ForceInverse))
+def test_estimate_lists_equal_the_full_inverse_on_and_off_the_singularity(
+    arm: ArmModel, model_phi: np.ndarray, method: ForceInverse
+) -> None:
+    est = _estimator(arm, model_phi, TRUE_SCALE, TRUE_OFFSET, (0.01, 0.01, 0.005, 0.005))
+    est = est.with_method(method, damping_m_per_rad=0.02)
+    rng = np.random.default_rng(9)
+    dropped = 0
+    for k, q in enumerate(random_poses(arm, 40, 8)):
+        if k % 4 == 0:
+            q[3] = math.radians(rng.uniform(-3.0, 3.0))  # elbow nearly straight: SVD drops
+        t = arm.gravity(q) - arm.jacobian_position(q).T @ rng.normal(0.0, 3.0, 3)
+        counts = np.rint(np.array(TRUE_OFFSET) + np.array(TRUE_SCALE) * t).tolist()
+        jac = arm.jacobian_position(q).tolist()
+        got = est.estimate_list(q.tolist(), counts, jac)
+        full = force_from_torque(jac, got.torque_external_n_m, method, SIGMA_MIN, 0.02)
+        assert np.allclose(got.f_ext_n, full.force_n, rtol=1e-12, atol=1e-12)
+        assert got.n_dropped == full.n_dropped
+        dropped += got.n_dropped
+    assert (dropped > 0) == (method is ForceInverse.SVD)
+
+
 def test_repeated_singular_values_and_zero_jacobian() -> None:
     j = _jacobian(1, [0.4, 0.4, 0.4])  # A = 0.16 I: a triple eigenvalue
     t = [1.0, -2.0, 0.5, 0.3]
@@ -86,6 +134,12 @@ def test_repeated_singular_values_and_zero_jacobian() -> None:
     assert np.allclose(sol.force_n, force_from_torque_reference(j2, t, ForceInverse.SVD, SIGMA_MIN))
     zero = force_from_torque(np.zeros((3, 4)).tolist(), t, ForceInverse.SVD, SIGMA_MIN)
     assert zero.force_n == (0.0, 0.0, 0.0) and zero.n_dropped == 3
+    # the shortcut leaves these to the full inverse: no direction to drop is not decided
+    assert force_if_well_conditioned(np.zeros((3, 4)).tolist(), t, 0.0) is None
+    assert force_if_well_conditioned(j2.tolist(), t, SIGMA_MIN) is None
+    nan_j = j.copy()
+    nan_j[1, 2] = math.nan
+    assert force_if_well_conditioned(nan_j.tolist(), t, 0.0) is None
 
 
 @settings(max_examples=100, deadline=None)

@@ -111,6 +111,19 @@ def test_scalar_evaluation_equals_the_array_form(q: list[float]) -> None:
         assert np.array_equal(regressor.evaluate(np.array(q)), regressor.evaluate_list(q))
 
 
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-4.0, 4.0), min_size=4, max_size=4), st.integers(0, 2**32 - 1))
+def test_phi_folded_onto_the_products_equals_phi_times_w(q: list[float], seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for regressor in (AXIAL, MONOMIAL, GENERAL):
+        phi = rng.normal(0.0, 3.0, (4, regressor.n_terms))
+        rows, constant = regressor.fold(phi)
+        folded = np.array(constant) + np.array(rows) @ regressor.monomials_list(q)
+        assert np.allclose(folded, phi @ regressor.evaluate(np.array(q)), rtol=0.0, atol=1e-12)
+    with pytest.raises(CalibrationError, match="7 columns"):
+        AXIAL.fold(np.zeros((4, 6)))
+
+
 def test_constant_term_is_last_and_one(arm: ArmModel) -> None:
     for regressor in (AXIAL, MONOMIAL, GENERAL):
         assert regressor.term_names[-1] == "constant"

@@ -173,6 +173,56 @@ def _solve3(
     )
 
 
+def _normal_equations(
+    jacobian: Sequence[Sequence[float]], torque: Sequence[float]
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """``A = J Jᵀ`` (its upper triangle a00, a01, a02, a11, a12, a22) and ``b = J T``."""
+    (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = jacobian
+    t0, t1, t2, t3 = torque
+    return (
+        x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3,
+        x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3,
+        x0 * z0 + x1 * z1 + x2 * z2 + x3 * z3,
+        y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3,
+        y0 * z0 + y1 * z1 + y2 * z2 + y3 * z3,
+        z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3,
+        x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3,
+        y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3,
+        z0 * t0 + z1 * t1 + z2 * t2 + z3 * t3,
+    )
+
+
+def force_if_well_conditioned(
+    jacobian: Sequence[Sequence[float]],
+    torque: Sequence[float],
+    min_singular_value_m_per_rad: float,
+) -> tuple[float, float, float] | None:
+    """F = (J Jᵀ)⁻¹ J T when every singular value of J exceeds σ_min, else None.
+
+    Then nothing is dropped and the ``svd`` inverse (with this σ_min) and ``pinv`` (σ_min
+    = 0) give this same F (:func:`force_from_torque`), found without the eigenvalues:
+    σ_min(J)² = λ_min(J Jᵀ) > σ_min² exactly when ``J Jᵀ − σ_min² I`` is positive
+    definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion).
+    None (a direction to drop, a singular or non-finite system): ask
+    :func:`force_from_torque`, which decides what to drop. At λ_min within rounding of
+    σ_min² the two tests may decide differently; either answer is the inverse of a J
+    on its threshold.
+
+    Args:
+        jacobian: J, 3 rows of 4 [m/rad]; torque: T, 4 values [N·m];
+        min_singular_value_m_per_rad: σ_min [m/rad] (≥ 0).
+    """
+    a00, a01, a02, a11, a12, a22, b0, b1, b2 = _normal_equations(jacobian, torque)
+    thr2 = min_singular_value_m_per_rad * min_singular_value_m_per_rad
+    d00, d11, d22 = a00 - thr2, a11 - thr2, a22 - thr2
+    minor2 = d00 * d11 - a01 * a01
+    minor3 = d00 * (d11 * d22 - a12 * a12) - a01 * (a01 * d22 - a12 * a02)
+    minor3 += a02 * (a01 * a12 - d11 * a02)
+    if d00 > 0.0 and minor2 > 0.0 and minor3 > 0.0:  # NaN fails
+        return _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+    return None
+
+
 def force_from_torque(
     jacobian: Sequence[Sequence[float]],
     torque: Sequence[float],
@@ -190,21 +240,7 @@ def force_from_torque(
         min_singular_value_m_per_rad: σ_min of ``svd`` [m/rad].
         damping_m_per_rad: ρ of ``damped`` [m/rad].
     """
-    r0, r1, r2 = jacobian
-    t0, t1, t2, t3 = torque
-    x0, x1, x2, x3 = r0
-    y0, y1, y2, y3 = r1
-    z0, z1, z2, z3 = r2
-    # A = J Jᵀ (symmetric), b = J T
-    a00 = x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3
-    a01 = x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3
-    a02 = x0 * z0 + x1 * z1 + x2 * z2 + x3 * z3
-    a11 = y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3
-    a12 = y0 * z0 + y1 * z1 + y2 * z2 + y3 * z3
-    a22 = z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3
-    b0 = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3
-    b1 = y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3
-    b2 = z0 * t0 + z1 * t1 + z2 * t2 + z3 * t3
+    a00, a01, a02, a11, a12, a22, b0, b1, b2 = _normal_equations(jacobian, torque)
     l1, l2, l3 = _eigvalsh3(a00, a01, a02, a11, a12, a22)
     sigma_min = math.sqrt(l3) if l3 > 0.0 else 0.0
     if method is ForceInverse.DAMPED:
@@ -342,6 +378,8 @@ class ExternalForceEstimator:
 
     __slots__ = (
         "_dz",
+        "_g_constant",
+        "_g_rows",
         "_method",
         "_offset",
         "_phi",
@@ -379,6 +417,8 @@ class ExternalForceEstimator:
         self._offset = [float(o) for o in offset_counts]
         self._phi: list[list[float]] = phi_a.tolist()
         self._regressor = regressor
+        # φ·W(q) = constant + rows · (the regressor's products at q)
+        self._g_rows, self._g_constant = regressor.fold(phi_a)
         self._dz = [float(w) for w in dead_zone_n_m]
         self._method = ForceInverse(method)
         self._sigma_min = float(min_singular_value_m_per_rad)
@@ -429,9 +469,11 @@ class ExternalForceEstimator:
         return np.array(self.measured_torque_list(c))
 
     def gravity_torque_list(self, q_rad: Sequence[float]) -> list[float]:
-        """T_G = φ·W(q) [N·m], 4 floats (scalar math)."""
-        w = self._regressor.evaluate_list(q_rad)
-        return [sum(map(mul, row, w)) for row in self._phi]
+        """T_G = φ·W(q) [N·m], 4 floats (scalar math, φ folded onto W's products)."""
+        m = self._regressor.monomials_list(q_rad)
+        (r0, r1, r2, r3), (k0, k1, k2, k3) = self._g_rows, self._g_constant
+        return [k0 + sum(map(mul, r0, m)), k1 + sum(map(mul, r1, m)),
+                k2 + sum(map(mul, r2, m)), k3 + sum(map(mul, r3, m))]  # fmt: skip
 
     def gravity_torque_n_m(self, q_rad: npt.ArrayLike) -> FloatArray:
         """T_G = φ·W(q) of eq. (19) [N·m], shape (4,)."""
@@ -458,11 +500,7 @@ class ExternalForceEstimator:
         m0, m1, m2, m3 = t_meas = [
             (c0 - o[0]) * k[0], (c1 - o[1]) * k[1], (c2 - o[2]) * k[2], (c3 - o[3]) * k[3]
         ]  # fmt: skip
-        w = self._regressor.evaluate_list(q_rad)
-        p0, p1, p2, p3 = self._phi
-        g0, g1, g2, g3 = t_g = [
-            sum(map(mul, p0, w)), sum(map(mul, p1, w)), sum(map(mul, p2, w)), sum(map(mul, p3, w))
-        ]  # fmt: skip
+        g0, g1, g2, g3 = t_g = self.gravity_torque_list(q_rad)
         if known_torque_n_m is not None:
             k0, k1, k2, k3 = known_torque_n_m
             g0, g1, g2, g3 = g0 + k0, g1 + k1, g2 + k2, g3 + k3
@@ -477,7 +515,14 @@ class ExternalForceEstimator:
         x = m3 - g3
         e3 = x - w3 if x > w3 else (x + w3 if x < -w3 else 0.0)
         t_ext = [e0, e1, e2, e3]
-        sol = force_from_torque(jacobian, t_ext, self._method, self._sigma_min, self._rho)
+        method = self._method
+        if method is not ForceInverse.DAMPED:  # the common case: nothing to drop
+            f = force_if_well_conditioned(
+                jacobian, t_ext, self._sigma_min if method is ForceInverse.SVD else 0.0
+            )
+            if f is not None:
+                return ExternalForceValues(t_meas, t_g, t_ext, list(f), 0)
+        sol = force_from_torque(jacobian, t_ext, method, self._sigma_min, self._rho)
         return ExternalForceValues(t_meas, t_g, t_ext, list(sol.force_n), sol.n_dropped)
 
     def estimate(

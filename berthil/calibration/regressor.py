@@ -176,8 +176,8 @@ class GravityRegressor:
         """The distinct products the terms use (constant excluded)."""
         return self._monomials
 
-    def evaluate_list(self, q: Sequence[float]) -> list[float]:
-        """W(q) as a Python list of p floats, in scalar math (the control-loop form).
+    def monomials_list(self, q: Sequence[float]) -> list[float]:
+        """The distinct products (:attr:`monomials`) at q, as Python floats (scalar math).
 
         Args:
             q: joint angles [rad], 4 numbers (a sequence or a shape-(4,) array).
@@ -189,7 +189,15 @@ class GravityRegressor:
             1.0, math.sin(q2), math.cos(q2),
             1.0, math.sin(q3), math.cos(q3),
         )  # fmt: skip
-        values = [f[a] * f[b] * f[c] * f[d] for a, b, c, d in self._offsets]
+        return [f[a] * f[b] * f[c] * f[d] for a, b, c, d in self._offsets]
+
+    def evaluate_list(self, q: Sequence[float]) -> list[float]:
+        """W(q) as a Python list of p floats, in scalar math (the control-loop form).
+
+        Args:
+            q: joint angles [rad], 4 numbers (a sequence or a shape-(4,) array).
+        """
+        values = self.monomials_list(q)
         out = []
         for term in self._compiled:
             acc = 0.0
@@ -198,6 +206,32 @@ class GravityRegressor:
             out.append(acc)
         out.append(1.0)
         return out
+
+    def fold(self, phi: npt.ArrayLike) -> tuple[list[list[float]], list[float]]:
+        """φ folded onto the products: ``φ · W(q) = constant + rows · monomials_list(q)``.
+
+        Args:
+            phi: φ, shape (n, p) (rows: joints; columns: this basis's terms).
+
+        Returns:
+            (rows, constant): n rows of one coefficient per product (:attr:`monomials`),
+            and φ's constant column (n floats).
+
+        Raises:
+            CalibrationError: φ has not p columns.
+        """
+        phi_a = np.asarray(phi, dtype=np.float64)
+        if phi_a.ndim != 2 or phi_a.shape[1] != self.n_terms:
+            raise CalibrationError(
+                f"φ must have {self.n_terms} columns for regressor {self._name!r},"
+                f" got shape {phi_a.shape}"
+            )
+        rows = [[0.0] * len(self._monomials) for _ in range(phi_a.shape[0])]
+        for t, term in enumerate(self._compiled):
+            for coef, i in term:
+                for j, row in enumerate(rows):
+                    row[i] += float(phi_a[j, t]) * coef
+        return rows, phi_a[:, -1].tolist()
 
     def evaluate(self, q: npt.ArrayLike) -> FloatArray:
         """W(q), shape (p,).
