@@ -45,6 +45,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -84,23 +85,40 @@ PARTS = (
 )
 
 
+@dataclass(frozen=True)
+class Rate:
+    """One measurement: ``rate_hz`` = cycles / wall-clock time over the window (what the
+    target is about), ``median_us`` = the median cycle (robust to the moments another
+    process has the core)."""
+
+    rate_hz: float
+    median_us: float
+
+    @classmethod
+    def from_stamps(cls, stamps: Sequence[float], per_stamp: int = 1) -> Rate:
+        """From ``perf_counter`` stamps ``per_stamp`` cycles apart."""
+        d = np.diff(np.asarray(stamps))
+        return cls(
+            len(d) * per_stamp / float(stamps[-1] - stamps[0]),
+            1e6 * float(np.median(d)) / per_stamp,
+        )
+
+
 class _CycleClock:
-    """Observer: wall-clock time of running cycle WARM_UP_CYCLES and of the last running
-    cycle; switches ``timers`` on from the former to the latter."""
+    """Observer: the wall-clock time of every running cycle from the WARM_UP_CYCLES-th on;
+    switches ``timers`` on from there to the end of the running state."""
 
     def __init__(self, timers: _Timers | None = None) -> None:
         self.n = 0
-        self.t_first = 0.0
-        self.t_last = 0.0
+        self.stamps: list[float] = []
         self.timers = timers
 
     def on_cycle(self, loop: ControllerLoop, fb: object, current_ma: object) -> None:
         if loop.state is not LoopState.RUNNING:
             return
         self.n += 1
-        self.t_last = time.perf_counter()
-        if self.n == WARM_UP_CYCLES:
-            self.t_first = self.t_last
+        if self.n >= WARM_UP_CYCLES:
+            self.stamps.append(time.perf_counter())
             if self.timers is not None:
                 self.timers.on = True
 
@@ -110,11 +128,11 @@ class _CycleClock:
 
     @property
     def cycles(self) -> int:
-        return self.n - WARM_UP_CYCLES
+        return len(self.stamps) - 1
 
     @property
-    def rate_hz(self) -> float:
-        return self.cycles / (self.t_last - self.t_first)
+    def rate(self) -> Rate:
+        return Rate.from_stamps(self.stamps)
 
 
 class _Timers:
@@ -139,7 +157,7 @@ class _Timers:
         setattr(obj, name, timed)
 
 
-def _loop_rate(variant: str, cycles: int, timed: bool = False) -> tuple[float, dict[str, float]]:
+def _loop_rate(variant: str, cycles: int, timed: bool = False) -> tuple[Rate, dict[str, float]]:
     """Running cycles per second of one variant, and (``timed``) µs per cycle of each part."""
     overrides = [*FAST, "telemetry.zenoh.enabled=false"]
     model = ArmModel.from_mjcf()
@@ -182,8 +200,8 @@ def _loop_rate(variant: str, cycles: int, timed: bool = False) -> tuple[float, d
     parts = {}
     if timers is not None:
         parts = {k: v / clock.cycles * 1e6 for k, v in timers.total.items()}
-        parts["cycle"] = 1e6 / clock.rate_hz
-    return clock.rate_hz, parts
+        parts["cycle"] = 1e6 / clock.rate.rate_hz
+    return clock.rate, parts
 
 
 def _instrument(
@@ -225,7 +243,7 @@ def _timer_cost_us(n: int = 20000) -> float:
     return (time.perf_counter() - start - t_bare) / n * 1e6
 
 
-def session_rate(cycles: int) -> float:
+def session_rate(cycles: int) -> Rate:
     """The lock-step session alone: the same cycle with fixed commands, no controller."""
     cfg = load_config(overrides=FAST)
     with LockstepSession.from_config(cfg) as session:
@@ -233,23 +251,28 @@ def session_rate(cycles: int) -> float:
         hold = ArmModel.from_mjcf().gravity(fb.q_rad) / session.drives.torque_per_current_n_m_per_ma
         for _ in range(WARM_UP_CYCLES):
             session.step(hold)
-        start = time.perf_counter()
+        clock = time.perf_counter
+        stamps = [clock()]
         for _ in range(cycles - WARM_UP_CYCLES):
             session.step(hold)
-        return (cycles - WARM_UP_CYCLES) / (time.perf_counter() - start)
+            stamps.append(clock())
+        return Rate.from_stamps(stamps)
 
 
-def plant_rate(cycles: int) -> float:
+def plant_rate(cycles: int, block: int = 10) -> Rate:
+    """``ArmSimulation.step_period`` alone (stamps every ``block`` steps)."""
     cfg = load_config(overrides=FAST)
     em = ArmSimulation.from_config(cfg, 0.001)
     em.reset()
     hold = np.array(em.plant.mj_data.qfrc_bias) / em.drives.torque_per_current_n_m_per_ma
     commands = list(hold + np.zeros((cycles, 4)))
-    step = em.step_period
-    start = time.perf_counter()
-    for cmd in commands:
-        step(cmd)
-    return cycles / (time.perf_counter() - start)
+    step, clock = em.step_period, time.perf_counter
+    stamps = [clock()]
+    for k in range(0, cycles - block + 1, block):
+        for cmd in commands[k : k + block]:
+            step(cmd)
+        stamps.append(clock())
+    return Rate.from_stamps(stamps, block)
 
 
 def realtime_run(seconds: float) -> dict[str, float]:
@@ -273,36 +296,48 @@ def realtime_run(seconds: float) -> dict[str, float]:
     }
 
 
-def _row(name: str, rates: Sequence[float], digits: int = 0) -> str:
-    med = statistics.median(rates)
-    return f"| {name} | {med:,.0f} | {min(rates):,.0f}-{max(rates):,.0f} | {1e6 / med:.{digits}f} |"
+def _row(name: str, rates: Sequence[Rate], ratios: Sequence[tuple[float, float]] | None) -> str:
+    hz = [r.rate_hz for r in rates]
+    med_us = statistics.median(r.median_us for r in rates)
+    cells = (
+        f"| {name} | {statistics.median(hz):,.0f} | {min(hz):,.0f}-{max(hz):,.0f} | {med_us:.1f} |"
+    )
+    if ratios is None:
+        return cells + " | |"
+    by_rate = [a for a, _ in ratios]
+    by_median = [b for _, b in ratios]
+    return (
+        cells + f" {statistics.median(by_rate):.3f} ({min(by_rate):.3f}-{max(by_rate):.3f})"
+        f" | {statistics.median(by_median):.3f} ({min(by_median):.3f}-{max(by_median):.3f}) |"
+    )
 
 
 def run(cycles: int, repeats: int, realtime_s: float) -> str:
     _loop_rate(LOOP, WARM_UP_CYCLES + 100)  # warm up
     plant_rate(PLANT_STEPS)
-    rates: dict[str, list[float]] = {LOOP: [], SUMMARY: [], RUN: [], "session": [], "plant": []}
-    ratios: dict[str, list[float]] = {LOOP: [], SUMMARY: [], RUN: [], "session": []}
+    rates: dict[str, list[Rate]] = {LOOP: [], SUMMARY: [], RUN: [], "session": [], "plant": []}
+    ratios: dict[str, list[tuple[float, float]]] = {LOOP: [], SUMMARY: [], RUN: [], "session": []}
     parts: dict[str, dict[str, list[float]]] = {SUMMARY: {}, RUN: {}}
     for _ in range(repeats):
         before = plant_rate(PLANT_STEPS)
         for variant in (LOOP, SUMMARY, RUN):
             rates[variant].append(_loop_rate(variant, cycles)[0])
         rates["session"].append(session_rate(cycles))
-        plant = 0.5 * (before + plant_rate(PLANT_STEPS))
+        after = plant_rate(PLANT_STEPS)
+        plant = Rate(
+            0.5 * (before.rate_hz + after.rate_hz), 0.5 * (before.median_us + after.median_us)
+        )
         rates["plant"].append(plant)
-        for variant in ratios:
-            ratios[variant].append(rates[variant][-1] / plant)
+        for variant, out in ratios.items():
+            r = rates[variant][-1]
+            out.append((r.rate_hz / plant.rate_hz, plant.median_us / r.median_us))
         for variant in (SUMMARY, RUN):
             for k, v in _loop_rate(variant, cycles, timed=True)[1].items():
                 parts[variant].setdefault(k, []).append(v)
-    med = {k: statistics.median(v) for k, v in rates.items()}
-    ratio = {k: statistics.median(v) for k, v in ratios.items()}
-
-    def spread(key: str) -> str:
-        return f"{min(ratios[key]):.3f}-{max(ratios[key]):.3f}"
-
-    loop_us, sess_us = 1e6 / med[LOOP], 1e6 / med["session"]
+    loop_us = statistics.median(r.median_us for r in rates[LOOP])
+    sess_us = statistics.median(r.median_us for r in rates["session"])
+    ratio = {k: statistics.median(a for a, _ in v) for k, v in ratios.items()}
+    ratio_med = {k: statistics.median(b for _, b in v) for k, v in ratios.items()}
     part = {var: {k: statistics.median(v) for k, v in p.items()} for var, p in parts.items()}
     for p in part.values():
         p["rest"] = p["cycle"] - sum(p.get(k, 0.0) for k in PARTS)
@@ -321,22 +356,27 @@ def run(cycles: int, repeats: int, realtime_s: float) -> str:
         f"`ArmSimulation.step_period` alone at the same period; {repeats} repeats x {cycles} "
         "cycles, every variant once per repeat, interleaved; median and min-max.",
         "",
-        "| variant | median [cycles/s] | min-max [cycles/s] | median [us/cycle] |",
-        "|---|---:|---:|---:|",
-        _row(f"lock-step {LOOP}", rates[LOOP]),
-        _row(f"lock-step {SUMMARY}", rates[SUMMARY]),
-        _row(f"lock-step {RUN}", rates[RUN]),
-        _row("lock-step session alone (fixed commands)", rates["session"]),
-        _row("plant alone", rates["plant"], 1),
+        "Rate: cycles over wall-clock time of each repeat's window (median, min-max of the "
+        "repeats); median cycle: the median of the cycles' durations (median of the repeats; "
+        "robust to the moments another process has the core). Ratios to the plant per "
+        "repeat, against the plant measured right before and after the loop variants "
+        "(median, min-max of the repeats).",
         "",
-        "Ratios to the plant, per repeat (median, min-max over the repeats): "
-        f"**loop {ratio[LOOP]:.3f}x** ({spread(LOOP)}; target >= 0.12x, set when the plant ran "
-        f"25,000 cycles/s: ~3000 loop cycles/s); with the summary and status line "
-        f"{ratio[SUMMARY]:.3f}x ({spread(SUMMARY)}); with every observer of `berthil run` "
-        f"{ratio[RUN]:.3f}x ({spread(RUN)}). The session alone is {ratio['session']:.3f}x "
-        f"({spread('session')}): the most a loop on this session could reach with a "
-        "controller that cost nothing. The controller side of the bare loop (loop minus "
-        f"session alone, medians): {loop_us - sess_us:.0f} us of {loop_us:.0f} us.",
+        "| variant | rate [cycles/s] | min-max [cycles/s] | median cycle [us] "
+        "| / plant, rates | / plant, median cycles |",
+        "|---|---:|---:|---:|---:|---:|",
+        _row(f"lock-step {LOOP}", rates[LOOP], ratios[LOOP]),
+        _row(f"lock-step {SUMMARY}", rates[SUMMARY], ratios[SUMMARY]),
+        _row(f"lock-step {RUN}", rates[RUN], ratios[RUN]),
+        _row("lock-step session alone (fixed commands)", rates["session"], ratios["session"]),
+        _row("plant alone", rates["plant"], None),
+        "",
+        f"**Loop / plant: {ratio[LOOP]:.3f}x** by rates, {ratio_med[LOOP]:.3f}x by median "
+        "cycles (target >= 0.12x, set when the plant ran 25,000 cycles/s: ~3000 loop "
+        f"cycles/s). The session alone is {ratio['session']:.3f}x ({ratio_med['session']:.3f}x "
+        "by median cycles): the most a loop on this session could reach with a controller "
+        "that cost nothing. The controller side of the bare loop (median cycles, loop minus "
+        f"session alone): {loop_us - sess_us:.0f} us of {loop_us:.0f} us.",
         "",
         "Where a cycle goes: the second and the third variant run again with every part "
         f"timed, interleaved with the rest, median of the {repeats} repeats [us/cycle]; each "
