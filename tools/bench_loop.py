@@ -21,7 +21,9 @@ one run):
   each repeat: the ratios are taken per repeat against the mean of the two, so that a
   change in the machine's load between repeats hits both sides of a ratio alike;
 * ``breakdown``: the second and the third variant again with each part of the cycle
-  timed (``perf_counter`` around each call; the timers' own cost is stated).
+  timed (``perf_counter`` around each call; the timers' own cost is stated);
+* ``replay``: the controller's parts alone on the feedback recorded in a loop run, cycle
+  after cycle and with another session's cycle between two (cold caches).
 
 ``--realtime-s S`` adds a run on a :class:`~berthil.session.RealtimeSession` at 500 Hz
 with the emulator in a thread for S seconds: late cycles (the session's deadline monitor).
@@ -38,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import gc
 import io
 import statistics
@@ -243,6 +246,86 @@ def _timer_cost_us(n: int = 20000) -> float:
     return (time.perf_counter() - start - t_bare) / n * 1e6
 
 
+class _Recorder:
+    """Observer: every running cycle's run time [s] and a copy of its feedback."""
+
+    def __init__(self) -> None:
+        self.feedback: list[tuple[float, Any]] = []
+
+    def on_cycle(self, loop: ControllerLoop, fb: object, current_ma: object) -> None:
+        if loop.state is LoopState.RUNNING:
+            self.feedback.append((loop.t_run_s, copy.deepcopy(fb)))
+
+    def on_state(self, *args: object) -> None:
+        pass
+
+
+REPLAY_PARTS = ("model terms", "state estimate", "safety (3 checks)", "trajectory", "control law")
+
+
+def replay_parts(cycles: int, repeats: int) -> dict[str, dict[str, float]]:
+    """The controller's parts on recorded feedback, without the session: per part, the
+    median per cycle [µs] (median of the repeats), ``warm`` (cycle after cycle) and
+    ``cold`` (a cycle of another lock-step session between two: the caches as the loop
+    leaves them)."""
+    cfg = load_config(overrides=FAST)
+    model = ArmModel.from_mjcf()
+    rec = _Recorder()
+    with LockstepSession.from_config(cfg) as session:
+        force = truth_estimator(cfg, session, model)
+        ControllerLoop(session, model, cfg, force, observers=[rec]).run(cycles * session.period_s)
+        feedback = rec.feedback[WARM_UP_CYCLES:]
+        other = load_config(overrides=[*FAST, "bus.channel=bench-replay"])
+        with LockstepSession.from_config(other) as between:
+            fb0 = between.start()  # the start pose: its gravity holds it
+            hold = model.gravity(fb0.q_rad) / between.drives.torque_per_current_n_m_per_ma
+            out: dict[str, dict[str, list[float]]] = {"warm": {}, "cold": {}}
+            for _ in range(repeats):
+                for mode, step in (("warm", None), ("cold", lambda: between.step(hold))):
+                    loop = ControllerLoop(session, model, cfg, force)
+                    for k, v in _replay(loop, cfg, model, feedback, step).items():
+                        out[mode].setdefault(k, []).append(v)
+    return {m: {k: statistics.median(v) for k, v in p.items()} for m, p in out.items()}
+
+
+def _replay(
+    loop: ControllerLoop,
+    cfg: Any,
+    model: ArmModel,
+    feedback: Sequence[tuple[float, Any]],
+    between: Callable[[], object] | None,
+) -> dict[str, float]:
+    ctl, est, safety = loop.controller, loop.estimator, loop.safety
+    q0 = feedback[0][1].q_rad
+    ctl.reset(q0)
+    est.reset()
+    safety.reset()
+    traj = trajectory_from_config(cfg.controller.trajectory, model.position_ee_in_base(q0).tolist())
+    clock = time.perf_counter_ns
+    times: list[list[int]] = [[] for _ in REPLAY_PARTS]
+    gc.collect()
+    for t_r, fb in feedback:
+        if between is not None:
+            between()
+        t0 = clock()
+        safety.check_feedback(fb)
+        terms = ctl.observe(fb.q_rad)
+        t1 = clock()
+        est.update(fb, terms)
+        t2 = clock()
+        safety.check_state(fb, est.f_ext_n)
+        t3 = clock()
+        x_r, xd_r, xdd_r = traj.sample(t_r)
+        t4 = clock()
+        ctl.step(fb.q_rad, fb.v_rad_s, x_r, xd_r, xdd_r, est.f_ext_n)
+        t5 = clock()
+        safety.check_control(fb, ctl)
+        t6 = clock()
+        for i, dt in enumerate((t1 - t0, t2 - t1, t3 - t2 + t6 - t5, t4 - t3, t5 - t4)):
+            times[i].append(dt)
+    return {k: statistics.median(v) * 1e-3 for k, v in zip(REPLAY_PARTS, times, strict=True)}
+
+
 def session_rate(cycles: int) -> Rate:
     """The lock-step session alone: the same cycle with fixed commands, no controller."""
     cfg = load_config(overrides=FAST)
@@ -344,6 +427,7 @@ def run(cycles: int, repeats: int, realtime_s: float) -> str:
         p["controller"] = sum(p[k] for k in PARTS[:5])
         p["observers"] = sum(p.get(k, 0.0) for k in PARTS[5:8])
     wrap_us = _timer_cost_us()
+    replay = replay_parts(cycles, repeats)
 
     def cells(key: str) -> str:
         return " | ".join(f"{part[v][key]:.1f}" if key in part[v] else "-" for v in (SUMMARY, RUN))
@@ -392,6 +476,17 @@ def run(cycles: int, repeats: int, realtime_s: float) -> str:
         f"| **{part[SUMMARY]['controller']:.1f}** | {part[RUN]['controller']:.1f} |",
         f"| observers | {cells('observers')} |",
         f"| whole cycle (timed run) | {cells('cycle')} |",
+        "",
+        "The controller's parts alone, replayed on the feedback recorded in a loop run (the "
+        "same cycles, no session, no timer wrappers): median per cycle [us], median of "
+        f"{repeats} repeats; *warm*: cycle after cycle; *cold*: a cycle of another lock-step "
+        "session between two controller cycles, leaving the caches as the loop does.",
+        "",
+        "| part | warm | cold |",
+        "|---|---:|---:|",
+        *(f"| {k} | {replay['warm'][k]:.1f} | {replay['cold'][k]:.1f} |" for k in REPLAY_PARTS),
+        f"| **controller side** | **{sum(replay['warm'].values()):.1f}** "
+        f"| **{sum(replay['cold'].values()):.1f}** |",
     ]
     if realtime_s > 0.0:
         rt = realtime_run(realtime_s)

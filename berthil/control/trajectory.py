@@ -69,11 +69,11 @@ class _Approach:
 
     def sample(self, t_s: float) -> Sample:
         s, sd, sdd = _quintic(t_s, self.approach_s)
-        d = self.delta
+        (p0, p1, p2), (d0, d1, d2) = self.start, self.delta
         return (
-            [p + s * dp for p, dp in zip(self.start, d, strict=True)],
-            [sd * dp for dp in d],
-            [sdd * dp for dp in d],
+            [p0 + s * d0, p1 + s * d1, p2 + s * d2],
+            [sd * d0, sd * d1, sd * d2],
+            [sdd * d0, sdd * d1, sdd * d2],
         )
 
 
