@@ -178,7 +178,7 @@ def _loop_rate(variant: str, cycles: int, timed: bool = False) -> tuple[Rate, di
                     cfg, clock=session.clock, joint_names=model.joint_names, seed=cfg.emulator.seed
                 )
                 session.add_frame_tap(tel.frame_tap)
-                observers.insert(1, TelemetryObserver(tel, limits, session.truth))
+                observers.insert(1, TelemetryObserver.for_session(tel, session))
             timers = _Timers() if timed else None
             clock = _CycleClock(timers)
             force = truth_estimator(cfg, session, model)
