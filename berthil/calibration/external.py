@@ -173,6 +173,56 @@ def _solve3(
     )
 
 
+def _normal_equations(
+    jacobian: Sequence[Sequence[float]], torque: Sequence[float]
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """``A = J Jᵀ`` (its upper triangle a00, a01, a02, a11, a12, a22) and ``b = J T``."""
+    (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = jacobian
+    t0, t1, t2, t3 = torque
+    return (
+        x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3,
+        x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3,
+        x0 * z0 + x1 * z1 + x2 * z2 + x3 * z3,
+        y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3,
+        y0 * z0 + y1 * z1 + y2 * z2 + y3 * z3,
+        z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3,
+        x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3,
+        y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3,
+        z0 * t0 + z1 * t1 + z2 * t2 + z3 * t3,
+    )
+
+
+def force_if_well_conditioned(
+    jacobian: Sequence[Sequence[float]],
+    torque: Sequence[float],
+    min_singular_value_m_per_rad: float,
+) -> tuple[float, float, float] | None:
+    """F = (J Jᵀ)⁻¹ J T when every singular value of J exceeds σ_min, else None.
+
+    Then nothing is dropped and the ``svd`` inverse (with this σ_min) and ``pinv`` (σ_min
+    = 0) give this same F (:func:`force_from_torque`), found without the eigenvalues:
+    σ_min(J)² = λ_min(J Jᵀ) > σ_min² exactly when ``J Jᵀ − σ_min² I`` is positive
+    definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion).
+    None (a direction to drop, a singular or non-finite system): ask
+    :func:`force_from_torque`, which decides what to drop. At λ_min within rounding of
+    σ_min² the two tests may decide differently; either answer is the inverse of a J
+    on its threshold.
+
+    Args:
+        jacobian: J, 3 rows of 4 [m/rad]; torque: T, 4 values [N·m];
+        min_singular_value_m_per_rad: σ_min [m/rad] (≥ 0).
+    """
+    a00, a01, a02, a11, a12, a22, b0, b1, b2 = _normal_equations(jacobian, torque)
+    thr2 = min_singular_value_m_per_rad * min_singular_value_m_per_rad
+    d00, d11, d22 = a00 - thr2, a11 - thr2, a22 - thr2
+    minor2 = d00 * d11 - a01 * a01
+    minor3 = d00 * (d11 * d22 - a12 * a12) - a01 * (a01 * d22 - a12 * a02)
+    minor3 += a02 * (a01 * a12 - d11 * a02)
+    if d00 > 0.0 and minor2 > 0.0 and minor3 > 0.0:  # NaN fails
+        return _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+    return None
+
+
 def force_from_torque(
     jacobian: Sequence[Sequence[float]],
     torque: Sequence[float],
@@ -190,21 +240,7 @@ def force_from_torque(
         min_singular_value_m_per_rad: σ_min of ``svd`` [m/rad].
         damping_m_per_rad: ρ of ``damped`` [m/rad].
     """
-    r0, r1, r2 = jacobian
-    t0, t1, t2, t3 = torque
-    x0, x1, x2, x3 = r0
-    y0, y1, y2, y3 = r1
-    z0, z1, z2, z3 = r2
-    # A = J Jᵀ (symmetric), b = J T
-    a00 = x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3
-    a01 = x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3
-    a02 = x0 * z0 + x1 * z1 + x2 * z2 + x3 * z3
-    a11 = y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3
-    a12 = y0 * z0 + y1 * z1 + y2 * z2 + y3 * z3
-    a22 = z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3
-    b0 = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3
-    b1 = y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3
-    b2 = z0 * t0 + z1 * t1 + z2 * t2 + z3 * t3
+    a00, a01, a02, a11, a12, a22, b0, b1, b2 = _normal_equations(jacobian, torque)
     l1, l2, l3 = _eigvalsh3(a00, a01, a02, a11, a12, a22)
     sigma_min = math.sqrt(l3) if l3 > 0.0 else 0.0
     if method is ForceInverse.DAMPED:
@@ -304,6 +340,24 @@ class ExternalForceEstimate(NamedTuple):
     n_dropped: int
 
 
+class ExternalForceValues(NamedTuple):
+    """One cycle's estimate as Python floats (:meth:`ExternalForceEstimator.estimate_list`).
+
+    Attributes:
+        torque_measured_n_m, torque_gravity_n_m, torque_external_n_m: T_meas, T_G = φ·W(q),
+            T_ext, 4 floats each [N·m], joint order.
+        f_ext_n: the paper's F_ext = J_SVD⁻ᵀ T_ext = −(force on the hand), 3 floats [N],
+            base frame.
+        n_dropped: directions the SVD inverse dropped.
+    """
+
+    torque_measured_n_m: list[float]
+    torque_gravity_n_m: list[float]
+    torque_external_n_m: list[float]
+    f_ext_n: list[float]
+    n_dropped: int
+
+
 class ExternalForceEstimator:
     """Bridge counts + pose + Jacobian → external torque and force, once per cycle.
 
@@ -324,6 +378,8 @@ class ExternalForceEstimator:
 
     __slots__ = (
         "_dz",
+        "_g_constant",
+        "_g_rows",
         "_method",
         "_offset",
         "_phi",
@@ -361,6 +417,8 @@ class ExternalForceEstimator:
         self._offset = [float(o) for o in offset_counts]
         self._phi: list[list[float]] = phi_a.tolist()
         self._regressor = regressor
+        # φ·W(q) = constant + rows · (the regressor's products at q)
+        self._g_rows, self._g_constant = regressor.fold(phi_a)
         self._dz = [float(w) for w in dead_zone_n_m]
         self._method = ForceInverse(method)
         self._sigma_min = float(min_singular_value_m_per_rad)
@@ -375,14 +433,27 @@ class ExternalForceEstimator:
         self, method: ForceInverse, *, damping_m_per_rad: float | None = None
     ) -> ExternalForceEstimator:
         """The same estimator with another Jacobian inverse (for comparisons)."""
+        return self.replace(method=method, damping_m_per_rad=damping_m_per_rad)
+
+    def replace(
+        self,
+        *,
+        method: ForceInverse | None = None,
+        dead_zone_n_m: Sequence[float] | None = None,
+        min_singular_value_m_per_rad: float | None = None,
+        damping_m_per_rad: float | None = None,
+    ) -> ExternalForceEstimator:
+        """The same calibration and φ with other estimation settings (None: keep)."""
         return ExternalForceEstimator(
             scale_counts_per_n_m=[1.0 / k for k in self._scale_inv],
             offset_counts=self._offset,
             phi=self._phi,
             regressor=self._regressor,
-            dead_zone_n_m=self._dz,
-            method=method,
-            min_singular_value_m_per_rad=self._sigma_min,
+            dead_zone_n_m=self._dz if dead_zone_n_m is None else dead_zone_n_m,
+            method=self._method if method is None else method,
+            min_singular_value_m_per_rad=self._sigma_min
+            if min_singular_value_m_per_rad is None
+            else min_singular_value_m_per_rad,
             damping_m_per_rad=self._rho if damping_m_per_rad is None else damping_m_per_rad,
         )
 
@@ -398,14 +469,61 @@ class ExternalForceEstimator:
         return np.array(self.measured_torque_list(c))
 
     def gravity_torque_list(self, q_rad: Sequence[float]) -> list[float]:
-        """T_G = φ·W(q) [N·m], 4 floats (scalar math)."""
-        w = self._regressor.evaluate_list(q_rad)
-        return [sum(map(mul, row, w)) for row in self._phi]
+        """T_G = φ·W(q) [N·m], 4 floats (scalar math, φ folded onto W's products)."""
+        m = self._regressor.monomials_list(q_rad)
+        (r0, r1, r2, r3), (k0, k1, k2, k3) = self._g_rows, self._g_constant
+        return [k0 + sum(map(mul, r0, m)), k1 + sum(map(mul, r1, m)),
+                k2 + sum(map(mul, r2, m)), k3 + sum(map(mul, r3, m))]  # fmt: skip
 
     def gravity_torque_n_m(self, q_rad: npt.ArrayLike) -> FloatArray:
         """T_G = φ·W(q) of eq. (19) [N·m], shape (4,)."""
         q = np.asarray(q_rad, dtype=np.float64).reshape(4).tolist()
         return np.array(self.gravity_torque_list(q))
+
+    def estimate_list(
+        self,
+        q_rad: Sequence[float],
+        bridge_counts: Sequence[float],
+        jacobian: Sequence[Sequence[float]],
+        known_torque_n_m: Sequence[float] | None = None,
+    ) -> ExternalForceValues:
+        """:meth:`estimate` on Python floats, for the control loop (no numpy call).
+
+        Args:
+            q_rad: joint angles [rad], 4 floats (``q.tolist()``).
+            bridge_counts: raw bridge readings [counts], 4 numbers.
+            jacobian: J(q), 3 rows of 4 floats [m/rad] (base frame).
+            known_torque_n_m: body-own torques besides gravity, as for :meth:`estimate`.
+        """
+        c0, c1, c2, c3 = bridge_counts
+        o, k = self._offset, self._scale_inv
+        m0, m1, m2, m3 = t_meas = [
+            (c0 - o[0]) * k[0], (c1 - o[1]) * k[1], (c2 - o[2]) * k[2], (c3 - o[3]) * k[3]
+        ]  # fmt: skip
+        g0, g1, g2, g3 = t_g = self.gravity_torque_list(q_rad)
+        if known_torque_n_m is not None:
+            k0, k1, k2, k3 = known_torque_n_m
+            g0, g1, g2, g3 = g0 + k0, g1 + k1, g2 + k2, g3 + k3
+        w0, w1, w2, w3 = self._dz
+        # T_ext = Dz(T_meas − T_G − T_known), the dead zone of eq. (10) per joint
+        x = m0 - g0
+        e0 = x - w0 if x > w0 else (x + w0 if x < -w0 else 0.0)
+        x = m1 - g1
+        e1 = x - w1 if x > w1 else (x + w1 if x < -w1 else 0.0)
+        x = m2 - g2
+        e2 = x - w2 if x > w2 else (x + w2 if x < -w2 else 0.0)
+        x = m3 - g3
+        e3 = x - w3 if x > w3 else (x + w3 if x < -w3 else 0.0)
+        t_ext = [e0, e1, e2, e3]
+        method = self._method
+        if method is not ForceInverse.DAMPED:  # the common case: nothing to drop
+            f = force_if_well_conditioned(
+                jacobian, t_ext, self._sigma_min if method is ForceInverse.SVD else 0.0
+            )
+            if f is not None:
+                return ExternalForceValues(t_meas, t_g, t_ext, list(f), 0)
+        sol = force_from_torque(jacobian, t_ext, method, self._sigma_min, self._rho)
+        return ExternalForceValues(t_meas, t_g, t_ext, list(sol.force_n), sol.n_dropped)
 
     def estimate(
         self,
@@ -427,29 +545,36 @@ class ExternalForceEstimator:
                 (the controller loop passes the link's inertial and Coriolis torques),
                 4 values [N·m]; None: none.
         """
-        q = np.asarray(q_rad, dtype=np.float64).tolist()
-        counts = np.asarray(bridge_counts, dtype=np.float64).tolist()
         jac = np.asarray(jacobian, dtype=np.float64).tolist()
-        t_meas = self.measured_torque_list(counts)
-        t_g = self.gravity_torque_list(q)
-        t_body = t_g
-        if known_torque_n_m is not None:
-            k0, k1, k2, k3 = known_torque_n_m
-            t_body = [t_g[0] + k0, t_g[1] + k1, t_g[2] + k2, t_g[3] + k3]
-        dz = self._dz
-        t_ext = [dead_zone(t_meas[i] - t_body[i], dz[i]) for i in range(4)]
-        sol = force_from_torque(jac, t_ext, self._method, self._sigma_min, self._rho)
-        f = sol.force_n
-        r2 = 0.0
-        for i in range(4):
-            e = t_ext[i] - (jac[0][i] * f[0] + jac[1][i] * f[1] + jac[2][i] * f[2])
-            r2 += e * e
+        v = self.estimate_list(
+            np.asarray(q_rad, dtype=np.float64).tolist(),
+            np.asarray(bridge_counts, dtype=np.float64).tolist(),
+            jac,
+            known_torque_n_m,
+        )
+        f = v.f_ext_n
         return ExternalForceEstimate(
-            torque_measured_n_m=np.array(t_meas),
-            torque_gravity_n_m=np.array(t_g),
-            torque_external_n_m=np.array(t_ext),
+            torque_measured_n_m=np.array(v.torque_measured_n_m),
+            torque_gravity_n_m=np.array(v.torque_gravity_n_m),
+            torque_external_n_m=np.array(v.torque_external_n_m),
             f_ext_n=np.array(f),
             force_on_hand_in_base_n=np.array((-f[0], -f[1], -f[2])),
-            unexplained_torque_n_m=math.sqrt(r2),
-            n_dropped=sol.n_dropped,
+            unexplained_torque_n_m=unexplained_torque(jac, v.torque_external_n_m, f),
+            n_dropped=v.n_dropped,
         )
+
+
+def unexplained_torque(
+    jacobian: Sequence[Sequence[float]], torque_n_m: Sequence[float], force_n: Sequence[float]
+) -> float:
+    """‖T − Jᵀ F‖ [N·m]: the part of the joint torques T (4) that the force F (3) at the
+    hand does not explain, J 3 rows of 4 [m/rad]."""
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = jacobian
+    t0, t1, t2, t3 = torque_n_m
+    f0, f1, f2 = force_n
+    return math.sqrt(
+        (t0 - a0 * f0 - b0 * f1 - c0 * f2) ** 2
+        + (t1 - a1 * f0 - b1 * f1 - c1 * f2) ** 2
+        + (t2 - a2 * f0 - b2 * f1 - c2 * f2) ** 2
+        + (t3 - a3 * f0 - b3 * f1 - c3 * f2) ** 2
+    )
