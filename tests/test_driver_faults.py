@@ -24,11 +24,19 @@ from berthil.driver import (
     RejectReason,
     open_bus,
 )
+from berthil.driver.client import ENABLE_SEQUENCE
 from berthil.paths import DRIVERS_DIR
-from berthil.protocol.codec import ControlBit, CounterStatus, EmcyCode, NmtCommand
+from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    ControlBit,
+    CounterStatus,
+    EmcyCode,
+    NmtCommand,
+)
 from berthil.protocol.crc import e2e_crc8
 
-ENABLE = int(ControlBit.ENABLE_OPERATION)
+ENABLE = CONTROL_ENABLE_OPERATION  # the control bits of every command while ENABLED
+RUN = ENABLE
 ZERO_OFF = (0, 0)
 ALL = (1, 2, 3, 4)
 
@@ -73,6 +81,63 @@ def test_wrong_shape_raises_and_commands_zero() -> None:
         assert rig.commands_since(mark) == {n: [(0, ENABLE)] for n in ALL}
 
 
+class _Amps:
+    """An object with ``__float__``: numpy would turn it into a number."""
+
+    def __float__(self) -> float:
+        return 1200.0
+
+
+BAD_COMMANDS: dict[str, object] = {
+    "numeric-string": ["1500", 0.0, 0.0, 0.0],
+    "numeric-string-array": np.array(["1500", "0", "0", "0"]),
+    "string": ["abc", 0.0, 0.0, 0.0],
+    "bare-string": "1500",
+    "complex": [1 + 2j, 0.0, 0.0, 0.0],
+    "complex-array": np.array([1200j, 0, 0, 0]),
+    "dict": {0: 1200.0, 1: 0.0, 2: 0.0, 3: 0.0},
+    "ragged": [[1200.0, 0.0], 0.0, 0.0, 0.0],
+    "bools": [True, False, False, False],
+    "bool-array": np.ones(4, dtype=bool),
+    "object": [_Amps(), 0.0, 0.0, 0.0],
+    "object-array": np.array([1200.0, 0, 0, 0], dtype=object),
+    "huge-int": [10**400, 0, 0, 0],
+    "none": None,
+    "column": np.zeros((4, 1)),
+    "short-list": [1200.0, 0.0, 0.0],
+}
+
+
+def test_anything_but_a_finite_real_array_is_a_command_error_and_0_ma() -> None:
+    with make_rig() as rig:
+        for refused, (name, bad) in enumerate(BAD_COMMANDS.items(), start=1):
+            rig.cycle(np.full(4, 1200.0))
+            rig.begin()
+            mark = rig.mark()
+            with pytest.raises(CommandError, match="0 mA sent to every drive"):
+                rig.client.send_commands(bad)  # type: ignore[arg-type]
+            assert rig.commands_since(mark) == {n: [(0, RUN)] for n in ALL}, name
+            assert rig.client.health().refused_commands == refused, name
+            assert rig.client.state is DriverState.ENABLED, name
+
+
+@pytest.mark.parametrize(
+    "good",
+    [
+        pytest.param([100, 200.0, np.int16(300), np.float32(400.0)], id="mixed-list"),
+        pytest.param((100, 200, 300, 400), id="int-tuple"),
+        pytest.param(np.array([100, 200, 300, 400], dtype=np.uint16), id="uint16-array"),
+    ],
+)
+def test_real_numbers_in_lists_tuples_and_integer_arrays_are_commands(good: object) -> None:
+    with make_rig() as rig:
+        rig.begin()
+        mark = rig.mark()
+        report = rig.client.send_commands(good)  # type: ignore[arg-type]
+        assert report.applied and report.current_ma.tolist() == [100, 200, 300, 400]
+        assert rig.commands_since(mark) == {n: [(100 * n, RUN)] for n in ALL}
+
+
 def limited_params(tmp_path: Path, joint_index: int, limit_ma: int) -> Path:
     text = (DRIVERS_DIR / "drive_params.yaml").read_text()
     parts = text.split("current_limit_ma: 3000")
@@ -110,6 +175,24 @@ def test_out_of_range_commands_are_clamped_to_each_drive_limit_and_flagged(
         assert max(abs(c) for c in every_current) <= 3000
 
 
+def test_a_drive_parameter_above_the_3000_ma_cap_is_written_and_commanded_as_3000(
+    tmp_path: Path,
+) -> None:
+    params = limited_params(tmp_path, joint_index=2, limit_ma=5000)
+    with make_rig(f"drives.params_path={params}") as rig:
+        assert rig.fake.node(3).writes[(0x2202, 0)] == 3000  # the paper's ±3000 mA cap
+        np.testing.assert_array_equal(rig.client.current_limit_ma, [3000, 3000, 3000, 3000])
+        mark = rig.mark()
+        _, report = rig.cycle(np.array([100.0, 200.0, 4000.0, -300.0]))
+        np.testing.assert_array_equal(report.current_ma, [100, 200, 3000, -300])
+        np.testing.assert_array_equal(report.clamped, [False, False, True, False])
+        _, report = rig.cycle(np.array([0.0, 0.0, -5000.0, 0.0]))
+        np.testing.assert_array_equal(report.current_ma, [0, 0, -3000, 0])
+        assert report.clamped.tolist() == [False, False, True, False]
+        assert [c for c, _ in rig.commands_since(mark)[3]] == [3000, -3000]
+        assert rig.client.health().clamped_commands == 2
+
+
 # ------------------------------------------------------------------ received frames
 
 
@@ -119,7 +202,7 @@ def test_out_of_range_commands_are_clamped_to_each_drive_limit_and_flagged(
         ("crc", RejectReason.BAD_CRC, 1),
         ("length", RejectReason.WRONG_LENGTH, 1),
         ("repeat", RejectReason.REPEATED_COUNTER, 0),
-        ("skip", RejectReason.SKIPPED_COUNTER, 0),
+        ("skip", RejectReason.SKIPPED_COUNTER, 0),  # the next frame continues it: a re-sync
     ],
 )
 def test_bad_tpdo1_is_rejected_counted_and_held(
@@ -129,7 +212,7 @@ def test_bad_tpdo1_is_rejected_counted_and_held(
         rig.fake.set(2, position_counts=100)
         fb, _ = rig.cycle()
         q_before = fb.q_rad[1]
-        rig.fake.set(2, position_counts=9999, tamper=deque([tamper]))
+        rig.fake.set(2, position_counts=150, tamper=deque([tamper]))
         fb, _ = rig.cycle()
         assert fb.degraded and not fb.fresh[1] and fb.fresh[[0, 2, 3]].all()
         assert fb.q_rad[1] == q_before  # held, the bad frame never reached the state
@@ -137,9 +220,10 @@ def test_bad_tpdo1_is_rejected_counted_and_held(
         assert rig.client.state is DriverState.ENABLED
         fb, _ = rig.cycle()
         assert fb.fresh.all()
-        assert fb.q_rad[1] == pytest.approx(9999 * 2 * math.pi / 131072)
+        assert fb.q_rad[1] == pytest.approx(150 * 2 * math.pi / 131072)
         health = rig.client.health()
         assert health.drives[1].accepted_after_loss == after_loss
+        assert health.drives[1].resyncs == (tamper == "skip")
         assert_only_rejects(rig, 2, **{reason.value: 1})
         for node_id in (1, 3, 4):
             assert_only_rejects(rig, node_id)
@@ -253,9 +337,9 @@ def test_feedback_lost_beyond_max_missed_cycles_stops_the_arm_until_reenabled() 
         rig.client.reenable()
         assert rig.client.state is DriverState.ENABLED and not rig.client.faults
         wire = rig.commands_since(mark)
-        for n in ALL:
+        for n in ALL:  # fault reset, then the enable sequence
             assert wire[n][0] == (0, int(ControlBit.FAULT_RESET))
-            assert wire[n][1:] and all(c == (0, ENABLE) for c in wire[n][1:])
+            assert wire[n][1:] == [(0, c) for c in ENABLE_SEQUENCE[:3]]
         mark = rig.mark()
         _, report = rig.cycle(np.full(4, 500.0))
         assert report.applied

@@ -64,7 +64,7 @@ int16 = st.integers(-0x8000, 0x7FFF)
 alive = st.integers(0, 15)
 positions = st.integers(codec.POSITION_COUNTS_MIN, codec.POSITION_COUNTS_MAX)
 velocities = st.integers(codec.VELOCITY_MRAD_S_MIN, codec.VELOCITY_MRAD_S_MAX)
-controls = st.integers(0, 7)
+controls = st.integers(0, 15).filter(lambda c: c & 0x9 != 0x1)  # enable needs switch on
 nibbles = st.integers(0, 15)
 words = st.integers(0, 0xFFFF)
 
@@ -182,10 +182,11 @@ def test_sync_is_empty() -> None:
 
 
 def test_known_command_bytes() -> None:
-    # 1500 mA = 0x05DC, enable, alive 3 -> byte 2 = 0x31; CRC over 01 02 DC 05 31.
-    data = codec.encode_command(1, 1500, codec.ControlBit.ENABLE_OPERATION, 3)
-    assert data[:3] == bytes((0xDC, 0x05, 0x31))
-    assert data[3] == crc8_bitwise(bytes((0x01, 0x02, 0xDC, 0x05, 0x31)))
+    # 1500 mA = 0x05DC, switch on + enable operation, alive 3 -> byte 2 = 0x39;
+    # CRC over 01 02 DC 05 39 (drivers/README.md's worked example: 201 [4] DC 05 39 31).
+    data = codec.encode_command(1, 1500, codec.CONTROL_ENABLE_OPERATION, 3)
+    assert data[:3] == bytes((0xDC, 0x05, 0x39))
+    assert data[3] == crc8_bitwise(bytes((0x01, 0x02, 0xDC, 0x05, 0x39))) == 0x31
 
 
 def test_position_sign_extension_extremes() -> None:
@@ -228,9 +229,11 @@ def test_out_of_range_field_is_named(call: object, field: str) -> None:
     assert info.value.frame_id is not None
 
 
-def test_reserved_control_bit_refused() -> None:
-    with pytest.raises(ProtocolError, match="reserved"):
-        codec.encode_command(2, 0, 8, 0)
+def test_enable_operation_without_switch_on_refused() -> None:
+    for control in (1, 3, 5, 7):  # CiA 402-like: enable operation needs switch on
+        with pytest.raises(ProtocolError, match="needs switch on"):
+            codec.encode_command(2, 0, control, 0)
+    assert codec.decode_command(2, codec.encode_command(2, 0, 9, 0)).switch_on
 
 
 @pytest.mark.parametrize("bad", [1.0, math.nan, math.inf, -math.inf, "1", None, 2**70, [1]])
@@ -245,7 +248,7 @@ ENCODER_FIELDS = {
     "command": (
         lambda v: codec.encode_command(1, *v),
         ["current_ma", "control", "alive"],
-        [100, 1, 2],
+        [100, 9, 2],
     ),
     "feedback_fast": (
         lambda v: codec.encode_feedback_fast(1, *v),
@@ -285,9 +288,9 @@ def test_float_refused_in_every_field(kind: str, position: int, bad: float) -> N
 
 
 def test_bool_and_intflag_count_as_integers() -> None:
-    assert codec.encode_command(1, 0, True, 0) == codec.encode_command(1, 0, 1, 0)
-    flags = codec.ControlBit.ENABLE_OPERATION | codec.ControlBit.FAULT_RESET
-    assert codec.encode_command(1, 0, flags, 0) == codec.encode_command(1, 0, 5, 0)
+    assert codec.encode_command(1, 0, 0, True) == codec.encode_command(1, 0, 0, 1)  # alive
+    flags = codec.ControlBit.SWITCH_ON | codec.ControlBit.FAULT_RESET
+    assert codec.encode_command(1, 0, flags, 0) == codec.encode_command(1, 0, 12, 0)
 
 
 @pytest.mark.parametrize("bad", [1.5, math.nan, math.inf])
@@ -301,7 +304,7 @@ def test_index_like_integers_accepted() -> None:
         def __index__(self) -> int:
             return 1000
 
-    assert codec.encode_command(1, Index(), 1, 0) == codec.encode_command(1, 1000, 1, 0)  # type: ignore[arg-type]
+    assert codec.encode_command(1, Index(), 9, 0) == codec.encode_command(1, 1000, 9, 0)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("node", [0, 128, -1, 1.0, True])
@@ -376,7 +379,7 @@ def test_wrong_length_raises_with_ids(kind: str, node: int, data: bytes) -> None
 
 def _valid_frames(node: int) -> list[tuple[str, bytes]]:
     return [
-        ("command", codec.encode_command(node, -1234, 5, 7)),
+        ("command", codec.encode_command(node, -1234, 13, 7)),
         ("feedback_fast", codec.encode_feedback_fast(node, 4321, -17, 99, 3, 12)),
         ("feedback_slow", codec.encode_feedback_slow(node, 2999, 0x4807, 1)),
     ]
@@ -408,10 +411,11 @@ def test_frame_under_another_node_id_fails_crc(node: int, other: int) -> None:
 
 
 def test_reserved_bits_with_valid_crc_refused() -> None:
-    payload = bytes((0, 0, 0x08))
+    payload = bytes((0, 0, 0x01))  # enable operation without switch on
     frame = payload + bytes((e2e_bitwise(0x201, payload),))
-    with pytest.raises(ProtocolError, match="reserved"):
+    with pytest.raises(ProtocolError, match="without switch on") as info:
         codec.decode_command(1, frame)
+    assert info.value.reason is RejectReason.MALFORMED
     payload = bytes((0, 0, 0, 0, 0x10))
     frame = payload + bytes((e2e_bitwise(0x281, payload),))
     with pytest.raises(ProtocolError, match="reserved"):
@@ -433,35 +437,53 @@ def test_alive_counter_verdicts() -> None:
         CounterStatus.REPEATED,
         11,
     )
-    assert check.check(11).accepted  # re-synced to the repeated value
+    assert check.expected == 11  # a rejected frame does not move the expectation
+    assert check.check(11).reason == CounterStatus.OK
     skipped = check.check(14)
     assert (skipped.accepted, skipped.reason, skipped.missing) == (False, CounterStatus.SKIPPED, 2)
-    assert check.check(15).accepted
-    assert check.check(0).accepted  # wraps modulo 16
-    assert check.check(0).reason == CounterStatus.REPEATED
+    assert check.check(12).reason == CounterStatus.OK  # the sender's real next frame
+    assert check.check(3).reason == CounterStatus.SKIPPED
+    assert check.check(7).reason == CounterStatus.SKIPPED  # no chain: 7 does not follow 3
+    resync = check.check(8)  # 7, 8: the sender's sequence really moved on
+    assert (resync.accepted, resync.reason, resync.expected) == (True, CounterStatus.RESYNC, 13)
+    assert check.check(9).reason == CounterStatus.OK
+    assert check.check(10).accepted and check.check(10).reason == CounterStatus.REPEATED
+    assert check.check(10).reason == CounterStatus.REPEATED  # a stuck sender never re-syncs
+    assert check.check(11).accepted
     check.reset()
     assert check.check(5).reason == CounterStatus.FIRST
     with pytest.raises(ProtocolError):
         check.check(16)
 
 
-@given(st.lists(alive, min_size=1, max_size=60))
-def test_alive_counter_accepts_exactly_successors(counters: list[int]) -> None:
+@given(st.lists(alive, min_size=1, max_size=60), st.integers(0, 3))
+def test_alive_counter_moves_only_on_accepted_frames_and_two_in_a_row(
+    counters: list[int], max_lost: int
+) -> None:
     check = AliveCounterCheck()
-    previous: int | None = None
+    expected: int | None = None  # the next counter of the accepted sequence
+    rejected: int | None = None  # the counter rejected just before
     for counter in counters:
-        verdict = check.check(counter)
-        if previous is None:
+        verdict = check.check(counter, max_lost)
+        assert verdict.received == counter
+        if expected is None:
             assert verdict.accepted and verdict.reason == CounterStatus.FIRST
-        elif counter == (previous + 1) % 16:
+        elif counter == expected:
             assert verdict.accepted and verdict.reason == CounterStatus.OK
-        elif counter == previous:
+        elif counter != (expected - 1) % 16 and (counter - expected) % 16 <= max_lost:
+            assert verdict.accepted and verdict.reason == CounterStatus.OK_SOME_LOST
+        elif rejected is not None and counter == (rejected + 1) % 16:
+            assert verdict.accepted and verdict.reason == CounterStatus.RESYNC
+        elif counter == (expected - 1) % 16:
             assert not verdict.accepted and verdict.reason == CounterStatus.REPEATED
         else:
             assert not verdict.accepted and verdict.reason == CounterStatus.SKIPPED
-            assert verdict.missing == (counter - previous - 1) % 16
-        assert verdict.received == counter
-        previous = counter
+            assert verdict.missing == (counter - expected) % 16
+        if verdict.accepted:
+            expected, rejected = (counter + 1) % 16, None
+        else:
+            rejected = counter
+        assert check.expected == expected
 
 
 def test_alive_counter_sender_wraps() -> None:
@@ -629,7 +651,7 @@ def test_cycle_codec_never_writes_a_rejected_frame_into_its_buffers() -> None:
     master = CycleCodec((1,))
     fast = [codec.encode_feedback_fast(1, 100 + k, 0, 10 * k, 1, alive=k) for k in range(4)]
     slow = [codec.encode_feedback_slow(1, 50 + k, 0x0007, alive=k) for k in range(4)]
-    cmd = [codec.encode_command(1, 200 + k, 1, alive=k) for k in range(4)]
+    cmd = [codec.encode_command(1, 200 + k, 9, alive=k) for k in range(4)]
     assert master.decode_feedback_fast_into(0, fast[0]).accepted
     assert master.decode_feedback_slow_into(0, slow[0]).accepted
     assert master.decode_command_into(0, cmd[0]).accepted
@@ -689,5 +711,7 @@ def test_a_skip_of_at_most_max_lost_frames_is_accepted_as_some_lost() -> None:
     assert verdict.reject is None
     too_far = check.check(10, max_lost=2)  # 7, 8, 9 lost: more than known
     assert (too_far.accepted, too_far.reject) == (False, RejectReason.SKIPPED_COUNTER)
+    later = check.check(10, max_lost=3)  # one cycle later the receiver knows of one more
+    assert (later.reason, later.missing) == (CounterStatus.OK_SOME_LOST, 3)
     repeated = check.check(10, max_lost=15)  # a repeat is never "some lost"
     assert (repeated.accepted, repeated.reject) == (False, RejectReason.REPEATED_COUNTER)

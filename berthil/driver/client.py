@@ -53,23 +53,35 @@ alive counter (:mod:`berthil.protocol.codec`); a failing frame is counted per
 skipped alive counter is accepted only when it skips no more frames than the
 client already knows are lost (cycles in which nothing valid arrived from that
 drive), as AUTOSAR E2E profile 11 does with its "OK, some lost" status; any
-other skip, and every repeated counter, is rejected. The client's own RPDO1
-counter advances only when a frame was sent, so a failed send never makes the
-stop command after it look skipped to the drive.
+other skip, and every repeated counter, is rejected, and a rejected frame never
+moves the expectation (only two consecutive counters re-sync it). A second valid
+TPDO1 of one drive in one cycle is a conflict (neither is taken); a position that
+jumped further than its velocities allow is implausible (see
+:mod:`berthil.driver.receive`). The client's own RPDO1 counter advances only when a
+frame was sent, so a failed send never makes the stop command after it look skipped
+to the drive.
 
 Faults
 ------
 At the end of each collect, :func:`~berthil.driver.judge.judge_cycle` (pure)
-turns the cycle's numbers into faults; a new fault is latched, 0 mA with enable
-off goes to every drive for that cycle at once, and the state is FAULT.
+turns the cycle's numbers into faults (feedback or TPDO2 lost, heartbeat lost,
+EMCY, fault bit, "operation enabled" off while enabled, an applied current outside
+the range commanded); a new fault is latched, 0 mA with enable off (shutdown) goes
+to every drive for that cycle at once, and the state is FAULT.
+
+Enabling (:meth:`DriveClient.enable`) is a transition: shutdown, switch on, enable
+operation, one command per cycle (:data:`ENABLE_SEQUENCE`); a drive that reset
+silently comes back switch-on disabled and stays off while the client keeps sending
+enable operation, so the client sees it drop out and faults.
 
 Cycle membership
 ----------------
 The bus has no SYNC counter, so a TPDO1 belongs to the cycle in whose collect
 it is read; one still queued when the next SYNC is about to go out is taken
 into the state (if valid) and counted as late, and its cycle stayed degraded.
-TPDO2 phase is learnt: after a drive's first TPDO2 the client expects the next
-one ``bus.tpdo2_every_n_syncs`` SYNCs later and waits for it in that cycle.
+TPDO2 phase: the first TPDO2 is due at the ``bus.tpdo2_every_n_syncs``-th SYNC
+after NMT start; after each one the client expects the next N SYNCs later and
+waits for it in that cycle (a drive with another phase is followed after its first).
 
 Not thread-safe: one thread runs the client (``health()`` may be called from
 another; it copies counters).
@@ -81,6 +93,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -135,6 +148,9 @@ from berthil.drives import DriveSet
 from berthil.errors import ConfigError
 from berthil.paths import resolve
 from berthil.protocol.codec import (
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
     CURRENT_MA_VALID,
     ControlBit,
     NmtCommand,
@@ -154,7 +170,18 @@ _ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
 _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
-_ENABLE = int(ControlBit.ENABLE_OPERATION)
+_RUN = CONTROL_ENABLE_OPERATION
+"""Control bits of every command while ENABLED."""
+ENABLE_SEQUENCE: tuple[int, ...] = (
+    CONTROL_SHUTDOWN,
+    CONTROL_SWITCH_ON,
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_ENABLE_OPERATION,
+    CONTROL_ENABLE_OPERATION,
+)
+"""What :meth:`DriveClient.enable` sends, one command per cycle, until every drive reports
+operation enabled: shutdown, switch on, enable operation (CiA 402-like); repeated from the
+start if a drive is not enabled after three cycles of enable operation (a lost frame)."""
 _STATUS_BITS = np.array([[_ST_ENABLED], [_ST_FAULT], [_ST_LIMIT], [_ST_WATCHDOG]], dtype=np.int64)
 
 
@@ -248,6 +275,9 @@ class DriveClient:
             rx_timestamps=(
                 isinstance(self._clock, MonotonicClock) if rx_timestamps is None else rx_timestamps
             ),
+            rad_per_count=drives.rad_per_count.tolist(),
+            period_s=self.cycle_period_s,
+            position_jump_margin_rad=driver_cfg.position_jump_margin_rad,
         )
         self._rx.idle = idle
         self._rx.bus = bus
@@ -263,6 +293,11 @@ class DriveClient:
         self._t_sync_s = math.nan
         self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
+        self._sent_history: deque[list[int]] = deque(
+            maxlen=driver_cfg.applied_current_window_cycles
+        )
+        """The currents put on the wire in the last cycles [mA], oldest first (for the
+        applied-current check)."""
         self._zero_list = [0] * n
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
@@ -491,13 +526,17 @@ class DriveClient:
             h.missed_streak = 0
         self._tx_alive = [0] * self._n
         self._commands_cycle = -1
+        self._sent_history.clear()
         self._faults = []
+        for h in self._health.drives:
+            h.missed_slow_streak = 0
         for node_id in self.node_ids:
             self._send(COB_ID_NMT, encode_nmt(NmtCommand.START, node_id))
         self._state = DriverState.OPERATIONAL
 
     def enable(self) -> FeedbackSet:
-        """Run cycles with the enable bit and 0 mA until every drive reports operation enabled.
+        """Run cycles of 0 mA through :data:`ENABLE_SEQUENCE` (shutdown, switch on, enable
+        operation) until every drive reports operation enabled.
 
         Paced at the control rate by the clock. On success the state is ENABLED and the
         returned cycle's commands are the caller's to send (:meth:`send_commands`).
@@ -515,6 +554,7 @@ class DriveClient:
         clock = self._clock
         deadline = clock.now_s() + self._cfg.enable_timeout_s
         t_next = clock.now_s()
+        step = 0
         while True:
             t_next += self.cycle_period_s
             fb = self._paced_collect(t_next)
@@ -534,7 +574,8 @@ class DriveClient:
                     if n in stuck
                 )
                 raise EnableTimeout(stuck, self._cfg.enable_timeout_s, detail)
-            self._send_once(self._zero_list, _ENABLE)
+            self._send_once(self._zero_list, ENABLE_SEQUENCE[step % len(ENABLE_SEQUENCE)])
+            step += 1
 
     def bring_up(self) -> FeedbackSet:
         """connect (if needed), configure, start and enable: DISCONNECTED to ENABLED.
@@ -551,8 +592,10 @@ class DriveClient:
         """Clear latched faults and enable again: fault reset, then the enable sequence.
 
         When a drive lost its heartbeat, left the operational state or the bus
-        failed, the drives are brought up again from NMT reset communication
-        (SDO configuration included) before the fault reset.
+        failed, or when any drive no longer holds a value the bring-up wrote (read back
+        by SDO: a drive that reset silently has its defaults back, e.g. a higher current
+        limit and a longer watchdog), the drives are brought up again from NMT reset
+        communication (SDO configuration included) before the fault reset.
 
         Raises:
             the errors of :meth:`configure` and :meth:`enable`.
@@ -566,6 +609,9 @@ class DriveClient:
             )
             for f in self._faults
         )
+        if not full and not self._configuration_intact():
+            full = True
+            _log.warning("a drive lost its bring-up configuration: bringing the drives up again")
         if full:
             self.configure()
             self.start()
@@ -574,11 +620,23 @@ class DriveClient:
         self._rx.events = []
         for h in self._health.drives:
             h.missed_streak = 0
+            h.missed_slow_streak = 0
         fb = self._paced_collect(self._clock.now_s() + self.cycle_period_s)
         self._send_once(self._zero_list, int(ControlBit.FAULT_RESET))
         if fb.faults:
             raise fb.faults[0]
         return self.enable()
+
+    def _configuration_intact(self) -> bool:
+        """Every drive still holds what :meth:`configure` wrote (read back by SDO)."""
+        for i, node_id in enumerate(self.node_ids):
+            for (index, sub), value, _ in self._bring_up_writes(int(self._limit_ma[i])):
+                try:
+                    if self._sdo_read(node_id, index, sub) != value:
+                        return False
+                except SdoError:
+                    return False
+        return True
 
     # ------------------------------------------------------------------ the cycle
 
@@ -600,8 +658,8 @@ class DriveClient:
                 rx.drain()
             except BusError as exc:
                 self._rx_failure = exc  # raised by collect, after the cycle is judged
-        rx.begin_cycle()
         self._t_sync_s = self._clock.now_s()
+        rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
         self._send(COB_ID_SYNC, encode_sync())
 
@@ -643,6 +701,7 @@ class DriveClient:
         slow_fresh = [c == cycle for c in rx.slow_cycle]
         degraded = not all(fresh)
         streaks: list[int] = []
+        slow_missed = False
         for i, h in enumerate(self._health.drives):
             if fresh[i]:
                 h.missed_streak = 0
@@ -653,7 +712,9 @@ class DriveClient:
             streaks.append(h.missed_streak)
             if rx.slow_due[i] == cycle and not slow_fresh[i]:
                 h.missed_slow += 1
+                h.missed_slow_streak += 1
                 rx.slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
+                slow_missed = True
         bus_health = self._health.bus
         bus_health.cycles += 1
         if degraded:
@@ -662,6 +723,13 @@ class DriveClient:
         if events:
             rx.events = []
         status = rx.status
+        applied: list[int | None] = []
+        ranges: list[tuple[float, float]] = []
+        history = self._sent_history
+        if True in slow_fresh and len(history) == history.maxlen:
+            currents = rx.slow_current
+            applied = [currents[i] if slow_fresh[i] else None for i in range(self._n)]
+            ranges = [(min(col), max(col)) for col in zip(*history, strict=True)]
         new: list[Fault] = []
         new += judge_cycle(
             node_ids=self.node_ids,
@@ -674,6 +742,13 @@ class DriveClient:
             fresh=fresh,
             status=status,
             events=events,
+            missed_slow_streak=(  # a streak grows only in a cycle a TPDO2 was missed
+                [h.missed_slow_streak for h in self._health.drives] if slow_missed else ()
+            ),
+            max_missed_slow=self._cfg.max_missed_slow,
+            applied_current_ma=applied,
+            commanded_range_ma=ranges,
+            current_tolerance_ma=self._cfg.applied_current_tolerance_ma,
         )
         if rx_failure is not None:
             new.append(rx_failure)
@@ -731,6 +806,8 @@ class DriveClient:
     def send_commands(self, current_ma: npt.ArrayLike) -> CommandReport:
         """Send this cycle's current setpoints, shape (n,) in joint order [mA].
 
+        ``current_ma`` must be a numpy array of a real dtype (integer or floating) or a
+        list or tuple of ``int`` / ``float`` (numpy's included), finite, of length n.
         In ENABLED, values are rounded to whole mA and clamped to each drive's
         current limit (flagged in the report and counted in health). In any other
         cycling state 0 mA is sent with the enable bit off. If the client already
@@ -739,8 +816,10 @@ class DriveClient:
         call of a cycle puts frames on the bus.
 
         Raises:
-            CommandError: NaN, inf or the wrong shape; 0 mA was sent to every
-                drive instead (enable bit unchanged).
+            CommandError: anything else (NaN, inf, the wrong shape, strings, numeric
+                strings included, booleans, complex numbers, mappings, ragged or nested
+                sequences, other objects); 0 mA was sent to every drive instead (enable
+                bit unchanged) and the refusal is counted in health.
             StateError: not a cycling state.
             BusError: a frame could not be sent (the arm is stopped, state FAULT).
         """
@@ -748,12 +827,12 @@ class DriveClient:
         if self._commands_cycle == self._rx.cycle:
             return self._last_report
         enabled = self._state is DriverState.ENABLED
-        control = _ENABLE if enabled else 0
-        values = np.asarray(current_ma, dtype=np.float64)
-        if values.shape != (self._n,):
+        control = _RUN if enabled else 0
+        currents = _real_values(current_ma, self._n)
+        if isinstance(currents, str):
+            self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
-            raise CommandError((), (), f"expected shape ({self._n},), got {values.shape}")
-        currents: list[float] = values.tolist()
+            raise CommandError((), (), currents)
         if not all(map(math.isfinite, currents)):
             self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
@@ -844,6 +923,7 @@ class DriveClient:
         """One RPDO1 per drive (``current_ma`` [mA] in joint order); the cycle's report."""
         cycle = self._rx.cycle
         self._commands_cycle = cycle
+        self._sent_history.append(current_ma)
         report = CommandReport(
             cycle=cycle,
             current_ma=self._zero_ma if current_ma is self._zero_list else _ints(current_ma),
@@ -923,6 +1003,7 @@ class DriveClient:
         if self._bus is None:
             return
         self._commands_cycle = self._rx.cycle
+        self._sent_history.append(self._zero_list)
         self._last_report = CommandReport(
             self._rx.cycle, self._zero_ma, 0, self._no_clamp, applied=False
         )
@@ -961,6 +1042,46 @@ class DriveClient:
             raise StateError(op, self._state.name, hint)
 
 
+_REAL_DTYPE_KINDS = frozenset("fiu")
+"""numpy dtype kinds of a current command: floating, signed and unsigned integer."""
+
+
+def _real_values(current_ma: object, n: int) -> list[float] | str:
+    """``current_ma`` as ``n`` Python numbers [mA], or why it is no real command of shape (n,).
+
+    Finiteness is the caller's check (it names the drives). Nothing is converted from
+    text: ``"1500"`` is refused like ``"abc"``; ``True`` is no current either.
+    """
+    if isinstance(current_ma, np.ndarray):
+        if current_ma.dtype.kind not in _REAL_DTYPE_KINDS:
+            return f"expected real numbers, got an array of dtype {current_ma.dtype}"
+        if current_ma.shape != (n,):
+            return f"expected shape ({n},), got {current_ma.shape}"
+        values: list[float] = current_ma.tolist()
+        return values
+    if not isinstance(current_ma, (list, tuple)):
+        return (
+            f"expected a numpy array or a list/tuple of {n} real numbers,"
+            f" got {type(current_ma).__name__}"
+        )
+    if len(current_ma) != n:
+        return f"expected shape ({n},), got a {type(current_ma).__name__} of {len(current_ma)}"
+    out: list[float] = []
+    for k, value in enumerate(current_ma):
+        kind = type(value)
+        if not (
+            kind is float
+            or kind is int
+            or (isinstance(value, np.generic) and value.dtype.kind in _REAL_DTYPE_KINDS)
+        ):
+            return f"entry {k} is {kind.__name__} {value!r}, not a real number"
+        try:
+            out.append(float(value))
+        except OverflowError:
+            return f"entry {k} = {value!r} is too large"
+    return out
+
+
 def _ints(values: list[int]) -> IntArray:
     out: IntArray = np.array(values, dtype=np.int64)
     return out
@@ -972,4 +1093,4 @@ def _fault_key(fault: Fault) -> tuple[object, ...]:
     return ("bus", fault.operation)
 
 
-__all__ = ["DriveClient"]
+__all__ = ["ENABLE_SEQUENCE", "DriveClient"]

@@ -113,13 +113,14 @@ class EnableTimeout(DriverError):
 
 
 class CommandError(DriverError):
-    """A current command cannot be sent as given (NaN, inf or the wrong shape).
+    """A current command cannot be sent as given (not a finite real array of shape (n,)).
 
     The client has commanded 0 mA to every drive for the cycle instead.
 
     Attributes:
         node_ids: the drives whose entries were bad (empty for a shape error).
-        values: the offending values, in the order of ``node_ids``.
+        values: the offending values, in the order of ``node_ids`` (empty when the command
+            as a whole is refused: shape, type).
         reason: what was wrong.
     """
 
@@ -146,7 +147,14 @@ class FaultReason(Enum):
     DRIVE_FAULT = "drive_fault"
     """TPDO1 reports the drive's fault bit."""
     DISABLED = "disabled"
-    """The drive dropped "operation enabled" while the arm was enabled (e.g. its watchdog)."""
+    """The drive reported "operation enabled" off while the arm was enabled (its watchdog,
+    or a drive that reset: it comes back switch-on disabled and stays off)."""
+    SLOW_FEEDBACK_LOST = "slow_feedback_lost"
+    """More than ``driver.max_missed_slow`` consecutive TPDO2 due did not arrive (e.g. a
+    drive reset to its default TPDO2 rate)."""
+    CURRENT_MISMATCH = "current_mismatch"
+    """The applied current (TPDO2) is not what the master commanded (e.g. a forged command
+    the drive took instead of the master's)."""
 
 
 class DriveFault(DriverError):

@@ -34,12 +34,17 @@ class DriveHealth:
     """Valid TPDO2 frames taken into the state."""
     accepted_after_loss: int = 0
     """Valid TPDO1 whose counter skipped exactly the frames known to be lost."""
+    resyncs: int = 0
+    """Valid TPDO1 accepted by an alive-counter re-sync (two consecutive counters after a
+    rejected one: the drive's sequence moved on, e.g. after a reboot)."""
     missed_cycles: int = 0
     """Cycles that ended without a valid TPDO1 from this drive (value held)."""
     missed_streak: int = 0
     """Consecutive cycles without a valid TPDO1, up to the last collect."""
     missed_slow: int = 0
     """Due TPDO2 frames that did not arrive in their cycle."""
+    missed_slow_streak: int = 0
+    """Consecutive due TPDO2 frames that did not arrive."""
     heartbeats: int = 0
     emergencies: int = 0
     last_emcy_code: int | None = None
@@ -60,9 +65,11 @@ class DriveHealth:
             accepted_fast=self.accepted_fast,
             accepted_slow=self.accepted_slow,
             accepted_after_loss=self.accepted_after_loss,
+            resyncs=self.resyncs,
             missed_cycles=self.missed_cycles,
             missed_streak=self.missed_streak,
             missed_slow=self.missed_slow,
+            missed_slow_streak=self.missed_slow_streak,
             heartbeats=self.heartbeats,
             emergencies=self.emergencies,
             last_emcy_code=self.last_emcy_code,
@@ -82,9 +89,11 @@ class DriveHealthSnapshot:
     accepted_fast: int
     accepted_slow: int
     accepted_after_loss: int
+    resyncs: int
     missed_cycles: int
     missed_streak: int
     missed_slow: int
+    missed_slow_streak: int
     heartbeats: int
     emergencies: int
     last_emcy_code: int | None
@@ -116,9 +125,10 @@ class BusHealth:
     clamped_commands: int = 0
     """Command entries clamped to the current limit."""
     refused_commands: int = 0
-    """send_commands calls refused for NaN/inf (0 mA sent instead)."""
+    """send_commands calls refused (not a finite real array of shape (n,)); 0 mA sent instead."""
     late_frames: int = 0
-    """Valid TPDO1 that arrived after their cycle's collect had given up (taken next cycle)."""
+    """Valid TPDO1 / TPDO2 read outside a collect (after their cycle's collect gave up, or
+    sent between cycles): counted, never taken into the state."""
 
 
 @dataclass(frozen=True, slots=True)

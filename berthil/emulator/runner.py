@@ -22,16 +22,24 @@ servers, physics) on one bus and serialises everything it does under one lock:
 Ground truth goes to the subscribers of :attr:`EmulatedArm.truth` (never on the bus);
 faults are injected through :attr:`EmulatedArm.faults` at run time or scripted in
 ``emulator.faults``.
+
+Interpreter exit: an arm whose thread still runs when the interpreter exits (a script
+that never called ``close()``, e.g. one that opened ``can.Bus(interface="berthil")``
+and returned) is stopped and closed by an :mod:`atexit` hook, before Python tears the
+modules down under a thread that is still stepping MuJoCo (which crashed such exits).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import math
+import sys
 import threading
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import can
 
@@ -39,7 +47,7 @@ from berthil.bus.factory import FrameSender, frame_sender, open_bus
 from berthil.bus.filters import master_to_drive_filters
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveSdoParams, DriveStats
-from berthil.emulator.errors import EmulatorError
+from berthil.emulator.errors import EmulatorError, EmulatorStoppedError
 from berthil.emulator.faults import FaultInjector, FaultStats
 from berthil.emulator.node import BusNode
 from berthil.emulator.publish import TruthPublisher, TruthSink
@@ -194,7 +202,9 @@ class EmulatedArm:
         self._max_catch_up = ecfg.realtime_max_catch_up_periods
         self.overruns = 0
         self.error: BaseException | None = None
-        """What stopped the thread, if anything did (raised again by stop()/close())."""
+        """What stopped the thread, if anything did. From then on every call that needs the
+        emulator (pump, readings, truth, status, start, stop) raises
+        :class:`~berthil.emulator.errors.EmulatorStoppedError`; close() raises it once."""
 
     # ------------------------------------------------------------------ time
 
@@ -251,6 +261,7 @@ class EmulatedArm:
         self._thread = threading.Thread(
             target=self._run, name=f"berthil-emulator-{self.mode}", daemon=True
         )
+        close_at_exit(self)
         self._thread.start()
         return self
 
@@ -289,9 +300,10 @@ class EmulatedArm:
         self.close()
 
     def _raise_error(self) -> None:
-        error, self.error = self.error, None
+        """Raise at once if the thread died (the arm stays dead)."""
+        error = self.error
         if error is not None:
-            raise error
+            raise EmulatorStoppedError(error) from error
 
     # ------------------------------------------------------------------ pumping
 
@@ -306,6 +318,7 @@ class EmulatedArm:
         Raises:
             EmulatorError: the thread is running (stop() it first), or the arm is closed.
         """
+        self._raise_error()
         if self._thread is not None and self._thread.is_alive():
             raise EmulatorError("pump() while the emulator thread runs: stop() it first")
         if not self._powered or self._closed:
@@ -408,16 +421,19 @@ class EmulatedArm:
     @contextlib.contextmanager
     def locked(self) -> Iterator[ArmSimulation]:
         """Hold the emulator still and use it (world events, reset): ``with arm.locked() as em``."""
+        self._raise_error()
         with self._lock:
             yield self.simulation
 
     def readings(self) -> SensorReadings:
         """What the drives report now (the last physics period's readings)."""
+        self._raise_error()
         with self._lock:
             return self.node.readings
 
     def truth_now(self) -> GroundTruth:
         """A ground-truth snapshot now (bypasses the rate limit; for tests and tools)."""
+        self._raise_error()
         with self._lock:
             return self.simulation.truth()
 
@@ -428,6 +444,7 @@ class EmulatedArm:
 
     def status(self, node_id: int) -> DriveStatus:
         """A snapshot of the drive with node id ``node_id``."""
+        self._raise_error()
         with self._lock:
             d = self.node.drive(node_id)
             return DriveStatus(
@@ -473,6 +490,28 @@ class EmulatedArm:
             )
 
 
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+_close_at_exit: weakref.WeakSet[_Closable] = weakref.WeakSet()
+
+
+def close_at_exit(thing: _Closable) -> None:
+    """Call ``thing.close()`` at interpreter exit if it is still alive then (safe twice):
+    emulator threads must stop before Python tears its modules down under them."""
+    _close_at_exit.add(thing)
+
+
+@atexit.register
+def _close_everything_at_exit() -> None:
+    for thing in list(_close_at_exit):
+        try:
+            thing.close()
+        except Exception as exc:  # noqa: BLE001  (reported: at exit nobody else can)
+            print(f"berthil: closed at interpreter exit: {exc}", file=sys.stderr)
+
+
 def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
     faults = cfg.emulator.faults
     known = set(node_ids)
@@ -483,6 +522,7 @@ def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
         "corrupt": faults.corrupt,
         "bridges": faults.bridges,
         "drive_faults": faults.drive_faults,
+        "power_cycles": faults.power_cycles,
         "heartbeat_loss": faults.heartbeat_loss,
     }
     for name, entries in groups.items():
@@ -500,4 +540,4 @@ def _check_fault_nodes(cfg: BerthilConfig, node_ids: tuple[int, ...]) -> None:
                 )
 
 
-__all__ = ["ArmStats", "DriveStatus", "EmulatedArm", "EmulatorBusError", "Mode"]
+__all__ = ["ArmStats", "DriveStatus", "EmulatedArm", "EmulatorBusError", "Mode", "close_at_exit"]

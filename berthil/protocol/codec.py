@@ -111,18 +111,34 @@ CURRENT_LIMIT_MA_DEFAULT: int = 3000
 
 
 class ControlBit(IntFlag):
-    """Bits 0..3 of RPDO1 byte 2 (bit 3 is reserved and must be 0)."""
+    """Bits 0..3 of RPDO1 byte 2: the drive's CiA 402-like state machine commands.
+
+    Enabling takes a sequence, never a level (``drivers/README.md``): a drive that
+    powered up or was reset is SWITCH ON DISABLED and needs *shutdown* (both 0) ->
+    *switch on* -> *enable operation* before it applies current.
+    """
 
     ENABLE_OPERATION = 0x1
-    """1: apply the current setpoint; 0: disable the power stage."""
+    """With SWITCH_ON: SWITCHED ON -> OPERATION ENABLED (apply the setpoint); 0: back to
+    SWITCHED ON. A command with it set and SWITCH_ON clear is refused (malformed)."""
     QUICK_STOP = 0x2
-    """1: current to zero at once and stay disabled until the bit is cleared."""
+    """1: current to zero at once; the drive goes to SWITCH ON DISABLED."""
     FAULT_RESET = 0x4
-    """1: clear a latched fault (acts on the 0 -> 1 edge)."""
+    """1: clear a latched fault (acts on the 0 -> 1 edge); the drive goes to SWITCH ON
+    DISABLED."""
+    SWITCH_ON = 0x8
+    """1: READY TO SWITCH ON -> SWITCHED ON (power stage ready, no current); 0: shutdown,
+    to READY TO SWITCH ON."""
 
 
-CONTROL_RESERVED_MASK: int = 0x8
-"""Reserved control bit; a command with it set is refused."""
+CONTROL_SHUTDOWN: int = 0
+"""Command *shutdown*: SWITCH ON DISABLED (or any enabled state) -> READY TO SWITCH ON."""
+CONTROL_SWITCH_ON: int = int(ControlBit.SWITCH_ON)
+"""Command *switch on*: READY TO SWITCH ON -> SWITCHED ON."""
+CONTROL_ENABLE_OPERATION: int = int(ControlBit.SWITCH_ON | ControlBit.ENABLE_OPERATION)
+"""Command *enable operation*: SWITCHED ON -> OPERATION ENABLED; kept while running."""
+_ENABLE_WITHOUT_SWITCH_ON = 0x9
+"""Mask of the two bits whose combination 0b0001 (enable, no switch on) is refused."""
 
 
 class StatusBit(IntFlag):
@@ -141,6 +157,8 @@ class Statusword(IntFlag):
     SWITCHED_ON = 1 << 1
     OPERATION_ENABLED = 1 << 2
     FAULT = 1 << 3
+    SWITCH_ON_DISABLED = 1 << 6
+    """After power-on, reset, quick stop or fault reset: needs shutdown before switch on."""
     WARNING = 1 << 7
     INTERNAL_LIMIT_ACTIVE = 1 << 11
     """Current limit active."""
@@ -244,6 +262,12 @@ class RejectReason(Enum):
     """An identifier that is no frame of this bus for this receiver (or extended / remote)."""
     NOT_OPERATIONAL = "not_operational"
     """A drive outside OPERATIONAL ignores RPDOs (CiA 301)."""
+    IMPLAUSIBLE = "implausible"
+    """A feedback value no real drive can report: a position outside the encoder's range,
+    or a position jump larger than the velocities allow since the last accepted frame."""
+    CONFLICT = "conflict"
+    """A second valid frame of one sender in one cycle, different from the first: one of
+    them is not the sender's (the receiver takes neither)."""
 
 
 # --------------------------------------------------------------------------- layouts
@@ -357,6 +381,10 @@ class Command(NamedTuple):
     @property
     def fault_reset(self) -> bool:
         return bool(self.control & ControlBit.FAULT_RESET)
+
+    @property
+    def switch_on(self) -> bool:
+        return bool(self.control & ControlBit.SWITCH_ON)
 
 
 class FeedbackFast(NamedTuple):
@@ -530,7 +558,12 @@ _ENCODE_ERRORS = (TypeError, ValueError, StructError)
 
 def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
     try:
-        if INT16_MIN <= current_ma <= INT16_MAX and 0 <= control <= 7 and 0 <= alive <= 15:
+        if (
+            INT16_MIN <= current_ma <= INT16_MAX
+            and 0 <= control <= 15
+            and control & _ENABLE_WITHOUT_SWITCH_ON != 1
+            and 0 <= alive <= 15
+        ):
             byte2 = control | (alive << 4)
             t = _T
             crc = t[t[t[_SEED[cob_id] ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
@@ -539,8 +572,12 @@ def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, aliv
         pass
     current_ma = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
     control = _int_field(control, "control", 0, 15, cob_id, node_id)
-    if control & CONTROL_RESERVED_MASK:
-        raise ProtocolError("control: reserved bit 3 must be 0", frame_id=cob_id, node_id=node_id)
+    if control & _ENABLE_WITHOUT_SWITCH_ON == 1:
+        raise ProtocolError(
+            "control: enable operation (bit 0) needs switch on (bit 3)",
+            frame_id=cob_id,
+            node_id=node_id,
+        )
     alive = _int_field(alive, "alive", 0, 15, cob_id, node_id)
     return _pack_command(cob_id, node_id, current_ma, control, alive)
 
@@ -555,14 +592,14 @@ def _unpack_command(
     # The CRC over the whole frame, CRC byte included, leaves a constant residue.
     if t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
         raise _crc_error("RPDO1 command", data, cob_id, node_id)
-    if b2 & CONTROL_RESERVED_MASK:
+    if b2 & _ENABLE_WITHOUT_SWITCH_ON == 1:
         raise ProtocolError(
-            "RPDO1 command: reserved control bit 3 is set",
+            "RPDO1 command: enable operation (bit 16) without switch on (bit 19)",
             frame_id=cob_id,
             node_id=node_id,
             reason=RejectReason.MALFORMED,
         )
-    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0x7, b2 >> 4
+    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0xF, b2 >> 4
 
 
 def _pack_feedback_fast(
@@ -769,7 +806,8 @@ def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> b
     Args:
         node_id: drive node id [1..127].
         current_ma: current setpoint [mA], INT16 (the drives accept ±3000 mA).
-        control: control bits [0..7], see :class:`ControlBit` (bit 3 reserved).
+        control: control bits [0..15], see :class:`ControlBit` (enable operation needs
+            switch on).
         alive: alive counter [0..15].
     """
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
@@ -778,7 +816,7 @@ def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> b
 
 
 def decode_command(node_id: int, data: bytes | bytearray | memoryview) -> Command:
-    """Decode an RPDO1 current command (drive side); checks DLC, CRC and the reserved bit."""
+    """Decode an RPDO1 current command (drive side); checks DLC, CRC and the control bits."""
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise _node_error(node_id, "RPDO1 command")
     return _new(Command, _unpack_command(COB_ID_RPDO1_BASE + node_id, node_id, data))
@@ -926,6 +964,10 @@ class CounterStatus(Enum):
     """Equal to the previous counter: a stale or duplicated frame, rejected."""
     SKIPPED = "skipped"
     """Any other jump: rejected."""
+    RESYNC = "resync"
+    """Rejected as SKIPPED or REPEATED, but the frame continues the sequence of the frame
+    rejected just before it (two consecutive counters): the sender's sequence really moved
+    on (a reboot, frames lost in a burst), accepted, and the expectation follows it."""
 
 
 class Verdict(NamedTuple):
@@ -963,26 +1005,37 @@ _VERDICTS: tuple[tuple[Verdict, ...], ...] = tuple(
     tuple(_verdict(expected, received) for received in range(ALIVE_MODULO))
     for expected in range(ALIVE_MODULO)
 )
+_SOME_LOST: tuple[tuple[Verdict, ...], ...] = tuple(
+    tuple(
+        v._replace(accepted=True, reason=CounterStatus.OK_SOME_LOST)
+        if v.reason is CounterStatus.SKIPPED
+        else v
+        for v in row
+    )
+    for row in _VERDICTS
+)
+_RESYNCED: tuple[tuple[Verdict, ...], ...] = tuple(
+    tuple(v._replace(accepted=True, reason=CounterStatus.RESYNC) for v in row) for row in _VERDICTS
+)
 _FIRST: tuple[Verdict, ...] = tuple(
     Verdict(True, CounterStatus.FIRST, received, None, 0) for received in range(ALIVE_MODULO)
 )
+_SKIPPED = CounterStatus.SKIPPED
 
 
-def _judge(expected: int, received: int, max_lost: int) -> Verdict:
-    """The verdict on ``received`` when ``expected`` was due (-1: nothing seen yet)."""
+def _judge(expected: int, candidate: int, received: int, max_lost: int) -> Verdict:
+    """The verdict on ``received`` when ``expected`` was due (-1: nothing seen yet) and
+    ``candidate`` continues the frame rejected last (-1: none). Changes nothing."""
     if expected < 0:
         return _FIRST[received]
     verdict = _VERDICTS[expected][received]
-    if verdict.reason is CounterStatus.SKIPPED and verdict.missing <= max_lost:
-        return verdict._replace(accepted=True, reason=CounterStatus.OK_SOME_LOST)
+    if verdict.accepted:
+        return verdict
+    if verdict.reason is _SKIPPED and verdict.missing <= max_lost:
+        return _SOME_LOST[expected][received]
+    if received == candidate:
+        return _RESYNCED[expected][received]
     return verdict
-
-
-def _count(expected_next: list[int], index: int, received: int, max_lost: int) -> Verdict:
-    """Judge ``received`` against ``expected_next[index]`` and re-sync that entry to it."""
-    expected = expected_next[index]
-    expected_next[index] = (received + 1) & 0xF
-    return _judge(expected, received, max_lost)
 
 
 class AliveCounterCheck:
@@ -991,19 +1044,24 @@ class AliveCounterCheck:
     Accepts the previous counter + 1 (mod 16), and a counter that skips at most
     ``max_lost`` frames (the receiver knows that many are lost, as AUTOSAR E2E
     profile 11's "OK, some lost"). A repeated counter or any other value is
-    rejected, and the expectation re-syncs to the received value, so the frame
-    after a rejected one is accepted again. The first frame after construction or
-    :meth:`reset` is always accepted.
+    rejected and does **not** move the expectation: a forged or stale frame cannot make
+    the sender's next frame look wrong. Only a frame that continues the sequence of the
+    frame rejected just before it (two consecutive counters, :attr:`CounterStatus.RESYNC`)
+    moves the expectation to the new sequence, so a sender whose counter really jumped
+    (a reboot, a burst of lost frames) is followed after one rejected frame. The first
+    frame after construction or :meth:`reset` is always accepted.
     """
 
-    __slots__ = ("_expected",)
+    __slots__ = ("_candidate", "_expected")
 
     def __init__(self) -> None:
         self._expected = -1
+        self._candidate = -1
 
     def reset(self) -> None:
         """Forget the history: the next frame is accepted as the first."""
         self._expected = -1
+        self._candidate = -1
 
     @property
     def expected(self) -> int | None:
@@ -1011,12 +1069,39 @@ class AliveCounterCheck:
         return None if self._expected < 0 else self._expected
 
     def check(self, counter: int, max_lost: int = 0) -> Verdict:
-        """Judge a received alive counter [0..15] and re-sync to it."""
+        """Judge a received alive counter [0..15]; an accepted one moves the expectation."""
         if type(counter) is not int or not 0 <= counter <= 15:
             raise ProtocolError(f"alive counter must be an int in 0..15, got {counter!r}")
-        expected = self._expected
-        self._expected = (counter + 1) & 0xF
-        return _judge(expected, counter, max_lost)
+        verdict = _judge(self._expected, self._candidate, counter, max_lost)
+        if verdict.accepted:
+            self._expected = (counter + 1) & 0xF
+            self._candidate = -1
+        else:
+            self._candidate = (counter + 1) & 0xF
+        return verdict
+
+
+def _count(
+    expected_next: list[int], candidate: list[int], index: int, received: int, max_lost: int
+) -> Verdict:
+    """Judge ``received`` for node ``index``; an accepted counter moves the expectation,
+    a rejected one only becomes the resync candidate (see :class:`AliveCounterCheck`)."""
+    verdict = _judge(expected_next[index], candidate[index], received, max_lost)
+    if verdict.accepted:
+        expected_next[index] = (received + 1) & 0xF
+        candidate[index] = -1
+    else:
+        candidate[index] = (received + 1) & 0xF
+    return verdict
+
+
+def _implausible(detail: str, cob_id: int, node_id: int) -> ProtocolError:
+    return ProtocolError(
+        f"TPDO1 feedback: {detail}",
+        frame_id=cob_id,
+        node_id=node_id,
+        reason=RejectReason.IMPLAUSIBLE,
+    )
 
 
 class AliveCounter:
@@ -1091,13 +1176,25 @@ class CycleCodec:
     path: ``_pack_*`` / ``_unpack_*``). A frame that fails its length, CRC or
     reserved-bit check raises :class:`ProtocolError` (with its
     :class:`RejectReason`) and leaves the buffers and the alive-counter history
-    untouched. A frame whose alive counter is rejected (repeated or skipped)
-    re-syncs the expected counter but is never written into the buffers: they
-    hold the last accepted frame only.
+    untouched. A frame whose alive counter is rejected (repeated or skipped) is
+    never written into the buffers and does not move the expectation (only a
+    :attr:`CounterStatus.RESYNC` does, as in :class:`AliveCounterCheck`): the
+    buffers hold the last accepted frame only.
+
+    Feedback plausibility (master side, :meth:`set_position_plausibility` and the
+    ``jump_counts_per_mrad_s`` argument of :meth:`decode_feedback_fast_into`): a TPDO1
+    whose position lies outside the encoder's range, or jumped further since the last
+    accepted frame than its velocities allow, raises ``ProtocolError`` with
+    :attr:`RejectReason.IMPLAUSIBLE` and changes nothing.
     """
 
     __slots__ = (
+        "_cand_command",
+        "_cand_fast",
+        "_cand_slow",
+        "_jump_margin_counts",
         "_lookup",
+        "_position_limit_counts",
         "_rx_command",
         "_rx_fast",
         "_rx_slow",
@@ -1134,6 +1231,12 @@ class CycleCodec:
         self._rx_command = [-1] * n
         self._rx_fast = [-1] * n
         self._rx_slow = [-1] * n
+        # Counter that would continue the frame rejected last (-1: none): see RESYNC.
+        self._cand_command = [-1] * n
+        self._cand_fast = [-1] * n
+        self._cand_slow = [-1] * n
+        self._position_limit_counts: list[int] = [-POSITION_COUNTS_MIN] * n  # the field: no check
+        self._jump_margin_counts: list[float] = [0.0] * n
         lookup: dict[int, tuple[FrameKind, int]] = {}
         for index in range(n):
             lookup[self.cob_ids_command[index]] = (FrameKind.COMMAND, index)
@@ -1154,6 +1257,25 @@ class CycleCodec:
         self._rx_command = [-1] * n
         self._rx_fast = [-1] * n
         self._rx_slow = [-1] * n
+        self._cand_command = [-1] * n
+        self._cand_fast = [-1] * n
+        self._cand_slow = [-1] * n
+
+    def reset_receive(self, index: int) -> None:
+        """Forget node ``index``'s receive histories: its next frames are accepted as first."""
+        self._rx_command[index] = self._rx_fast[index] = self._rx_slow[index] = -1
+        self._cand_command[index] = self._cand_fast[index] = self._cand_slow[index] = -1
+
+    def set_position_plausibility(
+        self, limit_counts: Sequence[int], jump_margin_counts: Sequence[float]
+    ) -> None:
+        """Per node index: the largest |position| a TPDO1 may carry [counts] and the margin of
+        the jump check [counts] (see :meth:`decode_feedback_fast_into`)."""
+        n = len(self.node_ids)
+        if len(limit_counts) != n or len(jump_margin_counts) != n:
+            raise ProtocolError(f"plausibility needs {n} limits and {n} margins")
+        self._position_limit_counts = [int(v) for v in limit_counts]
+        self._jump_margin_counts = [float(v) for v in jump_margin_counts]
 
     # master -> drive ------------------------------------------------------------------------
 
@@ -1176,7 +1298,7 @@ class CycleCodec:
         current_ma, control, alive = _unpack_command(
             self.cob_ids_command[index], self.node_ids[index], data
         )
-        verdict = _count(self._rx_command, index, alive, max_lost)
+        verdict = _count(self._rx_command, self._cand_command, index, alive, max_lost)
         if verdict.accepted:
             buffer = self.command
             buffer.current_ma[index] = current_ma
@@ -1228,24 +1350,89 @@ class CycleCodec:
         return data
 
     def decode_feedback_fast_into(
-        self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
+        self,
+        index: int,
+        data: bytes | bytearray | memoryview,
+        max_lost: int = 0,
+        jump_counts_per_mrad_s: float = -1.0,
     ) -> Verdict:
         """Decode node ``index``'s TPDO1 into :attr:`feedback_fast`; judge its alive counter.
 
         ``max_lost``: a counter skipping at most this many frames is accepted.
+
+        ``jump_counts_per_mrad_s`` (>= 0: check; the receiver's time since the last
+        accepted frame, in counts per mrad/s of velocity): once a frame was accepted, the
+        next may move the position by at most ``margin + jump_counts_per_mrad_s *
+        max(|velocity|, |previous velocity|)`` counts. The position must always lie
+        within the limit of :meth:`set_position_plausibility`.
+
+        Raises:
+            ProtocolError: length, CRC (and their reasons), or ``IMPLAUSIBLE``.
         """
         position, velocity, bridge, status, alive = _unpack_feedback_fast(
             self.cob_ids_feedback_fast[index], self.node_ids[index], data
         )
-        verdict = _count(self._rx_fast, index, alive, max_lost)
-        if verdict.accepted:
-            buffer = self.feedback_fast
-            buffer.position_counts[index] = position
-            buffer.velocity_mrad_s[index] = velocity
-            buffer.bridge_counts[index] = bridge
-            buffer.status[index] = status
-            buffer.alive[index] = alive
+        limit = self._position_limit_counts[index]
+        if position > limit or position < -limit:
+            raise self._outside_encoder(index, position)
+        rx = self._rx_fast
+        expected = rx[index]
+        verdict = _judge(expected, self._cand_fast[index], alive, max_lost)
+        if not verdict.accepted:
+            self._cand_fast[index] = (alive + 1) & 0xF
+            return verdict
+        buffer = self.feedback_fast
+        if jump_counts_per_mrad_s >= 0.0 and expected >= 0:
+            previous = buffer.velocity_mrad_s[index]
+            speed = velocity if velocity >= 0 else -velocity
+            if previous > speed or -previous > speed:
+                speed = previous if previous >= 0 else -previous
+            bound = self._jump_margin_counts[index] + jump_counts_per_mrad_s * speed
+            jump = position - buffer.position_counts[index]
+            if jump > bound or -jump > bound:
+                raise _implausible(
+                    f"position jumped {jump} counts, more than the {bound:.0f} counts its"
+                    f" velocities (<= {speed} mrad/s) and the margin allow",
+                    self.cob_ids_feedback_fast[index],
+                    self.node_ids[index],
+                )
+        rx[index] = (alive + 1) & 0xF
+        self._cand_fast[index] = -1
+        buffer.position_counts[index] = position
+        buffer.velocity_mrad_s[index] = velocity
+        buffer.bridge_counts[index] = bridge
+        buffer.status[index] = status
+        buffer.alive[index] = alive
         return verdict
+
+    def verify_feedback_fast(self, index: int, data: bytes | bytearray | memoryview) -> None:
+        """Check node ``index``'s TPDO1 (length, CRC, encoder range) and change nothing.
+
+        Raises:
+            ProtocolError: as :meth:`decode_feedback_fast_into` (no counter, no jump check).
+        """
+        position = _unpack_feedback_fast(
+            self.cob_ids_feedback_fast[index], self.node_ids[index], data
+        )[0]
+        limit = self._position_limit_counts[index]
+        if position > limit or position < -limit:
+            raise self._outside_encoder(index, position)
+
+    def _outside_encoder(self, index: int, position: int) -> ProtocolError:
+        return _implausible(
+            f"position {position} counts is outside the encoder's"
+            f" ±{self._position_limit_counts[index]}",
+            self.cob_ids_feedback_fast[index],
+            self.node_ids[index],
+        )
+
+    def verify_feedback_slow(self, index: int, data: bytes | bytearray | memoryview) -> None:
+        """Check node ``index``'s TPDO2 (length, CRC, reserved bits) and change nothing.
+
+        Raises:
+            ProtocolError: as :meth:`decode_feedback_slow_into` (no counter check).
+        """
+        _unpack_feedback_slow(self.cob_ids_feedback_slow[index], self.node_ids[index], data)
 
     def decode_feedback_slow_into(
         self, index: int, data: bytes | bytearray | memoryview, max_lost: int = 0
@@ -1257,7 +1444,7 @@ class CycleCodec:
         current_ma, statusword, alive = _unpack_feedback_slow(
             self.cob_ids_feedback_slow[index], self.node_ids[index], data
         )
-        verdict = _count(self._rx_slow, index, alive, max_lost)
+        verdict = _count(self._rx_slow, self._cand_slow, index, alive, max_lost)
         if verdict.accepted:
             buffer = self.feedback_slow
             buffer.current_ma[index] = current_ma
