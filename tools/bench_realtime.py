@@ -11,8 +11,11 @@ Variants (interleaved, ``repeats`` segments of ``iterations`` cycles each, a fre
 session per segment; the figures pool all segments of a variant):
 
 * emulator in a thread of this process (``--emulator thread``, default) with
-  Python's default GIL switch interval (5 ms), and with the session's
-  ``session.gil_switch_interval_s``; then the same with one more Python thread that
+  Python's default GIL switch interval (5 ms) and the default scheduler, with the
+  session's ``session.gil_switch_interval_s`` and the default scheduler
+  (``session.realtime_priority=null``), and with the session's defaults (that switch
+  interval and ``SCHED_FIFO`` at ``session.realtime_priority`` for the control and the
+  emulator thread, :mod:`berthil.scheduling`); then with one more Python thread that
   never blocks (a stand-in for telemetry encoding): a thread holding the interpreter
   lock keeps the control thread from running after its wake-up for up to one switch
   interval;
@@ -179,29 +182,26 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
     rate = base.bus.control_rate_hz
     gil = base.session.gil_switch_interval_s
     if args.emulator == "thread":
+        prio = base.session.realtime_priority
+        fifo = f"SCHED_FIFO {prio}" if prio is not None else "default scheduler"
+        gil_ms = f"{gil * 1e3:g} ms" if gil else "unchanged"
+        other = ("session.realtime_priority=null",)
         variants = [
             Variant(
-                "emulator thread, GIL switch 5 ms (Python default)",
-                ("session.gil_switch_interval_s=0.005",),
+                "emulator thread, GIL switch 5 ms, default scheduler (Python's defaults)",
+                ("session.gil_switch_interval_s=0.005", *other),
                 [],
             ),
+            Variant(f"emulator thread, GIL switch {gil_ms}, default scheduler", other, []),
+            Variant(f"emulator thread, GIL switch {gil_ms}, {fifo} (session defaults)", (), []),
             Variant(
-                f"emulator thread, GIL switch {gil * 1e3:g} ms (session default)"
-                if gil
-                else "emulator thread, GIL switch unchanged",
-                (),
-                [],
-            ),
-            Variant(
-                "+ a busy Python thread, GIL switch 5 ms",
-                ("session.gil_switch_interval_s=0.005",),
+                "+ a busy Python thread, GIL switch 5 ms, default scheduler",
+                ("session.gil_switch_interval_s=0.005", *other),
                 [],
                 busy_thread=True,
             ),
             Variant(
-                f"+ a busy Python thread, GIL switch {gil * 1e3:g} ms"
-                if gil
-                else "+ busy, unchanged",
+                f"+ a busy Python thread, GIL switch {gil_ms}, {fifo} (session defaults)",
                 (),
                 [],
                 busy_thread=True,
@@ -267,6 +267,18 @@ def main(argv: list[str] | None = None) -> int:
         default_iterations=10_000,
         argv=argv,
         add_arguments=add_arguments,
+        section=section,
+    )
+
+
+def section(args: argparse.Namespace) -> tuple[str, str]:
+    """One section per place of the emulator (a thread of this process, or outside)."""
+    if args.emulator == "thread":
+        return "bench_realtime", "Real-time session deadlines (tools/bench_realtime.py)"
+    return (
+        "bench_realtime_external",
+        "Real-time session deadlines, drives in another process (tools/bench_realtime.py"
+        " --emulator external)",
     )
 
 

@@ -73,12 +73,14 @@ def bench_main(
     default_repeats: int = 7,
     argv: list[str] | None = None,
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+    section: Callable[[argparse.Namespace], tuple[str, str]] | None = None,
 ) -> int:
     """Parse ``--iterations --repeats --write --output``, run, print, and write if asked.
 
     With ``add_arguments`` the tool adds its own options and ``run`` is called as
     ``run(iterations, repeats, args)`` (the parsed namespace); else ``run(iterations,
-    repeats)``.
+    repeats)``. ``section(args)`` gives ``(name, title)`` of the section to write when
+    they depend on the options (one section per mode of the tool).
     """
     parser = argparse.ArgumentParser(description=(doc or "").split("\n\n")[0])
     parser.add_argument(
@@ -98,6 +100,8 @@ def bench_main(
         body = run(args.iterations, args.repeats)
     print(body)
     if args.write:
+        if section is not None:
+            name, title = section(args)
         write_section(args.output, name, title, body)
         print(f"\nwrote {args.output}", file=sys.stderr)
     return 0

@@ -57,6 +57,7 @@ from berthil.bus.tcp_wire import (
     parse_address,
     record_boundary,
 )
+from berthil.scheduling import set_realtime
 
 if TYPE_CHECKING:
     from berthil.config.schema import BusConfig
@@ -252,6 +253,7 @@ class TcpHub:
         self.max_backlog_bytes = max_backlog_bytes
         self.send_buffer_bytes = send_buffer_bytes
         self._on_event = on_event or (lambda text: log.info("%s", text))
+        self._thread_priority: int | None = None
         self._lock = threading.Lock()
         self._sockets: list[_SocketPeer] = []
         self._locals: list[LocalPort] = []
@@ -281,8 +283,9 @@ class TcpHub:
 
     # ------------------------------------------------------------------ life cycle
 
-    def start(self) -> TcpHub:
-        """Listen and serve in a thread; returns ``self``.
+    def start(self, *, thread_priority: int | None = None) -> TcpHub:
+        """Listen and serve in a thread (under ``SCHED_FIFO`` at ``thread_priority`` where
+        allowed; ``None``: the default scheduler); returns ``self``.
 
         Raises:
             TcpHubError: the address is in use (another hub there?) or cannot be bound.
@@ -327,6 +330,7 @@ class TcpHub:
         sel.register(self._wake_r, selectors.EVENT_READ, "wake")
         self._selector = sel
         register_local_hub(self)
+        self._thread_priority = thread_priority
         self._thread = threading.Thread(target=self._run, name=THREAD_NAME, daemon=True)
         self._thread.start()
         return self
@@ -512,6 +516,7 @@ class TcpHub:
         return self._local_inside > 0 or time.monotonic() - self._local_left_s < HANDOVER_S
 
     def _run(self) -> None:
+        set_realtime(self._thread_priority, what="TCP bus hub thread")
         me = self._hub_ident = threading.get_ident()
         reason = f"the hub on {self.address} shut down"
         try:
@@ -691,8 +696,15 @@ class TcpHub:
             self._selector.close()
 
 
-def host_hub(cfg: BusConfig, *, on_event: Callable[[str], None] | None = None) -> TcpHub:
-    """Start the hub the ``bus:`` config names (``bus.interface: berthil-tcp``, ``bus.channel``).
+def host_hub(
+    cfg: BusConfig,
+    *,
+    on_event: Callable[[str], None] | None = None,
+    thread_priority: int | None = None,
+) -> TcpHub:
+    """Start the hub the ``bus:`` config names (``bus.interface: berthil-tcp``, ``bus.channel``);
+    its thread under ``SCHED_FIFO`` at ``thread_priority`` where allowed (``None``: the
+    default scheduler; :func:`berthil.scheduling.set_realtime`).
 
     Raises:
         TcpHubError: the interface is not ``berthil-tcp``, or the address cannot be served.
@@ -704,7 +716,7 @@ def host_hub(cfg: BusConfig, *, on_event: Callable[[str], None] | None = None) -
             f"bus.interface is {cfg.interface!r}: only a {INTERFACE} bus has a hub to serve"
             " (use -c config/hardware/tcp_loopback.yaml)",
         )
-    return TcpHub(cfg.channel, on_event=on_event).start()
+    return TcpHub(cfg.channel, on_event=on_event).start(thread_priority=thread_priority)
 
 
 def _is_loopback(host: str) -> bool:

@@ -70,7 +70,11 @@ def run(args: argparse.Namespace) -> int:
         )
     hub = None
     if bus.interface == TCP_INTERFACE and not args.join_hub:
-        hub = host_hub(bus, on_event=lambda text: print(f"berthil emulate: {text}", flush=True))
+        hub = host_hub(
+            bus,
+            on_event=lambda text: print(f"berthil emulate: {text}", flush=True),
+            thread_priority=cfg.session.realtime_priority,
+        )
         print(
             f"berthil emulate: hosting the {TCP_INTERFACE} bus on {hub.address}; other"
             f" processes join with the same -c profile, or can.Bus(interface={TCP_INTERFACE!r},"
@@ -85,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     interrupted = False
     try:
-        arm.start()
+        arm.start(thread_priority=cfg.session.realtime_priority)
         print(
             f"berthil emulate: {arm.mode} arm, nodes {list(bus.node_ids)}, period"
             f" {arm.period_s * 1e3:g} ms, on {bus.interface}:{bus.channel}"

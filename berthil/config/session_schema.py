@@ -28,3 +28,10 @@ class SessionConfig:
     )
     """Python's GIL switch interval while a real-time session runs [s]; ``None`` leaves the
     interpreter's (5 ms by default)."""
+    realtime_priority: int | None = field(
+        metadata=bounds(ge=1, le=99, doc="SCHED_FIFO priority of the real-time threads")
+    )
+    """``SCHED_FIFO`` priority (1–99) of a real-time session's control thread and of the
+    emulator's (and ``berthil emulate``'s hub) thread; ``None`` leaves them under the
+    default scheduler. Where it is not allowed the threads run without it and a warning
+    says so (:mod:`berthil.scheduling`)."""

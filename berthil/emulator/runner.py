@@ -56,6 +56,7 @@ from berthil.emulator.simulation import ArmSimulation
 from berthil.emulator.truth import GroundTruth
 from berthil.errors import ConfigError
 from berthil.paths import resolve
+from berthil.scheduling import set_realtime
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -201,6 +202,7 @@ class EmulatedArm:
         self._next_tick_s = math.inf
         self._max_catch_up = ecfg.realtime_max_catch_up_periods
         self.overruns = 0
+        self._thread_priority: int | None = None
         self.error: BaseException | None = None
         """What stopped the thread, if anything did. From then on every call that needs the
         emulator (pump, readings, truth, status, start, stop) raises
@@ -251,13 +253,21 @@ class EmulatedArm:
                 self.node.power_on()
         return self
 
-    def start(self) -> EmulatedArm:
-        """:meth:`open`, then run the emulator in a thread (daemon); returns ``self``."""
+    def start(self, *, thread_priority: int | None = None) -> EmulatedArm:
+        """:meth:`open`, then run the emulator in a thread (daemon); returns ``self``.
+
+        Args:
+            thread_priority: ``SCHED_FIFO`` priority (1–99) of the thread, as a drive's
+                firmware runs ahead of everything else; ``None``: the default scheduler.
+                Not allowed here: a warning, and the default scheduler
+                (:func:`berthil.scheduling.set_realtime`).
+        """
         self.open()
         if self.running:
             return self
         self._raise_error()
         self._stop.clear()
+        self._thread_priority = thread_priority
         self._thread = threading.Thread(
             target=self._run, name=f"berthil-emulator-{self.mode}", daemon=True
         )
@@ -382,6 +392,7 @@ class EmulatedArm:
         return self._next_tick_s
 
     def _run(self) -> None:
+        set_realtime(self._thread_priority, what="emulator thread")
         bus = self._require_bus()
         stop = self._stop
         lock = self._lock

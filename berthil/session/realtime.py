@@ -28,6 +28,11 @@ The session sets the switch interval to ``session.gil_switch_interval_s`` (0.2 m
 while it runs and restores it in :meth:`close`. Keep heavy work out of the control
 process's other threads.
 
+Scheduling: :meth:`start` puts the control thread (the caller's) and the emulator
+thread under ``SCHED_FIFO`` at ``session.realtime_priority`` (50) where the process may
+(:mod:`berthil.scheduling`; a warning otherwise), so other processes on the machine
+do not delay its wake-ups; :meth:`close` gives the caller's thread its scheduling back.
+
 An emulator thread that died raises :class:`EmulatorDeadError` at the next step.
 """
 
@@ -40,6 +45,7 @@ from berthil.clock import Clock, MonotonicClock
 from berthil.driver.client import DriveClient
 from berthil.drives import DriveSet
 from berthil.paths import resolve
+from berthil.scheduling import ThreadScheduling, restore, set_realtime
 from berthil.session.base import (
     EmulatorDeadError,
     SessionError,
@@ -111,6 +117,7 @@ class RealtimeSession:
         self._started = False
         self._closed = False
         self._switch_interval_s: float | None = None
+        self._scheduling_before: ThreadScheduling | None = None
 
     @classmethod
     def from_config(
@@ -135,8 +142,10 @@ class RealtimeSession:
         if gil is not None:
             self._switch_interval_s = sys.getswitchinterval()
             sys.setswitchinterval(gil)
+        priority = self.cfg.session.realtime_priority
+        self._scheduling_before = set_realtime(priority, what="control thread")
         if self.arm is not None:
-            self.arm.start()
+            self.arm.start(thread_priority=priority)
         fb = self.client.bring_up()
         self._t_next_s = fb.t_sync_s
         self.deadline.reset()
@@ -192,7 +201,7 @@ class RealtimeSession:
 
     def close(self) -> None:
         """Stop the arm (if cycling), drives pre-operational, bus released, emulator thread
-        stopped, switch interval restored; safe twice.
+        stopped, switch interval and the caller's scheduling restored; safe twice.
 
         Raises:
             the error that stopped the emulator thread, if any (after closing).
@@ -211,6 +220,8 @@ class RealtimeSession:
                 if self._switch_interval_s is not None:
                     sys.setswitchinterval(self._switch_interval_s)
                     self._switch_interval_s = None
+                restore(self._scheduling_before)
+                self._scheduling_before = None
 
     def _release_channel(self) -> None:
         if self._claimed is not None:

@@ -1,0 +1,146 @@
+"""Real-time scheduling of a thread: Linux ``SCHED_FIFO``, as robot control loops take it.
+
+A control thread under the default scheduler (``SCHED_OTHER``) shares its core
+fairly with whatever else runs: on a loaded machine its wake-up at a deadline waits
+for other processes' time slices (measured here with another process compiling and
+testing: 3.5 % of 500 Hz cycles more than 0.5 ms late, p99 2 ms; with ``SCHED_FIFO``
+0.05 %, p99 35–145 µs, ``tools/bench_realtime.py``). A ``SCHED_FIFO`` thread runs as
+soon as it is runnable, ahead of every ordinary one. As ros2_control's controller
+manager does, berthil's real-time threads (the control thread of a
+:class:`~berthil.session.realtime.RealtimeSession`, the emulator's drive thread, the
+TCP bus hub of ``berthil emulate``) ask for ``SCHED_FIFO`` at
+``session.realtime_priority`` (50 by default) and go on with a warning where that is
+not allowed.
+
+Permission: root, ``CAP_SYS_NICE``, or an ``rtprio`` limit for the user, e.g. in
+``/etc/security/limits.conf``::
+
+    @realtime  -  rtprio   99
+    @realtime  -  memlock  unlimited
+
+(``ulimit -r`` shows the limit of the shell). The kernel throttles real-time threads
+to ``/proc/sys/kernel/sched_rt_runtime_us`` per second (95 % by default), so a
+runaway loop cannot take a core forever. The policy is set with
+``SCHED_RESET_ON_FORK``: threads and processes the thread starts afterwards (the
+telemetry process, helper threads) are ordinary ones.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
+
+PRIORITY_MIN = 1
+PRIORITY_MAX = 99
+
+_warned: set[str] = set()
+
+
+@dataclass(frozen=True, slots=True)
+class ThreadScheduling:
+    """A thread's scheduling policy (``os.SCHED_*``, without ``SCHED_RESET_ON_FORK``) and
+    static priority (0 for ``SCHED_OTHER``)."""
+
+    policy: int
+    priority: int
+
+    @property
+    def realtime(self) -> bool:
+        return self.policy in (_FIFO, _RR)
+
+
+_FIFO = getattr(os, "SCHED_FIFO", -1)
+_RR = getattr(os, "SCHED_RR", -1)
+_RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def supported() -> bool:
+    """This platform has ``sched_setscheduler`` (Linux and some other POSIX systems)."""
+    return hasattr(os, "sched_setscheduler") and _FIFO >= 0
+
+
+def thread_scheduling(thread_id: int = 0) -> ThreadScheduling | None:
+    """The scheduling of a thread (its native id, ``threading.Thread.native_id``; 0: the
+    calling thread), or ``None`` where the platform cannot tell."""
+    if not supported():
+        return None
+    policy = os.sched_getscheduler(thread_id) & ~_RESET_ON_FORK
+    return ThreadScheduling(policy, os.sched_getparam(thread_id).sched_priority)
+
+
+def set_realtime(priority: int | None, *, what: str) -> ThreadScheduling | None:
+    """Run the calling thread under ``SCHED_FIFO`` at ``priority`` (1–99).
+
+    Args:
+        priority: the static priority; ``None`` leaves the thread as it is.
+        what: the thread, for the warning (e.g. ``"control thread"``).
+
+    Returns:
+        The thread's scheduling before (for :func:`restore`), or ``None`` when nothing
+        was changed: ``priority`` is ``None``, the platform has no ``SCHED_FIFO``, or the
+        process may not use it (a warning, once per process and reason, says so and how
+        to allow it; the thread goes on under its current policy).
+
+    Raises:
+        ValueError: ``priority`` outside 1–99.
+    """
+    if priority is None:
+        return None
+    if not PRIORITY_MIN <= priority <= PRIORITY_MAX:
+        raise ValueError(
+            f"real-time priority must be {PRIORITY_MIN}..{PRIORITY_MAX}, got {priority}"
+        )
+    if not supported():
+        _warn_once("unsupported", f"{what}: SCHED_FIFO is not available on this platform;"
+                   " running under the default scheduler")  # fmt: skip
+        return None
+    before = thread_scheduling()
+    try:
+        os.sched_setscheduler(0, _FIFO | _RESET_ON_FORK, os.sched_param(priority))
+    except PermissionError:
+        _warn_once(
+            "permission",
+            f"{what}: not allowed to use SCHED_FIFO priority {priority} (needs root,"
+            " CAP_SYS_NICE or an rtprio limit: see 'ulimit -r' and"
+            " /etc/security/limits.conf); running under the default scheduler, expect"
+            " late cycles on a loaded machine (session.realtime_priority: null silences"
+            " this)",
+        )
+        return None
+    except OSError as exc:
+        _warn_once(
+            f"oserror{exc.errno}",
+            f"{what}: SCHED_FIFO priority {priority} refused ({exc}); running under the"
+            " default scheduler",
+        )
+        return None
+    return before
+
+
+def restore(before: ThreadScheduling | None) -> None:
+    """Put the calling thread back to ``before`` (from :func:`set_realtime`; ``None``:
+    nothing to do)."""
+    if before is None:
+        return
+    os.sched_setscheduler(0, before.policy, os.sched_param(before.priority))
+
+
+def _warn_once(key: str, message: str) -> None:
+    if key in _warned:
+        return
+    _warned.add(key)
+    log.warning(message)
+
+
+__all__ = [
+    "PRIORITY_MAX",
+    "PRIORITY_MIN",
+    "ThreadScheduling",
+    "restore",
+    "set_realtime",
+    "supported",
+    "thread_scheduling",
+]
