@@ -242,5 +242,5 @@ calibration:                  # bridge calibration, φ identification, external 
 
 session:                      # how the arm is run (berthil/session); lock-step needs none of it
   late_threshold_fraction: 0.25  # real time: a cycle whose SYNC goes out more than this fraction of the control period after its deadline is late (0.5 ms at 500 Hz)
-  gil_switch_interval_s: 0.0002  # real time: Python's GIL switch interval while the session runs (interpreter default 5 ms: a busy Python thread then delays the control thread's wake-up by ~4 ms, at 0.2 ms by ~0.2 ms; tools/bench_realtime.py); null = leave it
+  gil_switch_interval_s: 0.0002  # real time: Python's GIL switch interval while the session runs, and in berthil emulate (interpreter default 5 ms: a busy Python thread then delays the control thread's wake-up by ~4 ms, at 0.2 ms by ~0.2 ms; tools/bench_realtime.py); null = leave it
   realtime_priority: 50        # real time: SCHED_FIFO priority of the control thread, the emulator thread and berthil emulate's TCP hub (as ros2_control's controller manager: 50); without permission (root, CAP_SYS_NICE, an rtprio limit) a warning and the default scheduler; null = leave them

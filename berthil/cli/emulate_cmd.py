@@ -13,6 +13,7 @@ it hosts the bus's hub, so masters and tools in other processes join it, unless
 from __future__ import annotations
 
 import argparse
+import sys
 
 from berthil.cli.common import (
     add_config_options,
@@ -88,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
             hub.close()
         raise
     interrupted = False
+    if cfg.session.gil_switch_interval_s is not None:  # the hub and drive threads take turns
+        sys.setswitchinterval(cfg.session.gil_switch_interval_s)
     try:
         arm.start(thread_priority=cfg.session.realtime_priority)
         print(
