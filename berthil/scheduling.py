@@ -27,6 +27,7 @@ telemetry process, helper threads) are ordinary ones.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 from dataclasses import dataclass
@@ -128,6 +129,27 @@ def restore(before: ThreadScheduling | None) -> None:
     os.sched_setscheduler(0, before.policy, os.sched_param(before.priority))
 
 
+def freeze_heap() -> None:
+    """Collect now, then move every object alive into the garbage collector's permanent
+    generation (:func:`gc.freeze`), before a real-time phase starts.
+
+    A full collection of a berthil process walks every object once: 19 ms in a
+    lock-step session's process here, more with the controller loaded; at 1 kHz that
+    is 19 missed cycles, and a drive's 20 ms command watchdog trips. After the freeze
+    a collection walks only what was made since (modules, model, config are frozen),
+    well under a millisecond. Objects are still freed by reference counting; only
+    reference cycles among the frozen ones wait for :func:`thaw_heap`.
+    """
+    gc.collect()
+    gc.freeze()
+
+
+def thaw_heap() -> None:
+    """Give the frozen objects back to the collector (:func:`gc.unfreeze`) when the
+    real-time phase is over."""
+    gc.unfreeze()
+
+
 def _warn_once(key: str, message: str) -> None:
     if key in _warned:
         return
@@ -139,8 +161,10 @@ __all__ = [
     "PRIORITY_MAX",
     "PRIORITY_MIN",
     "ThreadScheduling",
+    "freeze_heap",
     "restore",
     "set_realtime",
     "supported",
+    "thaw_heap",
     "thread_scheduling",
 ]

@@ -152,3 +152,14 @@ def test_on_this_machine_the_threads_really_run_under_fifo() -> None:
         emulator = thread_scheduling(native)
         assert emulator is not None and emulator.realtime and emulator.priority == 50
     assert thread_scheduling() == before
+
+
+def test_a_realtime_session_freezes_the_heap_for_its_run_and_thaws_it_at_close() -> None:
+    import gc
+
+    before = gc.get_freeze_count()
+    with RealtimeSession.from_config(_session_config("session.realtime_priority=null")) as session:
+        session.start()
+        session.step(np.zeros(4))
+        assert gc.get_freeze_count() > before  # a full collection now skips all of it
+    assert gc.get_freeze_count() == 0

@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from berthil.bus.tcp_hub import host_hub
     from berthil.clock import MonotonicClock
     from berthil.emulator.runner import EmulatedArm
+    from berthil.scheduling import freeze_heap
 
     duration_s = checked_duration_s(args)
     cfg = load_config_from_args(args)
@@ -91,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     if cfg.session.gil_switch_interval_s is not None:  # the hub and drive threads take turns
         sys.setswitchinterval(cfg.session.gil_switch_interval_s)
+    freeze_heap()  # no ~20 ms full garbage collection while the drives answer SYNCs
     try:
         arm.start(thread_priority=cfg.session.realtime_priority)
         print(

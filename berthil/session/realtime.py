@@ -32,6 +32,9 @@ Scheduling: :meth:`start` puts the control thread (the caller's) and the emulato
 thread under ``SCHED_FIFO`` at ``session.realtime_priority`` (50) where the process may
 (:mod:`berthil.scheduling`; a warning otherwise), so other processes on the machine
 do not delay its wake-ups; :meth:`close` gives the caller's thread its scheduling back.
+Before bring-up it also collects garbage once and freezes the heap
+(:func:`~berthil.scheduling.freeze_heap`: a full collection of the whole heap takes
+~20 ms, longer than a drive's command watchdog at 1 kHz); :meth:`close` thaws it.
 
 An emulator thread that died raises :class:`EmulatorDeadError` at the next step.
 """
@@ -45,7 +48,7 @@ from berthil.clock import Clock, MonotonicClock
 from berthil.driver.client import DriveClient
 from berthil.drives import DriveSet
 from berthil.paths import resolve
-from berthil.scheduling import ThreadScheduling, restore, set_realtime
+from berthil.scheduling import ThreadScheduling, freeze_heap, restore, set_realtime, thaw_heap
 from berthil.session.base import (
     EmulatorDeadError,
     SessionError,
@@ -118,6 +121,7 @@ class RealtimeSession:
         self._closed = False
         self._switch_interval_s: float | None = None
         self._scheduling_before: ThreadScheduling | None = None
+        self._frozen = False
 
     @classmethod
     def from_config(
@@ -144,6 +148,8 @@ class RealtimeSession:
             sys.setswitchinterval(gil)
         priority = self.cfg.session.realtime_priority
         self._scheduling_before = set_realtime(priority, what="control thread")
+        freeze_heap()  # no full garbage collection walks the whole heap mid-run
+        self._frozen = True
         if self.arm is not None:
             self.arm.start(thread_priority=priority)
         fb = self.client.bring_up()
@@ -222,6 +228,9 @@ class RealtimeSession:
                     self._switch_interval_s = None
                 restore(self._scheduling_before)
                 self._scheduling_before = None
+                if self._frozen:
+                    thaw_heap()
+                    self._frozen = False
 
     def _release_channel(self) -> None:
         if self._claimed is not None:
