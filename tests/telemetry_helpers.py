@@ -7,7 +7,6 @@ a log with the ``mcap`` library only.
 
 from __future__ import annotations
 
-import socket
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -16,18 +15,13 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from tcp_helpers import free_port
 
 from berthil.cli.main import main
 from berthil.config import BerthilConfig, load_config
 
 Tap = Callable[[float, int, bytes, bool], None]
 JOINTS = ["shoulder_flexion", "shoulder_abduction", "humeral_rotation", "elbow_flexion"]
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def telemetry_config(
