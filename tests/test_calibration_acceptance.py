@@ -63,6 +63,11 @@ from berthil.model import ArmModel
 from berthil.session import LockstepSession
 
 SEED_CLI_FIRST, SEED_CLI_SECOND, SEED_API = 11, 12, 13
+PUSH_FROM_THE_START = (
+    "emulator.world.forces=[{profile: step, start_s: 0.2, duration_s: null,"
+    " peak_force_n: [0.5, -0.5, 0.5]}]"
+)
+"""A push as an experiment layer scripts it (push_fig5.yaml), on for the whole run."""
 PUSH_SEED = 4
 
 
@@ -114,7 +119,10 @@ def cli_chain(tmp_path_factory: pytest.TempPathFactory, model: ArmModel) -> CliC
         ("calibrate", SEED_CLI_SECOND),
     )
     for step, (command, seed) in enumerate(steps):
-        code, out, err = _cli([command, *sets, *_sets(f"emulator.seed={seed}")])
+        # the first seed's runs carry an experiment's scripted push: calibration must leave
+        # it out (the results are scored against the arm's truth below)
+        world = _sets(PUSH_FROM_THE_START) if seed == SEED_CLI_FIRST else []
+        code, out, err = _cli([command, *sets, *_sets(f"emulator.seed={seed}"), *world])
         assert code == 0, err
         outputs[f"{step}:{command}"] = out
         if step == 0:
@@ -202,6 +210,7 @@ def test_calibrate_prints_the_table_and_where_it_wrote(cli_chain: CliChain) -> N
     for name in ("shoulder_flexion", "humeral_rotation", "scale", "offset", "residual RMS"):
         assert name in out
     assert "current saturated" in out and "degraded cycles" in out
+    assert "1 scripted world event" in out and "left out" in out  # the push of this run
     for f in ("bridge_calibration.yaml", "bridge_calibration.png"):
         assert f"wrote {cli_chain.results / f}" in out.replace("\n", "")
 

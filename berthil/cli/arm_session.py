@@ -109,7 +109,14 @@ def _locked_world(arm: Any) -> Iterator[Any]:
 
 
 def open_arm_session(args: argparse.Namespace, cfg: BerthilConfig) -> ArmSession:
-    """The session ``--mode`` / ``--external`` / the bus ask for (module docstring)."""
+    """The session ``--mode`` / ``--external`` / the bus ask for (module docstring).
+
+    An in-process emulator runs without the config's scripted world events (pushes,
+    payloads, clamps, obstacles of an experiment layer such as ``push_fig5.yaml``):
+    calibrating against them would take their forces for gravity and bridge offset. The
+    arm itself (seed, model error, drives, sensors) and the bus faults stay as
+    configured; the description says what was left out.
+    """
     from berthil.calibration.results import emulated_plant_id
     from berthil.session import LockstepSession, RealtimeSession
 
@@ -122,22 +129,41 @@ def open_arm_session(args: argparse.Namespace, cfg: BerthilConfig) -> ArmSession
             None,
             f"drives on {where} (external), real time",
         )
+    cfg, left_out = without_world_events(cfg)
+    note = (
+        f"; the config's {left_out} scripted world event{'s' if left_out > 1 else ''}"
+        " (pushes, payloads, clamps, obstacles) left out"
+        if left_out
+        else ""
+    )
     seed = cfg.emulator.seed
     if args.mode == "realtime":
         return ArmSession(
             RealtimeSession.from_config(cfg, emulator="thread"),
             "realtime",
             seed,
-            f"emulated arm (seed {seed}) in a thread on {where}, real time",
+            f"emulated arm (seed {seed}) in a thread on {where}, real time{note}",
             emulated_plant_id(cfg.emulator),
         )
     return ArmSession(
         LockstepSession.from_config(cfg),
         "lockstep",
         seed,
-        f"emulated arm (seed {seed}) in lock-step on {where}",
+        f"emulated arm (seed {seed}) in lock-step on {where}{note}",
         emulated_plant_id(cfg.emulator),
     )
+
+
+def without_world_events(cfg: BerthilConfig) -> tuple[BerthilConfig, int]:
+    """``cfg`` with an empty ``emulator.world``, and how many scripted events it had."""
+    import dataclasses
+
+    world = cfg.emulator.world
+    count = len(world.forces) + len(world.payloads) + len(world.clamps) + len(world.obstacles)
+    if not count:
+        return cfg, 0
+    empty = dataclasses.replace(world, forces=(), payloads=(), clamps=(), obstacles=())
+    return dataclasses.replace(cfg, emulator=dataclasses.replace(cfg.emulator, world=empty)), count
 
 
 @contextmanager
