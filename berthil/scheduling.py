@@ -18,9 +18,16 @@ Permission: root, ``CAP_SYS_NICE``, or an ``rtprio`` limit for the user, e.g. in
     @realtime  -  rtprio   99
     @realtime  -  memlock  unlimited
 
-(``ulimit -r`` shows the limit of the shell). The kernel throttles real-time threads
-to ``/proc/sys/kernel/sched_rt_runtime_us`` per second (95 % by default), so a
-runaway loop cannot take a core forever. The policy is set with
+(``ulimit -r`` shows the limit of the shell). The kernel keeps real-time threads
+from taking a core forever: since Linux 6.12 a deadline "fair server" runs starved
+ordinary tasks for up to 50 ms per second per CPU, ahead of ``SCHED_FIFO`` threads
+(before that, ``/proc/sys/kernel/sched_rt_runtime_us``: 95 %). So on a machine busy
+with other work a real-time thread can still wait several milliseconds at a time
+(traced here, with other processes using both cores: the emulator thread runnable but
+not running for 8–12 ms, the master then faulting with ``feedback_lost``). A
+controller host keeps its cores for the controller: no other CPU load, or the control
+process on cores of its own (``isolcpus=`` / a cpuset), or a smaller fair-server runtime
+(``/sys/kernel/debug/sched/fair_server/cpuN/runtime``). The policy is set with
 ``SCHED_RESET_ON_FORK``: threads and processes the thread starts afterwards (the
 telemetry process, helper threads) are ordinary ones.
 """
@@ -121,6 +128,17 @@ def set_realtime(priority: int | None, *, what: str) -> ThreadScheduling | None:
     return before
 
 
+def emulator_priority(control_priority: int | None) -> int | None:
+    """The real-time priority of emulated drives' threads next to a control thread at
+    ``control_priority``: one above it (at most 99), so a drive answers as soon as its
+    frame is in, as real drives do, and a control thread that runs behind cannot keep
+    the emulator off the CPU (two ``SCHED_FIFO`` threads of the same priority do not
+    preempt each other)."""
+    if control_priority is None:
+        return None
+    return min(control_priority + 1, PRIORITY_MAX)
+
+
 def restore(before: ThreadScheduling | None) -> None:
     """Put the calling thread back to ``before`` (from :func:`set_realtime`; ``None``:
     nothing to do)."""
@@ -161,6 +179,7 @@ __all__ = [
     "PRIORITY_MAX",
     "PRIORITY_MIN",
     "ThreadScheduling",
+    "emulator_priority",
     "freeze_heap",
     "restore",
     "set_realtime",

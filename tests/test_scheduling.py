@@ -125,9 +125,10 @@ def test_a_realtime_session_puts_its_control_and_emulator_threads_under_fifo_the
         session.start()
         for _ in range(3):
             session.step(np.zeros(4))
-        threads = {name for name, policy, prio in fake.calls if prio == 42}
-        assert threading.current_thread().name in threads
-        assert any(name.startswith("berthil-emulator") for name in threads)
+        asked = {name: prio for name, policy, prio in fake.calls}
+        assert asked[threading.current_thread().name] == 42
+        emulator = [prio for name, prio in asked.items() if name.startswith("berthil-emulator")]
+        assert emulator == [43]  # one above: the drives answer first
     assert fake.calls[-1] == (threading.current_thread().name, os.SCHED_OTHER, 0)
 
 
@@ -150,7 +151,7 @@ def test_on_this_machine_the_threads_really_run_under_fifo() -> None:
         native = session.arm._thread.native_id
         assert native is not None
         emulator = thread_scheduling(native)
-        assert emulator is not None and emulator.realtime and emulator.priority == 50
+        assert emulator is not None and emulator.realtime and emulator.priority == 51
     assert thread_scheduling() == before
 
 

@@ -28,10 +28,11 @@ The session sets the switch interval to ``session.gil_switch_interval_s`` (0.2 m
 while it runs and restores it in :meth:`close`. Keep heavy work out of the control
 process's other threads.
 
-Scheduling: :meth:`start` puts the control thread (the caller's) and the emulator
-thread under ``SCHED_FIFO`` at ``session.realtime_priority`` (50) where the process may
-(:mod:`berthil.scheduling`; a warning otherwise), so other processes on the machine
-do not delay its wake-ups; :meth:`close` gives the caller's thread its scheduling back.
+Scheduling: :meth:`start` puts the control thread (the caller's) under ``SCHED_FIFO``
+at ``session.realtime_priority`` (50) and the emulator thread one above (the drives
+answer first, as real ones do) where the process may (:mod:`berthil.scheduling`; a
+warning otherwise), so other processes on the machine do not delay their wake-ups;
+:meth:`close` gives the caller's thread its scheduling back.
 Before bring-up it also collects garbage once and freezes the heap
 (:func:`~berthil.scheduling.freeze_heap`: a full collection of the whole heap takes
 ~20 ms, longer than a drive's command watchdog at 1 kHz); :meth:`close` thaws it.
@@ -48,7 +49,14 @@ from berthil.clock import Clock, MonotonicClock
 from berthil.driver.client import DriveClient
 from berthil.drives import DriveSet
 from berthil.paths import resolve
-from berthil.scheduling import ThreadScheduling, freeze_heap, restore, set_realtime, thaw_heap
+from berthil.scheduling import (
+    ThreadScheduling,
+    emulator_priority,
+    freeze_heap,
+    restore,
+    set_realtime,
+    thaw_heap,
+)
 from berthil.session.base import (
     EmulatorDeadError,
     SessionError,
@@ -151,7 +159,7 @@ class RealtimeSession:
         freeze_heap()  # no full garbage collection walks the whole heap mid-run
         self._frozen = True
         if self.arm is not None:
-            self.arm.start(thread_priority=priority)
+            self.arm.start(thread_priority=emulator_priority(priority))
         fb = self.client.bring_up()
         self._t_next_s = fb.t_sync_s
         self.deadline.reset()
