@@ -149,6 +149,58 @@ def test_feedback_lost_faults_and_sends_zero_with_enable_off_on_the_wire() -> No
         assert np.all(session.truth().applied_current_ma == 0.0)
 
 
+ARRAY_FIELDS = (
+    "q_rad", "v_rad_s", "bridge_counts", "applied_current_ma", "statusword", "status",
+    "operation_enabled", "drive_fault", "current_limit_active", "watchdog_expired", "fresh",
+    "slow_fresh", "age_s",
+)  # fmt: skip
+
+
+def fields_of(fb: FeedbackSet) -> dict[str, object]:
+    return {name: np.array(getattr(fb, name)) for name in ARRAY_FIELDS} | {
+        "scalars": (fb.cycle, fb.t_sync_s, fb.t_s, fb.state, fb.degraded, len(fb.faults))
+    }
+
+
+def kept_feedback(read_at_once: bool) -> tuple[list[FeedbackSet], list[dict[str, object]]]:
+    """200 cycles (a drive's feedback lost from cycle 50, so values are held, then a fault
+    is latched); every set kept, its fields read at once or only after the run."""
+    kept: list[FeedbackSet] = []
+    read: list[dict[str, object]] = []
+    with LockstepSession.from_config(config("driver.max_missed_cycles=3")) as session:
+        fb = session.start()
+        for k in range(200):
+            if k == 50:
+                session.arm.faults.drop(["tpdo1"], node_ids=[2])
+            fb = session.step(hold_ma(session, fb) if fb.ok else np.zeros(4))
+            kept.append(fb)
+            if read_at_once:
+                read.append(fields_of(fb))
+    if not read_at_once:
+        read = [fields_of(fb) for fb in kept]
+    return kept, read
+
+
+def test_a_feedback_set_kept_across_cycles_keeps_its_own_cycles_values() -> None:
+    # Lock-step is deterministic: the same run twice, one reading each set as it comes,
+    # the other reading all of them only at the end, must see the same values.
+    _, at_once = kept_feedback(read_at_once=True)
+    kept, later = kept_feedback(read_at_once=False)
+    assert len(at_once) == len(later) == 200
+    for now, after in zip(at_once, later, strict=True):
+        assert now.keys() == after.keys()
+        for name, value in now.items():
+            if name == "scalars":
+                assert value == after[name]
+            else:
+                np.testing.assert_array_equal(value, after[name], err_msg=name)  # type: ignore[arg-type]
+    assert not at_once[60]["fresh"][1] and at_once[60]["fresh"][0]  # type: ignore[index]
+    assert at_once[-1]["drive_fault"][1]  # type: ignore[index]  # latched: feedback lost
+    with pytest.raises(AttributeError):
+        kept[0].cycle = 5  # type: ignore[misc]
+    assert kept[-1].replace(state=DriverState.STOPPED).q_rad is kept[-1].q_rad
+
+
 @pytest.mark.parametrize(
     "kill",
     [

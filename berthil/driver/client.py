@@ -89,7 +89,6 @@ another; it copies counters).
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
@@ -143,6 +142,7 @@ from berthil.driver.types import (
     FeedbackSet,
     FloatArray,
     IntArray,
+    RawFeedback,
 )
 from berthil.drives import DriveSet
 from berthil.errors import ConfigError
@@ -154,7 +154,6 @@ from berthil.protocol.codec import (
     CURRENT_MA_VALID,
     ControlBit,
     NmtCommand,
-    StatusBit,
     encode_command,
     encode_nmt,
     encode_sync,
@@ -166,10 +165,6 @@ if TYPE_CHECKING:
 
 _log = logging.getLogger(__name__)
 
-_ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
-_ST_FAULT = int(StatusBit.FAULT)
-_ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
-_ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
 _RUN = CONTROL_ENABLE_OPERATION
 """Control bits of every command while ENABLED."""
 ENABLE_SEQUENCE: tuple[int, ...] = (
@@ -182,7 +177,6 @@ ENABLE_SEQUENCE: tuple[int, ...] = (
 """What :meth:`DriveClient.enable` sends, one command per cycle, until every drive reports
 operation enabled: shutdown, switch on, enable operation (CiA 402-like); repeated from the
 start if a drive is not enabled after three cycles of enable operation (a lost frame)."""
-_STATUS_BITS = np.array([[_ST_ENABLED], [_ST_FAULT], [_ST_LIMIT], [_ST_WATCHDOG]], dtype=np.int64)
 
 
 class DriveClient:
@@ -302,10 +296,8 @@ class DriveClient:
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
         self._limit_list: list[float] = self._limit_ma.tolist()
-        self._si_per_raw: FloatArray = np.array(
-            [drives.rad_per_count, np.full(n, 1e-3)], dtype=np.float64
-        )
-        """(2, n): [rad/count] and [rad/s per mrad/s], the TPDO1 position and velocity units."""
+        self._rad_per_count: tuple[float, ...] = tuple(drives.rad_per_count.tolist())
+        """The TPDO1 position unit [rad/count], joint order."""
         self._no_clamp = np.zeros(n, dtype=bool)
         self._no_clamp.setflags(write=False)
         self._last_report = CommandReport(0, self._zero_ma, 0, self._no_clamp, applied=False)
@@ -563,7 +555,7 @@ class DriveClient:
             ready = fb.fresh & fb.operation_enabled
             if bool(np.all(ready)):
                 self._state = DriverState.ENABLED
-                return dataclasses.replace(fb, state=DriverState.ENABLED)
+                return fb.replace(state=DriverState.ENABLED)
             if clock.now_s() >= deadline:
                 self._send_once(self._zero_list, 0)
                 self._state = DriverState.STOPPED
@@ -768,39 +760,27 @@ class DriveClient:
         degraded: bool,
     ) -> FeedbackSet:
         rx = self._rx
-        # One array per dtype, rows handed out as views: a few array builds per cycle.
-        ints = np.array(
-            (rx.pos, rx.vel, rx.bridge, rx.status, rx.slow_current, rx.statusword),
-            dtype=np.int64,
-        )
-        status = ints[3]
-        bits = (status & _STATUS_BITS) != 0  # (4, n): enabled, fault, limit, watchdog
-        flags = np.array((fresh, slow_fresh), dtype=bool)
-        si = ints[:2] * self._si_per_raw  # (2, n): q [rad], v [rad/s]
-        drive_fault = bits[1]
+        latched: tuple[bool, ...] | None = None
         if self._faults:
-            latched = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
-            drive_fault = drive_fault | np.array([n in latched for n in self.node_ids])
-        return FeedbackSet(
-            cycle=cycle,
-            t_sync_s=self._t_sync_s,
-            t_s=now,
-            state=self._state,
-            q_rad=si[0],
-            v_rad_s=si[1],
-            bridge_counts=ints[2],
-            applied_current_ma=ints[4],
-            statusword=ints[5],
-            status=status,
-            operation_enabled=bits[0],
-            drive_fault=drive_fault,
-            current_limit_active=bits[2],
-            watchdog_expired=bits[3],
-            fresh=flags[0],
-            slow_fresh=flags[1],
-            age_s=now - np.array(rx.fast_rx_s, dtype=np.float64),
-            degraded=degraded,
-            faults=tuple(self._faults),
+            nodes = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
+            latched = tuple(n in nodes for n in self.node_ids)
+        # The cycle's own copies of the receiver's buffers (they change next cycle); the
+        # arrays are made when the caller first reads them.
+        raw = RawFeedback(
+            rx.pos[:],
+            rx.vel[:],
+            rx.bridge[:],
+            rx.status[:],
+            rx.slow_current[:],
+            rx.statusword[:],
+            fresh,
+            slow_fresh,
+            rx.fast_rx_s[:],
+            self._rad_per_count,
+            latched,
+        )
+        return FeedbackSet.from_raw(
+            cycle, self._t_sync_s, now, self._state, raw, degraded, tuple(self._faults)
         )
 
     def send_commands(self, current_ma: npt.ArrayLike) -> CommandReport:
