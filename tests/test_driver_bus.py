@@ -245,3 +245,57 @@ def test_open_bus_virtual_talks_to_plain_python_can_virtual_buses() -> None:
         )
         assert (framed.channel, framed.is_rx, framed.dlc) == (channel, True, 3)
         assert not (framed.is_remote_frame or framed.is_error_frame or framed.is_fd)
+
+
+def test_the_raw_lane_between_fast_ends_gives_messages_to_recv_and_frames_to_frame_readers() -> (
+    None
+):
+    """send_frame hands other FastVirtualBus ends one light frame; a python-can reader of such
+    an end (recv) still gets a full message, a frame reader the frame, filters apply."""
+    from berthil.bus import FastVirtualBus, frame_reader
+    from berthil.bus.virtual import FLAG_EXTENDED, FLAG_REMOTE
+
+    channel = unique_channel()
+    cfg = rig_config(channel=channel)
+    with (
+        open_bus(cfg.bus, filters=False) as sender,
+        open_bus(cfg.bus, filters=False) as by_recv,
+        open_bus(cfg.bus, role="master") as by_frames,  # only what drives send
+        can.Bus(interface="virtual", channel=channel) as plain,
+    ):
+        assert isinstance(by_recv, FastVirtualBus) and isinstance(by_frames, FastVirtualBus)
+        read = frame_reader(by_frames)
+        payload = bytearray(b"\x01\x02\x03\x04\x05\x06\x07\x08")
+        sender.send_frame(0x181, payload)  # a drive's TPDO1: passes the master's filters
+        sender.send_frame(0x201, b"\x09")  # an RPDO1: dropped by them
+        payload[0] = 0xFF  # the sender's buffer is not what was sent
+        msg = by_recv.recv(0.0)
+        assert msg is not None
+        assert msg.equals(
+            can.Message(arbitration_id=0x181, data=bytes(range(1, 9)), is_extended_id=False),
+            timestamp_delta=None,
+            check_channel=False,
+        )
+        assert (msg.channel, msg.is_rx, msg.dlc, type(msg.data)) == (channel, True, 8, bytearray)
+        assert not (msg.is_remote_frame or msg.is_error_frame or msg.is_fd)
+        msg.data[1] = 0xEE  # a reader's message is its own
+        second = by_recv.recv(0.0)
+        assert second is not None and bytes(second.data) == b"\x09"
+        frame = read(0.0)
+        assert frame is not None
+        t_s, cob_id, data, flags = frame
+        assert (cob_id, data, flags) == (0x181, bytes(range(1, 9)), 0)
+        assert t_s == msg.timestamp and type(data) is bytes
+        assert read(0.0) is None  # the RPDO1 was filtered out
+        # python-can's own virtual bus hears the same frames as messages of their own
+        heard = [plain.recv(0.0), plain.recv(0.0)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in heard if m] == [
+            (0x181, bytes(range(1, 9))),
+            (0x201, b"\x09"),
+        ]
+        # a frame a python-can bus sends comes out of a frame reader with its flags
+        plain.send(can.Message(arbitration_id=0x181, is_extended_id=True, data=b""))
+        plain.send(can.Message(arbitration_id=0x701, is_remote_frame=True, is_extended_id=False))
+        read_all = frame_reader(by_recv)
+        got = [read_all(0.0), read_all(0.0)]
+        assert [(f[1], f[3]) for f in got if f] == [(0x181, FLAG_EXTENDED), (0x701, FLAG_REMOTE)]

@@ -431,7 +431,7 @@ class FlakyBus:
 
     def open(self, cfg: BerthilConfig) -> can.BusABC:
         bus: Any = open_bus(cfg.bus)
-        send_frame, recv = bus.send_frame, bus.recv
+        send_frame, recv_frame = bus.send_frame, bus.recv_frame
 
         def flaky_send_frame(cob_id: int, data: bytes) -> None:
             if self.fail_all_sends or cob_id == self.fail_send_id:
@@ -439,15 +439,15 @@ class FlakyBus:
                 raise can.CanOperationError("Failed to transmit: bus-off (simulated)")
             send_frame(cob_id, data)
 
-        def flaky_recv(timeout: float | None = None) -> Any:
+        def flaky_recv_frame(timeout: float | None = None) -> Any:
             if self.fail_recv:
                 self.fail_recv = False
                 self.recv_failed.set()
                 raise can.CanOperationError("Error receiving: bus-off (simulated)")
-            return recv(timeout)
+            return recv_frame(timeout)
 
         bus.send_frame = flaky_send_frame  # what the client sends with (bus.frame_sender)
-        bus.recv = flaky_recv
+        bus.recv_frame = flaky_recv_frame  # what it receives with (bus.frame_reader)
         self.bus = bus
         return bus
 

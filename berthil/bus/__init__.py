@@ -3,7 +3,9 @@
 * :func:`open_bus` (``factory.py``): one factory for every python-can interface
   (``virtual``, SocketCAN, any other backend, python-can's own config).
 * :class:`FastVirtualBus` (``virtual.py``): python-can's ``virtual`` bus with a cheap
-  frame copy; what ``open_bus`` gives for ``interface: virtual``.
+  frame copy and a raw-frame lane between its ends; what ``open_bus`` gives for
+  ``interface: virtual``. :func:`frame_sender` / :func:`frame_reader` send and receive
+  light frames (:data:`Frame`) on any bus, through that lane where there is one.
 * receive filters named by direction (``filters.py``):
   :func:`drive_to_master_filters` (what the master hears) and
   :func:`master_to_drive_filters` (what the drives hear).
@@ -23,10 +25,12 @@ from berthil.bus.errors import BusError
 from berthil.bus.factory import (
     BUS_LOAD_REFUSE_ABOVE,
     BUS_LOAD_WARN_ABOVE,
+    FrameReader,
     FrameSender,
     Role,
     configured_bus_load,
     describe_bus,
+    frame_reader,
     frame_sender,
     open_bus,
     resolve_bus_kwargs,
@@ -37,13 +41,15 @@ from berthil.bus.filters import (
     master_to_drive_filters,
 )
 from berthil.bus.timestamps import frame_age_s
-from berthil.bus.virtual import FastVirtualBus
+from berthil.bus.virtual import FastVirtualBus, Frame
 
 __all__ = [
     "BUS_LOAD_REFUSE_ABOVE",
     "BUS_LOAD_WARN_ABOVE",
     "BusError",
     "FastVirtualBus",
+    "Frame",
+    "FrameReader",
     "FrameSender",
     "Role",
     "configured_bus_load",
@@ -51,6 +57,7 @@ __all__ = [
     "drive_to_master_filters",
     "drive_to_master_ids",
     "frame_age_s",
+    "frame_reader",
     "frame_sender",
     "master_to_drive_filters",
     "open_bus",

@@ -39,6 +39,7 @@ import can
 
 from berthil.bus.errors import BusError
 from berthil.bus.filters import drive_to_master_filters, master_to_drive_filters
+from berthil.bus.virtual import FastVirtualBus, Frame, frame_of
 from berthil.config.schema import BusConfig
 from berthil.protocol.busload import BusLoadReport, check, compute_bus_load
 
@@ -126,8 +127,6 @@ def open_bus(
         raise BusError(None, channel, "open", _NO_INTERFACE)
     try:
         if interface == "virtual":
-            from berthil.bus.virtual import FastVirtualBus
-
             rest = {k: v for k, v in kwargs.items() if k != "interface"}
             bus: can.BusABC = FastVirtualBus(**rest)
             return bus
@@ -155,6 +154,31 @@ def frame_sender(bus: can.BusABC) -> FrameSender:
         send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
 
     return send_message
+
+
+FrameReader = Callable[[float | None], Frame | None]
+"""Receives one frame in the light form (:data:`~berthil.bus.virtual.Frame`), waiting up to
+the timeout [s] (``None``: forever, ``0``: only what is queued) as ``bus.recv`` does;
+raises ``can.CanError`` on failure."""
+
+
+def frame_reader(bus: can.BusABC) -> FrameReader:
+    """The cheapest way to receive frames from ``bus``, as :data:`Frame` tuples.
+
+    :class:`~berthil.bus.virtual.FastVirtualBus` hands out its raw-lane frames as they
+    are (``recv_frame``); any other bus gets ``bus.recv`` with each message turned into a
+    :data:`Frame` (:func:`~berthil.bus.virtual.frame_of`).
+    """
+    recv_frame = getattr(bus, "recv_frame", None)
+    if callable(recv_frame):
+        return recv_frame  # type: ignore[no-any-return]
+    recv = bus.recv
+
+    def read(timeout_s: float | None) -> Frame | None:
+        msg = recv(timeout_s)
+        return None if msg is None else frame_of(msg)
+
+    return read
 
 
 def describe_bus(bus: can.BusABC) -> tuple[str | None, str | None]:

@@ -16,6 +16,17 @@ when its reader actually blocks, with the ``put`` / ``get`` API python-can's own
 virtual buses call on it (they send into it like into any other queue). The queue
 is unbounded (python-can's default, ``rx_queue_size=0``).
 
+The raw-frame lane: a classic data frame with an 11-bit id sent by :meth:`FastVirtualBus.
+send_frame` goes to the other ``FastVirtualBus`` ends as a light tuple ``(timestamp,
+arbitration_id, data, 0)`` (one tuple shared by every such receiver, ``data`` immutable
+``bytes``), not as a :class:`can.Message` per receiver. A receiver that reads with
+:meth:`FastVirtualBus.recv_frame` (the master and the emulator, through
+:func:`berthil.bus.frame_reader`) takes the tuple as it is; one that reads with python-can's
+``recv()`` (a ``can.Logger``, a ``Notifier``, a script) gets a :class:`can.Message` built
+for it then, the same message python-can's virtual bus would have delivered (received,
+stamped at send, on this channel). Every other receiver on the channel (python-can's own
+``VirtualBus``) gets its own message copy at send, as before.
+
 Receiving: python-can's ``BusABC.recv`` filters in software and, with
 ``timeout=0``, returns ``None`` at the first frame a filter drops even when
 matching frames are queued behind it. Single-threaded lock-step needs "``None``
@@ -39,6 +50,26 @@ from can.interfaces.virtual import VirtualBus
 _STD_MASK = 0x7FF
 _EXT_MASK = 0x1FFFFFFF
 
+Frame = tuple[float, int, bytes, int]
+"""A received frame, light: (timestamp [s since the epoch, python-can's stamp],
+arbitration id, data bytes, flags :data:`FLAG_EXTENDED` | :data:`FLAG_REMOTE` |
+:data:`FLAG_ERROR` | :data:`FLAG_FD` (0: a classic data frame with an 11-bit id))."""
+FLAG_EXTENDED = 1
+FLAG_REMOTE = 2
+FLAG_ERROR = 4
+FLAG_FD = 8
+
+
+def frame_of(msg: can.Message) -> Frame:
+    """The light form of a python-can message (``data`` copied into ``bytes``)."""
+    flags = (
+        (FLAG_EXTENDED if msg.is_extended_id else 0)
+        | (FLAG_REMOTE if msg.is_remote_frame else 0)
+        | (FLAG_ERROR if msg.is_error_frame else 0)
+        | (FLAG_FD if msg.is_fd else 0)
+    )
+    return (msg.timestamp, msg.arbitration_id, bytes(msg.data), flags)
+
 
 class FrameQueue:
     """An unbounded FIFO with the :class:`queue.Queue` calls a virtual bus makes.
@@ -52,11 +83,13 @@ class FrameQueue:
     __slots__ = ("_cond", "_items", "_waiting")
 
     def __init__(self) -> None:
-        self._items: deque[can.Message] = deque()
+        self._items: deque[can.Message | Frame] = deque()
         self._cond = threading.Condition(threading.Lock())
         self._waiting = 0
 
-    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+    def put(
+        self, item: can.Message | Frame, block: bool = True, timeout: float | None = None
+    ) -> None:
         self._items.append(item)
         if self._waiting:
             self.wake()
@@ -66,16 +99,16 @@ class FrameQueue:
         with self._cond:
             self._cond.notify()
 
-    def put_nowait(self, item: can.Message) -> None:
+    def put_nowait(self, item: can.Message | Frame) -> None:
         self.put(item)
 
-    def get_nowait(self) -> can.Message:
+    def get_nowait(self) -> can.Message | Frame:
         try:
             return self._items.popleft()
         except IndexError:
             raise queue.Empty from None
 
-    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
+    def get(self, block: bool = True, timeout: float | None = None) -> can.Message | Frame:
         items = self._items
         try:
             return items.popleft()
@@ -162,6 +195,21 @@ class FastVirtualBus(VirtualBus):
 
         ``timeout=0``: ``None`` exactly when no passing frame is queued.
         """
+        item = self._next(timeout)
+        if type(item) is tuple:
+            return self._message(item, is_rx=True)
+        return item  # type: ignore[return-value]
+
+    def recv_frame(self, timeout: float | None = None) -> Frame | None:
+        """:meth:`recv` in the light form (see :data:`Frame`): no message is built for a
+        frame of the raw lane."""
+        item = self._next(timeout)
+        if item is None or type(item) is tuple:
+            return item
+        return frame_of(item)  # type: ignore[arg-type]
+
+    def _next(self, timeout: float | None) -> can.Message | Frame | None:
+        """The next queued item the filters pass (raw-lane tuple or message)."""
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         q = self.queue
@@ -170,13 +218,16 @@ class FastVirtualBus(VirtualBus):
         if type(q) is FrameQueue:  # what is queued already, without a lock (one reader)
             items = q._items
             while items:
-                msg = items.popleft()
-                if (
+                item = items.popleft()
+                if type(item) is tuple:  # raw lane: a classic frame, 11-bit id
+                    if match_all or item[1] in exact:
+                        return item
+                elif (
                     match_all
-                    or (msg.arbitration_id in exact and not msg.is_extended_id)
-                    or self._accepts(msg)
+                    or (item.arbitration_id in exact and not item.is_extended_id)
+                    or self._accepts(item)
                 ):
-                    return msg
+                    return item
         if timeout is not None and timeout <= 0.0:
             if type(q) is FrameQueue:
                 return None
@@ -186,51 +237,60 @@ class FastVirtualBus(VirtualBus):
         while True:
             try:
                 if deadline is None:
-                    msg = q.get()
+                    got = q.get()
                 else:
                     left = deadline - time.perf_counter()
-                    msg = q.get(timeout=left) if left > 0.0 else q.get_nowait()
+                    got = q.get(timeout=left) if left > 0.0 else q.get_nowait()
             except queue.Empty:
                 return None
-            if match_all or self._accepts(msg):
-                return msg
+            if type(got) is tuple:
+                if match_all or got[1] in exact:
+                    return got
+            elif match_all or self._accepts(got):
+                return got
 
     def send_frame(self, cob_id: int, data: bytes) -> None:
         """Send a classic data frame with an 11-bit ``cob_id`` without a message to copy.
 
         The same as ``send(can.Message(arbitration_id=cob_id, data=data,
-        is_extended_id=False))``: each receiver gets its own stamped copy.
+        is_extended_id=False))``: every ``FastVirtualBus`` end gets the raw-lane tuple,
+        every other receiver its own stamped message.
         """
         self._check_if_open()
         timestamp = time.time()  # noqa: TID251  (python-can's virtual bus stamps wall time)
+        if type(data) is not bytes:
+            data = bytes(data)
+        frame = (timestamp, cob_id, data, 0)
         own = self.queue
-        channel = self.channel_id
-        dlc = len(data)
-        message = can.Message
         for bus_queue in self.channel:
-            if bus_queue is own and not self.receive_own_messages:
-                continue
-            # positional (cheaper than keywords): timestamp, arbitration_id,
-            # is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data,
-            # is_fd, is_rx
-            copy = message(
-                timestamp,
-                cob_id,
-                False,
-                False,
-                False,
-                channel,
-                dlc,
-                bytearray(data),
-                False,
-                bus_queue is not own,
-            )
-            if type(bus_queue) is FrameQueue:
-                bus_queue._items.append(copy)
+            if bus_queue is own:
+                if not self.receive_own_messages:
+                    continue
+                bus_queue.put(self._message(frame, is_rx=False))
+            elif type(bus_queue) is FrameQueue:
+                bus_queue._items.append(frame)
                 if bus_queue._waiting:
                     bus_queue.wake()
             else:
-                bus_queue.put(copy)
+                bus_queue.put(self._message(frame, is_rx=True))
+
+    def _message(self, frame: Frame, *, is_rx: bool) -> can.Message:
+        """A message of the raw-lane ``frame`` sent here (for a receiver that wants one)."""
+        timestamp, cob_id, data, _ = frame
+        # positional (cheaper than keywords): timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data, is_fd, is_rx
+        return can.Message(
+            timestamp,
+            cob_id,
+            False,
+            False,
+            False,
+            self.channel_id,
+            len(data),
+            bytearray(data),
+            False,
+            is_rx,
+        )
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
@@ -263,4 +323,13 @@ class FastVirtualBus(VirtualBus):
             raise can.CanOperationError("Could not send message to one or more recipients")
 
 
-__all__ = ["FastVirtualBus"]
+__all__ = [
+    "FLAG_ERROR",
+    "FLAG_EXTENDED",
+    "FLAG_FD",
+    "FLAG_REMOTE",
+    "FastVirtualBus",
+    "Frame",
+    "FrameQueue",
+    "frame_of",
+]

@@ -60,7 +60,9 @@ from collections.abc import Callable, Sequence
 import can
 
 from berthil.bus.errors import BusError
+from berthil.bus.factory import FrameReader, frame_reader
 from berthil.bus.timestamps import frame_age_s
+from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE, Frame
 from berthil.clock import Clock
 from berthil.driver.errors import DriveFault, DriverError, FaultReason
 from berthil.driver.health import HealthMonitor, RejectReason
@@ -141,8 +143,8 @@ class Receiver:
         self.clock = clock
         self.rx_timestamps = rx_timestamps
         self.sdo_notify = sdo_notify
-        self.bus: can.BusABC | None = None
-        """The bus read from (set by the client's connect)."""
+        self._bus: can.BusABC | None = None
+        self._read: FrameReader | None = None
         self.interface: str | None = None
         self.channel: str | None = None
         self.idle: IdleHook | None = None
@@ -209,6 +211,17 @@ class Receiver:
         self.events: list[DriveFault] = []
         """Faults seen in frames (EMCY, NMT state) since the last collect."""
 
+    @property
+    def bus(self) -> can.BusABC | None:
+        """The bus read from (set by the client's connect), through its
+        :func:`~berthil.bus.frame_reader`."""
+        return self._bus
+
+    @bus.setter
+    def bus(self, bus: can.BusABC | None) -> None:
+        self._bus = bus
+        self._read = None if bus is None else frame_reader(bus)
+
     # ------------------------------------------------------------------ cycle bookkeeping
 
     def reset_for_start(self) -> None:
@@ -267,8 +280,8 @@ class Receiver:
         dispatch = self._dispatch
         count = 0
         try:
-            while (msg := recv(0.0)) is not None:
-                dispatch(msg)
+            while (frame := recv(0.0)) is not None:
+                dispatch(frame)
                 count += 1
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
@@ -294,9 +307,9 @@ class Receiver:
         idle_calls = 0
         try:
             while True:
-                msg = recv(0.0)
-                if msg is not None:
-                    dispatch(msg)
+                frame = recv(0.0)
+                if frame is not None:
+                    dispatch(frame)
                     if done():
                         return True
                     continue
@@ -313,21 +326,20 @@ class Receiver:
                 left = deadline_s - time.perf_counter()
                 if left <= 0.0:
                     return False
-                msg = recv(left)
-                if msg is None:
+                frame = recv(left)
+                if frame is None:
                     return done()
-                dispatch(msg)
+                dispatch(frame)
                 if done():
                     return True
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
 
-    def _bus_recv(self) -> Callable[[float], can.Message | None]:
-        bus = self.bus
-        if bus is None:
+    def _bus_recv(self) -> FrameReader:
+        read = self._read
+        if read is None:
             raise BusError(self.interface, self.channel, "receive", "not connected")
-        recv: Callable[[float], can.Message | None] = bus.recv
-        return recv
+        return read
 
     def _receive_error(self, exc: BaseException) -> BusError:
         self.health.bus.bus_errors += 1
@@ -335,40 +347,43 @@ class Receiver:
 
     # ------------------------------------------------------------------ dispatch
 
-    def _dispatch(self, msg: can.Message) -> None:
+    def _dispatch(self, frame: Frame) -> None:
         """Classify and take in one frame; never raises on bad input."""
+        timestamp, cob_id, data, flags = frame
         if self.rx_timestamps:
-            t = self.clock.now_s() - frame_age_s(msg.timestamp)
+            t = self.clock.now_s() - frame_age_s(timestamp)
         else:
             t = self.clock.now_s()
         if self.taps:
-            data_bytes = bytes(msg.data)
             for tap in self.taps:
-                tap(t, msg.arbitration_id, data_bytes, True)
-        if msg.is_error_frame:
+                tap(t, cob_id, data, True)
+        if not flags:
+            entry = self._lookup.get(cob_id)
+        elif flags & FLAG_ERROR:
             self.health.bus.error_frames += 1
             return
-        entry = None
-        if not (msg.is_extended_id or msg.is_remote_frame):
-            entry = self._lookup.get(msg.arbitration_id)
+        elif flags & (FLAG_EXTENDED | FLAG_REMOTE):
+            entry = None
+        else:
+            entry = self._lookup.get(cob_id)
         if entry is None:
             self.health.bus.unknown_id += 1
             return
         kind, i = entry
         if kind == _KIND_FAST:
-            self._rx_fast(i, msg.data, t)
+            self._rx_fast(i, data, t)
         elif kind == _KIND_SLOW:
-            self._rx_slow(i, msg.data, t)
+            self._rx_slow(i, data, t)
         elif kind == _KIND_HEARTBEAT:
-            self._rx_heartbeat(i, msg.data, t)
+            self._rx_heartbeat(i, data, t)
         elif kind == _KIND_EMCY:
-            self._rx_emcy(i, msg.data, t)
-        elif len(msg.data) == DLC_SDO:
-            self.sdo_notify(msg.arbitration_id, msg.data, t)
+            self._rx_emcy(i, data, t)
+        elif len(data) == DLC_SDO:
+            self.sdo_notify(cob_id, bytearray(data), t)
         else:  # canopen's SDO client would fail on it, or take it as an answer later
             self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
 
-    def _rx_fast(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_fast(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
         cycle = self.cycle
         if not self.collecting:
@@ -404,7 +419,7 @@ class Receiver:
         self._fast_data[i] = data
         self.pending_fast -= 1
 
-    def _rx_late(self, i: int, data: bytearray, *, fast: bool) -> None:
+    def _rx_late(self, i: int, data: bytes, *, fast: bool) -> None:
         """A TPDO1 / TPDO2 read outside any collect: checked and counted, not taken."""
         try:
             if fast:
@@ -416,7 +431,7 @@ class Receiver:
             return
         self.health.bus.late_frames += 1
 
-    def _rx_fast_again(self, i: int, data: bytearray) -> None:
+    def _rx_fast_again(self, i: int, data: bytes) -> None:
         """A second TPDO1 of drive ``i`` in this cycle: a duplicate, a conflict or junk."""
         h = self.health.drives[i]
         try:
@@ -443,7 +458,7 @@ class Receiver:
         self.fast_rx_s[i] = self._held_rx_s[i]
         self.fast_sync_s[i] = self._held_sync_s[i]
 
-    def _rx_slow(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_slow(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
         if not self.collecting:
             self._rx_late(i, data, fast=False)
@@ -466,7 +481,7 @@ class Receiver:
                 self.pending_slow -= 1
         self.slow_due[i] = cycle + self._tpdo2_n
 
-    def _rx_heartbeat(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_heartbeat(self, i: int, data: bytes, t: float) -> None:
         node_id = self.node_ids[i]
         h = self.health.drives[i]
         try:
@@ -494,7 +509,7 @@ class Receiver:
                 )
             )
 
-    def _rx_emcy(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_emcy(self, i: int, data: bytes, t: float) -> None:
         node_id = self.node_ids[i]
         h = self.health.drives[i]
         try:

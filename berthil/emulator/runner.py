@@ -43,8 +43,9 @@ from typing import TYPE_CHECKING, Literal, Protocol
 
 import can
 
-from berthil.bus.factory import FrameSender, frame_sender, open_bus
+from berthil.bus.factory import FrameReader, FrameSender, frame_reader, frame_sender, open_bus
 from berthil.bus.filters import master_to_drive_filters
+from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveSdoParams, DriveStats
 from berthil.emulator.errors import EmulatorError, EmulatorStoppedError
@@ -192,6 +193,7 @@ class EmulatedArm:
         self.node_ids = node_ids
         self._bus = bus
         self._tx: FrameSender | None = frame_sender(bus) if bus is not None else None
+        self._rx: FrameReader | None = frame_reader(bus) if bus is not None else None
         self._owns_bus = bus is None
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -241,6 +243,7 @@ class EmulatedArm:
             bus.set_filters(master_to_drive_filters(self.node_ids))
             self._bus = bus
             self._tx = frame_sender(bus)
+            self._rx = frame_reader(bus)
         if self._powered:
             return self
         with self._lock:
@@ -324,7 +327,7 @@ class EmulatedArm:
         if not self._powered or self._closed:
             self.open()
         bus = self._require_bus()
-        recv = bus.recv
+        recv = self._reader()
         handle = self.node.handle
         lockstep = self._lockstep
         handled = 0
@@ -333,13 +336,14 @@ class EmulatedArm:
                 self._tick_due()
             wait = timeout_s
             try:
-                while (msg := recv(wait)) is not None:
+                while (frame := recv(wait)) is not None:
                     wait = 0.0
                     handled += 1
-                    if msg.is_error_frame or msg.is_remote_frame:
-                        self.node.unknown_frames += 1
+                    _, cob_id, data, flags = frame
+                    if not flags:
+                        handle(cob_id, data)
                     else:
-                        handle(msg.arbitration_id, msg.data, msg.is_extended_id)
+                        self._on_flagged(cob_id, data, flags)
                     if not lockstep:
                         self._tick_due()
             except can.CanError as exc:
@@ -348,24 +352,40 @@ class EmulatedArm:
                 ) from exc
         return handled
 
+    def _on_flagged(self, cob_id: int, data: bytes, flags: int) -> None:
+        """A frame that is not a classic 11-bit data frame: error and remote frames are
+        unknown to the drives, an extended id is handed on (and counted there)."""
+        if flags & (FLAG_ERROR | FLAG_REMOTE):
+            self.node.unknown_frames += 1
+        else:
+            self.node.handle(cob_id, data, bool(flags & FLAG_EXTENDED))
+
+    def _reader(self) -> FrameReader:
+        if self._rx is None:
+            raise EmulatorError("the emulated arm has no bus: open() it first")
+        return self._rx
+
     def _require_bus(self) -> can.BusABC:
         if self._bus is None:
             raise EmulatorError("the emulated arm has no bus: open() it first")
         return self._bus
 
-    def _recv(self, bus: can.BusABC, timeout_s: float) -> can.Message | None:
+    def _recv(self, bus: can.BusABC, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for one frame and handle it (under the lock)."""
+        recv = self._reader()
         try:
-            return bus.recv(timeout_s)
+            frame = recv(timeout_s)
         except can.CanError as exc:
             raise EmulatorBusError(
                 "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
             ) from exc
-
-    def _on_message(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame:
-            self.node.unknown_frames += 1
-            return
-        self.node.handle(msg.arbitration_id, msg.data, extended=msg.is_extended_id)
+        if frame is not None:
+            _, cob_id, data, flags = frame
+            with self._lock:
+                if not flags:
+                    self.node.handle(cob_id, data)
+                else:
+                    self._on_flagged(cob_id, data, flags)
 
     def _tick_due(self) -> float:
         """Real time: step every period due by the clock; returns the next tick time."""
@@ -388,20 +408,14 @@ class EmulatedArm:
         try:
             if self._lockstep:
                 while not stop.is_set():
-                    msg = self._recv(bus, IDLE_WAIT_S)
-                    if msg is not None:
-                        with lock:
-                            self._on_message(msg)
+                    self._recv(bus, IDLE_WAIT_S)
             else:
                 clock = self.clock
                 while not stop.is_set():
                     with lock:
                         next_tick = self._tick_due()
                     wait = min(max(next_tick - clock.now_s(), 0.0), IDLE_WAIT_S)
-                    msg = self._recv(bus, wait)
-                    if msg is not None:
-                        with lock:
-                            self._on_message(msg)
+                    self._recv(bus, wait)
         except BaseException as exc:  # noqa: BLE001  (kept in .error, raised by stop()/close())
             self.error = exc
 
