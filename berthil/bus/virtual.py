@@ -179,14 +179,17 @@ class FastVirtualBus(VirtualBus):
 
     def _accepts(self, msg: can.Message) -> bool:
         """The installed filters pass ``msg`` (same rule as ``BusABC._matches_filters``)."""
-        can_id = msg.arbitration_id
-        if msg.is_extended_id:
+        return self._accepts_id(msg.arbitration_id, msg.is_extended_id)
+
+    def _accepts_id(self, can_id: int, extended: bool) -> bool:
+        """The installed filters pass a frame with ``can_id`` (29-bit if ``extended``)."""
+        if extended:
             if can_id in self._exact_ext:
                 return True
         elif can_id in self._exact_std:
             return True
         for f_id, f_mask, f_ext in self._masked:
-            if (f_ext is None or f_ext == msg.is_extended_id) and (f_id ^ can_id) & f_mask == 0:
+            if (f_ext is None or f_ext == extended) and (f_id ^ can_id) & f_mask == 0:
                 return True
         return False
 
@@ -203,10 +206,15 @@ class FastVirtualBus(VirtualBus):
     def recv_frame(self, timeout: float | None = None) -> Frame | None:
         """:meth:`recv` in the light form (see :data:`Frame`): no message is built for a
         frame of the raw lane."""
-        item = self._next(timeout)
-        if item is None or type(item) is tuple:
-            return item
-        return frame_of(item)  # type: ignore[arg-type]
+        items: deque[can.Message | Frame] = self.queue._items  # type: ignore[attr-defined]
+        if items and self._open:  # the common case first: a raw-lane frame the filters pass
+            first = items[0]
+            if type(first) is tuple and (self._match_all or first[1] in self._exact_std):
+                return items.popleft()  # type: ignore[return-value]
+        got = self._next(timeout)
+        if got is None or type(got) is tuple:
+            return got
+        return frame_of(got)  # type: ignore[arg-type]
 
     def _next(self, timeout: float | None) -> can.Message | Frame | None:
         """The next queued item the filters pass (raw-lane tuple or message)."""
@@ -220,7 +228,7 @@ class FastVirtualBus(VirtualBus):
             while items:
                 item = items.popleft()
                 if type(item) is tuple:  # raw lane: a classic frame, 11-bit id
-                    if match_all or item[1] in exact:
+                    if match_all or item[1] in exact or self._accepts_id(item[1], False):
                         return item
                 elif (
                     match_all
@@ -244,7 +252,7 @@ class FastVirtualBus(VirtualBus):
             except queue.Empty:
                 return None
             if type(got) is tuple:
-                if match_all or got[1] in exact:
+                if match_all or self._accepts_id(got[1], False):
                     return got
             elif match_all or self._accepts(got):
                 return got

@@ -118,7 +118,6 @@ _SDO_STATES = (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
 
 _K_NMT = 0
 _K_SYNC = 1
-_K_COMMAND = 2
 _K_SDO = 3
 _K_HEARTBEAT = 4
 
@@ -271,6 +270,8 @@ class BusNode:
         link = _SdoLink(self.send)
         drives: list[EmulatedDrive] = []
         self._locals: list[canopen.LocalNode] = []
+        self._commanded: dict[int, EmulatedDrive] = {}
+        """RPDO1 COB-ID -> its drive (the cyclic frame, looked up first)."""
         self._dispatch: dict[int, tuple[int, int]] = {COB_ID_NMT: (_K_NMT, -1)}
         self._dispatch[COB_ID_SYNC] = (_K_SYNC, -1)
         for i, node_id in enumerate(self.node_ids):
@@ -289,7 +290,7 @@ class BusNode:
             local.add_write_callback(self._writer(i))
             drives.append(drive)
             self._locals.append(local)
-            self._dispatch[COB_ID_RPDO1_BASE + node_id] = (_K_COMMAND, i)
+            self._commanded[COB_ID_RPDO1_BASE + node_id] = drive
             self._dispatch[COB_ID_SDO_REQUEST_BASE + node_id] = (_K_SDO, i)
         for producer in range(1, NODE_ID_MAX + 1):
             cob_id = COB_ID_HEARTBEAT_BASE + producer
@@ -366,16 +367,18 @@ class BusNode:
             self._handle(cob_id, data)
 
     def _handle(self, cob_id: int, data: bytes | bytearray) -> None:
+        drive = self._commanded.get(cob_id)
+        if drive is not None:  # an RPDO1: the frame of every cycle
+            frames = drive.on_command(data, self.time_s())
+            if frames:
+                self._send_all(frames)
+            return
         entry = self._dispatch.get(cob_id)
         if entry is None:
             self.unknown_frames += 1
             return
         kind, i = entry
-        if kind == _K_COMMAND:
-            frames = self.drives[i].on_command(data, self.time_s())
-            if frames:
-                self._send_all(frames)
-        elif kind == _K_SYNC:
+        if kind == _K_SYNC:
             if len(data):  # this bus has no SYNC counter: a SYNC with data is not acted on
                 self.malformed_frames += 1
                 return
