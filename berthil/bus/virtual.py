@@ -264,7 +264,8 @@ class FastVirtualBus(VirtualBus):
         is_extended_id=False))``: every ``FastVirtualBus`` end gets the raw-lane tuple,
         every other receiver its own stamped message.
         """
-        self._check_if_open()
+        if not self._open:
+            self._check_if_open()  # raises python-can's error
         timestamp = time.time()  # noqa: TID251  (python-can's virtual bus stamps wall time)
         if type(data) is not bytes:
             data = bytes(data)

@@ -165,6 +165,7 @@ if TYPE_CHECKING:
 
 _log = logging.getLogger(__name__)
 
+_SYNC = encode_sync()
 _RUN = CONTROL_ENABLE_OPERATION
 """Control bits of every command while ENABLED."""
 ENABLE_SEQUENCE: tuple[int, ...] = (
@@ -641,7 +642,8 @@ class DriveClient:
             StateError: not a cycling state, or the previous cycle was not collected.
             BusError: the SYNC could not be sent (the arm is stopped, state FAULT).
         """
-        self._require(CYCLING_STATES, "sync")
+        if self._state not in CYCLING_STATES:
+            self._require(CYCLING_STATES, "sync")
         rx = self._rx
         if rx.collecting:
             raise StateError("sync", self._state.name, "collect() the previous cycle first")
@@ -653,7 +655,7 @@ class DriveClient:
         self._t_sync_s = self._clock.now_s()
         rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
-        self._send(COB_ID_SYNC, encode_sync())
+        self._send(COB_ID_SYNC, _SYNC)
 
     def collect(self, timeout_s: float | None = None) -> FeedbackSet:
         """Read this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.
@@ -674,7 +676,8 @@ class DriveClient:
             StateError: not a cycling state or no SYNC since the last collect.
             BusError: the receive path failed (the arm is stopped, state FAULT).
         """
-        self._require(CYCLING_STATES, "collect")
+        if self._state not in CYCLING_STATES:
+            self._require(CYCLING_STATES, "collect")
         rx = self._rx
         if not rx.collecting:
             raise StateError("collect", self._state.name, "sync() first")
@@ -803,7 +806,8 @@ class DriveClient:
             StateError: not a cycling state.
             BusError: a frame could not be sent (the arm is stopped, state FAULT).
         """
-        self._require(CYCLING_STATES, "send_commands")
+        if self._state not in CYCLING_STATES:
+            self._require(CYCLING_STATES, "send_commands")
         if self._commands_cycle == self._rx.cycle:
             return self._last_report
         enabled = self._state is DriverState.ENABLED

@@ -284,7 +284,7 @@ class EmulatedDrive:
     def status(self) -> int:
         """TPDO1 status bits (:class:`~berthil.protocol.codec.StatusBit`)."""
         status = 0
-        if self.operation_enabled:
+        if self._power is _OPERATION_ENABLED and self.nmt_state is _OPERATIONAL:
             status = _ST_ENABLED | _ST_LIMIT if self._limit_active else _ST_ENABLED
         if self._fault:
             status |= _ST_FAULT
@@ -390,14 +390,14 @@ class EmulatedDrive:
             stats.commands_rejected[RejectReason.NOT_OPERATIONAL] += 1
             return []
         try:
-            cmd = decode_command(self.node_id, data)
+            setpoint, control, alive = decode_command(self.node_id, data)
         except ProtocolError as exc:
             reason = exc.reason or RejectReason.MALFORMED
             stats.commands_rejected[reason] += 1
             if reason is RejectReason.WRONG_LENGTH:
                 return self._raise_error(EmcyCode.PDO_LENGTH_ERROR, latch=False)
             return []
-        verdict = self._command_check.check(cmd.alive, self.command_max_lost_frames)
+        verdict = self._command_check.check(alive, self.command_max_lost_frames)
         if not verdict.accepted:
             stats.commands_rejected[verdict.reject or RejectReason.MALFORMED] += 1
             return []
@@ -406,8 +406,7 @@ class EmulatedDrive:
         self._watchdog_armed = True
         out: list[Frame] = []
         if self._errors and _PDO_LENGTH_ERROR in self._errors:
-            out += self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
-        control = cmd.control
+            out = self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
         fault_reset = (control & _FAULT_RESET) != 0
         reset_edge = fault_reset and not self._prev_fault_reset
         self._prev_fault_reset = fault_reset
@@ -430,7 +429,6 @@ class EmulatedDrive:
         elif power is _SWITCHED_ON:  # enable operation
             power = _OPERATION_ENABLED
         self._power = power
-        setpoint = cmd.current_ma
         self._setpoint_ma = setpoint
         # operation enabled (OPERATIONAL is given here): the limited setpoint applies
         if power is _OPERATION_ENABLED:
@@ -450,32 +448,29 @@ class EmulatedDrive:
     def tick(self, now_s: float) -> list[Frame]:
         """Run the timers at ``now_s``: command watchdog, heartbeat producer."""
         out: list[Frame] = []
+        params = self.params
         if (
             self._watchdog_armed
             and not self._watchdog_expired
-            and self.nmt_state is NmtState.OPERATIONAL
-            and now_s - self._last_valid_s
-            > self.params.command_watchdog_time_ms * 1e-3 + TIME_EPS_S
+            and self.nmt_state is _OPERATIONAL
+            and now_s - self._last_valid_s > params.command_watchdog_time_ms * 1e-3 + TIME_EPS_S
         ):
-            out += self._trip_watchdog()
+            out = self._trip_watchdog()
         if (
             self._consumer_armed
-            and now_s - self._consumed_s > self.params.consumer_time_ms * 1e-3 + TIME_EPS_S
+            and now_s - self._consumed_s > params.consumer_time_ms * 1e-3 + TIME_EPS_S
         ):
             self._consumer_armed = False  # re-armed by the producer's next heartbeat
             out += self._raise_error(EmcyCode.HEARTBEAT_ERROR, latch=True)
-        period_ms = self.params.heartbeat_producer_time_ms
-        if (
-            period_ms > 0
-            and not self.heartbeat_muted
-            and now_s >= self._next_heartbeat_s - TIME_EPS_S
-        ):
-            period_s = period_ms * 1e-3
-            self._next_heartbeat_s += period_s
-            if self._next_heartbeat_s <= now_s + TIME_EPS_S:  # fell behind (or unmuted)
-                self._next_heartbeat_s = now_s + period_s
-            out.append((self.cob_id_heartbeat, encode_heartbeat(self.node_id, self.nmt_state)))
-            self.stats.heartbeats_sent += 1
+        if now_s >= self._next_heartbeat_s - TIME_EPS_S:
+            period_ms = params.heartbeat_producer_time_ms
+            if period_ms > 0 and not self.heartbeat_muted:
+                period_s = period_ms * 1e-3
+                self._next_heartbeat_s += period_s
+                if self._next_heartbeat_s <= now_s + TIME_EPS_S:  # fell behind (or unmuted)
+                    self._next_heartbeat_s = now_s + period_s
+                out.append((self.cob_id_heartbeat, encode_heartbeat(self.node_id, self.nmt_state)))
+                self.stats.heartbeats_sent += 1
         return out
 
     def on_heartbeat(self, producer_node_id: int, now_s: float) -> None:
@@ -507,7 +502,7 @@ class EmulatedDrive:
 
         Nothing is sent outside OPERATIONAL. Readings are saturated to their fields.
         """
-        if self.nmt_state is not NmtState.OPERATIONAL:
+        if self.nmt_state is not _OPERATIONAL:
             return []
         self._bridge_warning = bridge_saturated
         self.stats.syncs += 1

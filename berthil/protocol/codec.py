@@ -1021,6 +1021,8 @@ _FIRST: tuple[Verdict, ...] = tuple(
     Verdict(True, CounterStatus.FIRST, received, None, 0) for received in range(ALIVE_MODULO)
 )
 _SKIPPED = CounterStatus.SKIPPED
+_OK: tuple[Verdict, ...] = tuple(_VERDICTS[counter][counter] for counter in range(ALIVE_MODULO))
+"""The verdict on the counter that was expected (``_judge`` gives the same)."""
 
 
 def _judge(expected: int, candidate: int, received: int, max_lost: int) -> Verdict:
@@ -1072,6 +1074,10 @@ class AliveCounterCheck:
         """Judge a received alive counter [0..15]; an accepted one moves the expectation."""
         if type(counter) is not int or not 0 <= counter <= 15:
             raise ProtocolError(f"alive counter must be an int in 0..15, got {counter!r}")
+        if counter == self._expected:  # the next counter
+            self._expected = (counter + 1) & 0xF
+            self._candidate = -1
+            return _OK[counter]
         verdict = _judge(self._expected, self._candidate, counter, max_lost)
         if verdict.accepted:
             self._expected = (counter + 1) & 0xF
@@ -1377,10 +1383,13 @@ class CycleCodec:
             raise self._outside_encoder(index, position)
         rx = self._rx_fast
         expected = rx[index]
-        verdict = _judge(expected, self._cand_fast[index], alive, max_lost)
-        if not verdict.accepted:
-            self._cand_fast[index] = (alive + 1) & 0xF
-            return verdict
+        if alive == expected:  # the next counter: what every healthy cycle brings
+            verdict = _OK[alive]
+        else:
+            verdict = _judge(expected, self._cand_fast[index], alive, max_lost)
+            if not verdict.accepted:
+                self._cand_fast[index] = (alive + 1) & 0xF
+                return verdict
         buffer = self.feedback_fast
         if jump_counts_per_mrad_s >= 0.0 and expected >= 0:
             previous = buffer.velocity_mrad_s[index]

@@ -193,7 +193,8 @@ class LockstepSession:
             EmulatorDeadError: the emulator failed or was closed.
             CommandError: NaN, inf or the wrong shape (0 mA went out; no cycle was run).
         """
-        self._check_usable()
+        if self._closed or self._dead is not None:
+            self._check_usable()
         client = self.client
         client.send_commands(current_ma)
         self._clock.advance(self.period_s)
