@@ -431,7 +431,7 @@ class FlakyBus:
 
     def open(self, cfg: BerthilConfig) -> can.BusABC:
         bus: Any = open_bus(cfg.bus)
-        send_frame, recv_frame = bus.send_frame, bus.recv_frame
+        send_frame, recv_frame, recv_frames = bus.send_frame, bus.recv_frame, bus.recv_frames
 
         def flaky_send_frame(cob_id: int, data: bytes) -> None:
             if self.fail_all_sends or cob_id == self.fail_send_id:
@@ -446,8 +446,16 @@ class FlakyBus:
                 raise can.CanOperationError("Error receiving: bus-off (simulated)")
             return recv_frame(timeout)
 
+        def flaky_recv_frames() -> Any:
+            if self.fail_recv:
+                self.fail_recv = False
+                self.recv_failed.set()
+                raise can.CanOperationError("Error receiving: bus-off (simulated)")
+            return recv_frames()
+
         bus.send_frame = flaky_send_frame  # what the client sends with (bus.frame_sender)
-        bus.recv_frame = flaky_recv_frame  # what it receives with (bus.frame_reader)
+        bus.recv_frame = flaky_recv_frame  # what it receives with (bus.frame_reader,
+        bus.recv_frames = flaky_recv_frames  # bus.frame_drain)
         self.bus = bus
         return bus
 

@@ -4,8 +4,8 @@
   (``virtual``, SocketCAN, any other backend, python-can's own config).
 * :class:`FastVirtualBus` (``virtual.py``): python-can's ``virtual`` bus with a cheap
   frame copy and a raw-frame lane between its ends; what ``open_bus`` gives for
-  ``interface: virtual``. :func:`frame_sender` / :func:`frame_reader` send and receive
-  light frames (:data:`Frame`) on any bus, through that lane where there is one.
+  ``interface: virtual``. :func:`frame_sender` / :func:`frame_reader` / :func:`frame_drain` send
+  and receive light frames (:data:`Frame`) on any bus, through that lane where there is one.
 * receive filters named by direction (``filters.py``):
   :func:`drive_to_master_filters` (what the master hears) and
   :func:`master_to_drive_filters` (what the drives hear).
@@ -25,11 +25,13 @@ from berthil.bus.errors import BusError
 from berthil.bus.factory import (
     BUS_LOAD_REFUSE_ABOVE,
     BUS_LOAD_WARN_ABOVE,
+    FrameDrain,
     FrameReader,
     FrameSender,
     Role,
     configured_bus_load,
     describe_bus,
+    frame_drain,
     frame_reader,
     frame_sender,
     open_bus,
@@ -49,6 +51,7 @@ __all__ = [
     "BusError",
     "FastVirtualBus",
     "Frame",
+    "FrameDrain",
     "FrameReader",
     "FrameSender",
     "Role",
@@ -57,6 +60,7 @@ __all__ = [
     "drive_to_master_filters",
     "drive_to_master_ids",
     "frame_age_s",
+    "frame_drain",
     "frame_reader",
     "frame_sender",
     "master_to_drive_filters",

@@ -181,6 +181,32 @@ def frame_reader(bus: can.BusABC) -> FrameReader:
     return read
 
 
+FrameDrain = Callable[[], list[Frame]]
+"""Receives every frame already queued (no waiting), in the light form, in bus order;
+raises ``can.CanError`` on failure."""
+
+
+def frame_drain(bus: can.BusABC) -> FrameDrain:
+    """The cheapest way to take in everything ``bus`` has queued, as :data:`Frame` tuples.
+
+    :class:`~berthil.bus.virtual.FastVirtualBus` hands its queue over in one call
+    (``recv_frames``); any other bus gets :func:`frame_reader` with no wait until it
+    returns nothing.
+    """
+    recv_frames = getattr(bus, "recv_frames", None)
+    if callable(recv_frames):
+        return recv_frames  # type: ignore[no-any-return]
+    read = frame_reader(bus)
+
+    def drain() -> list[Frame]:
+        out: list[Frame] = []
+        while (frame := read(0.0)) is not None:
+            out.append(frame)
+        return out
+
+    return drain
+
+
 def describe_bus(bus: can.BusABC) -> tuple[str | None, str | None]:
     """``(interface, channel)`` of an open bus, for error messages."""
     interface = type(bus).__module__.rsplit(".", 1)[-1] if bus is not None else None

@@ -216,6 +216,27 @@ class FastVirtualBus(VirtualBus):
             return got
         return frame_of(got)  # type: ignore[arg-type]
 
+    def recv_frames(self) -> list[Frame]:
+        """Every frame queued now that the filters pass, in the light form, without
+        waiting (empty: nothing is queued)."""
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        items: deque[can.Message | Frame] = self.queue._items  # type: ignore[attr-defined]
+        out: list[Frame] = []
+        if not items:
+            return out
+        match_all = self._match_all
+        exact = self._exact_std
+        popleft = items.popleft
+        while items:
+            item = popleft()
+            if type(item) is tuple:  # the raw lane, as it is
+                if match_all or item[1] in exact or self._accepts_id(item[1], False):
+                    out.append(item)
+            elif match_all or self._accepts(item):  # type: ignore[arg-type]
+                out.append(frame_of(item))  # type: ignore[arg-type]
+        return out
+
     def _next(self, timeout: float | None) -> can.Message | Frame | None:
         """The next queued item the filters pass (raw-lane tuple or message)."""
         if not self._open:

@@ -60,7 +60,7 @@ from collections.abc import Callable, Sequence
 import can
 
 from berthil.bus.errors import BusError
-from berthil.bus.factory import FrameReader, frame_reader
+from berthil.bus.factory import FrameDrain, FrameReader, frame_drain, frame_reader
 from berthil.bus.timestamps import frame_age_s
 from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE, Frame
 from berthil.clock import Clock
@@ -145,6 +145,7 @@ class Receiver:
         self.sdo_notify = sdo_notify
         self._bus: can.BusABC | None = None
         self._read: FrameReader | None = None
+        self._take: FrameDrain | None = None
         self.interface: str | None = None
         self.channel: str | None = None
         self.idle: IdleHook | None = None
@@ -214,13 +215,15 @@ class Receiver:
     @property
     def bus(self) -> can.BusABC | None:
         """The bus read from (set by the client's connect), through its
-        :func:`~berthil.bus.frame_reader`."""
+        :func:`~berthil.bus.frame_drain` (what is queued) and
+        :func:`~berthil.bus.frame_reader` (a real-time wait)."""
         return self._bus
 
     @bus.setter
     def bus(self, bus: can.BusABC | None) -> None:
         self._bus = bus
         self._read = None if bus is None else frame_reader(bus)
+        self._take = None if bus is None else frame_drain(bus)
 
     # ------------------------------------------------------------------ cycle bookkeeping
 
@@ -276,13 +279,14 @@ class Receiver:
         Raises:
             BusError: receiving failed (operation ``"receive"``).
         """
-        recv = self._bus_recv()
+        take = self._bus_take()
         dispatch = self._dispatch
         count = 0
         try:
-            while (frame := recv(0.0)) is not None:
-                dispatch(frame)
-                count += 1
+            while frames := take():
+                for frame in frames:
+                    dispatch(frame)
+                count += len(frames)
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
         return count
@@ -291,7 +295,8 @@ class Receiver:
         """Read and dispatch frames until ``done()`` holds; returns ``done()``.
 
         Args:
-            done: the condition, checked after every frame.
+            done: the condition, checked after the frames that were queued together
+                (each one read in a real-time wait).
             deadline_s: real-time bound (``time.perf_counter`` base) when there is no
                 idle hook; with one the wait ends when the hook reports nothing to do.
 
@@ -301,15 +306,17 @@ class Receiver:
         """
         if done():
             return True
+        take = self._bus_take()
         recv = self._bus_recv()
         dispatch = self._dispatch
         idle = self.idle
         idle_calls = 0
         try:
             while True:
-                frame = recv(0.0)
-                if frame is not None:
-                    dispatch(frame)
+                frames = take()
+                if frames:
+                    for frame in frames:
+                        dispatch(frame)
                     if done():
                         return True
                     continue
@@ -326,14 +333,20 @@ class Receiver:
                 left = deadline_s - time.perf_counter()
                 if left <= 0.0:
                     return False
-                frame = recv(left)
-                if frame is None:
+                waited = recv(left)
+                if waited is None:
                     return done()
-                dispatch(frame)
+                dispatch(waited)
                 if done():
                     return True
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
+
+    def _bus_take(self) -> FrameDrain:
+        take = self._take
+        if take is None:
+            raise BusError(self.interface, self.channel, "receive", "not connected")
+        return take
 
     def _bus_recv(self) -> FrameReader:
         read = self._read

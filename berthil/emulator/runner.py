@@ -43,7 +43,15 @@ from typing import TYPE_CHECKING, Literal, Protocol
 
 import can
 
-from berthil.bus.factory import FrameReader, FrameSender, frame_reader, frame_sender, open_bus
+from berthil.bus.factory import (
+    FrameDrain,
+    FrameReader,
+    FrameSender,
+    frame_drain,
+    frame_reader,
+    frame_sender,
+    open_bus,
+)
 from berthil.bus.filters import master_to_drive_filters
 from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
 from berthil.clock import Clock, MonotonicClock
@@ -194,6 +202,7 @@ class EmulatedArm:
         self._bus = bus
         self._tx: FrameSender | None = frame_sender(bus) if bus is not None else None
         self._rx: FrameReader | None = frame_reader(bus) if bus is not None else None
+        self._take: FrameDrain | None = frame_drain(bus) if bus is not None else None
         self._owns_bus = bus is None
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -244,6 +253,7 @@ class EmulatedArm:
             self._bus = bus
             self._tx = frame_sender(bus)
             self._rx = frame_reader(bus)
+            self._take = frame_drain(bus)
         if self._powered:
             return self
         with self._lock:
@@ -327,25 +337,30 @@ class EmulatedArm:
         if not self._powered or self._closed:
             self.open()
         bus = self._require_bus()
-        recv = self._reader()
+        take = self._take
+        if take is None:
+            raise EmulatorError("the emulated arm has no bus: open() it first")
         handle = self.node.handle
         lockstep = self._lockstep
         handled = 0
         with self._lock:
             if not lockstep:
                 self._tick_due()
-            wait = timeout_s
             try:
-                while (frame := recv(wait)) is not None:
-                    wait = 0.0
-                    handled += 1
-                    _, cob_id, data, flags = frame
-                    if not flags:
-                        handle(cob_id, data)
-                    else:
-                        self._on_flagged(cob_id, data, flags)
-                    if not lockstep:
-                        self._tick_due()
+                frames = take()  # everything queued now, in bus order
+                if not frames and timeout_s > 0.0:
+                    first = self._reader()(timeout_s)
+                    frames = [] if first is None else [first]
+                while frames:
+                    for _, cob_id, data, flags in frames:
+                        handled += 1
+                        if not flags:
+                            handle(cob_id, data)
+                        else:
+                            self._on_flagged(cob_id, data, flags)
+                        if not lockstep:
+                            self._tick_due()
+                    frames = take()  # what came in meanwhile (real time)
             except can.CanError as exc:
                 raise EmulatorBusError(
                     "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
