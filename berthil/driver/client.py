@@ -141,7 +141,6 @@ from berthil.driver.types import (
     DriverState,
     FeedbackSet,
     FloatArray,
-    IntArray,
     RawFeedback,
 )
 from berthil.drives import DriveSet
@@ -692,23 +691,31 @@ class DriveClient:
         now = self._clock.now_s()
         rx.collecting = False
         cycle = rx.cycle
-        fresh = [c == cycle for c in rx.fast_cycle]
-        slow_fresh = [c == cycle for c in rx.slow_cycle]
-        degraded = not all(fresh)
+        fresh: list[bool] = []
+        slow_fresh: list[bool] = []
         streaks: list[int] = []
+        heartbeats_s: list[float] = []
+        degraded = False
         slow_missed = False
+        fast_cycle, slow_cycle, slow_due = rx.fast_cycle, rx.slow_cycle, rx.slow_due
         for i, h in enumerate(self._health.drives):
-            if fresh[i]:
+            if fast_cycle[i] == cycle:
+                fresh.append(True)
                 h.missed_streak = 0
             else:
+                fresh.append(False)
+                degraded = True
                 h.missed_cycles += 1
                 h.missed_streak += 1
                 rx.lost_budget[i] += 1
             streaks.append(h.missed_streak)
-            if rx.slow_due[i] == cycle and not slow_fresh[i]:
+            heartbeats_s.append(h.last_heartbeat_s)
+            slow = slow_cycle[i] == cycle
+            slow_fresh.append(slow)
+            if not slow and slow_due[i] == cycle:
                 h.missed_slow += 1
                 h.missed_slow_streak += 1
-                rx.slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
+                slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
                 slow_missed = True
         bus_health = self._health.bus
         bus_health.cycles += 1
@@ -729,7 +736,7 @@ class DriveClient:
         new += judge_cycle(
             node_ids=self.node_ids,
             now_s=now,
-            last_heartbeat_s=[h.last_heartbeat_s for h in self._health.drives],
+            last_heartbeat_s=heartbeats_s,
             heartbeat_consumer_time_ms=self._bus_cfg.heartbeat_consumer_time_ms,
             missed_streak=streaks,
             max_missed_cycles=self._cfg.max_missed_cycles,
@@ -908,13 +915,11 @@ class DriveClient:
         cycle = self._rx.cycle
         self._commands_cycle = cycle
         self._sent_history.append(current_ma)
-        report = CommandReport(
-            cycle=cycle,
-            current_ma=self._zero_ma if current_ma is self._zero_list else _ints(current_ma),
-            control=control,
-            clamped=self._no_clamp if clamped is None else clamped,
-            applied=applied,
-        )
+        flags = self._no_clamp if clamped is None else clamped
+        if current_ma is self._zero_list:
+            report = CommandReport(cycle, self._zero_ma, control, flags, applied)
+        else:
+            report = CommandReport.from_sent(cycle, current_ma, control, flags, applied)
         self._last_report = report
         node_ids = self.node_ids
         cob_ids = self._cob_ids_command
@@ -1063,11 +1068,6 @@ def _real_values(current_ma: object, n: int) -> list[float] | str:
             out.append(float(value))
         except OverflowError:
             return f"entry {k} = {value!r} is too large"
-    return out
-
-
-def _ints(values: list[int]) -> IntArray:
-    out: IntArray = np.array(values, dtype=np.int64)
     return out
 
 

@@ -284,8 +284,9 @@ class Receiver:
         count = 0
         try:
             while frames := take():
+                now = self.clock.now_s()
                 for frame in frames:
-                    dispatch(frame)
+                    dispatch(frame, now)
                 count += len(frames)
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
@@ -315,8 +316,9 @@ class Receiver:
             while True:
                 frames = take()
                 if frames:
+                    now = self.clock.now_s()
                     for frame in frames:
-                        dispatch(frame)
+                        dispatch(frame, now)
                     if done():
                         return True
                     continue
@@ -336,7 +338,7 @@ class Receiver:
                 waited = recv(left)
                 if waited is None:
                     return done()
-                dispatch(waited)
+                dispatch(waited, self.clock.now_s())
                 if done():
                     return True
         except (can.CanError, OSError, ValueError) as exc:
@@ -360,13 +362,11 @@ class Receiver:
 
     # ------------------------------------------------------------------ dispatch
 
-    def _dispatch(self, frame: Frame) -> None:
-        """Classify and take in one frame; never raises on bad input."""
+    def _dispatch(self, frame: Frame, now_s: float) -> None:
+        """Classify and take in one frame read at clock time ``now_s``; never raises on bad
+        input."""
         timestamp, cob_id, data, flags = frame
-        if self.rx_timestamps:
-            t = self.clock.now_s() - frame_age_s(timestamp)
-        else:
-            t = self.clock.now_s()
+        t = now_s - frame_age_s(timestamp) if self.rx_timestamps else now_s
         if self.taps:
             for tap in self.taps:
                 tap(t, cob_id, data, True)

@@ -6,7 +6,7 @@ controller and the calibration see of the drives, once per cycle.
 
 from __future__ import annotations
 
-from dataclasses import FrozenInstanceError, dataclass
+from dataclasses import FrozenInstanceError
 from enum import Enum
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -384,19 +384,82 @@ class FeedbackSet:
         return self.state is DriverState.ENABLED and not self.degraded
 
 
-@dataclass(frozen=True, slots=True)
 class CommandReport:
-    """What :meth:`DriveClient.send_commands` put on the wire; arrays of shape (n,)."""
+    """What :meth:`DriveClient.send_commands` put on the wire; arrays of shape (n,).
+
+    Immutable, like a frozen dataclass; ``current_ma`` is made from the setpoints sent
+    when first read. Fields (keyword or positional): ``cycle, current_ma, control,
+    clamped, applied``.
+    """
+
+    __slots__ = ("_current_ma", "_sent", "applied", "clamped", "control", "cycle")
 
     cycle: int
-    current_ma: IntArray
-    """Setpoints sent [mA]."""
     control: int
     """Control bits sent to every drive (:class:`~berthil.protocol.codec.ControlBit`)."""
     clamped: BoolArray
     """Entries clamped to the drive's current limit."""
     applied: bool
     """False when the state forced 0 mA with the enable bit off (not ENABLED)."""
+    _current_ma: IntArray | None
+    _sent: list[int] | None
+
+    def __init__(
+        self, cycle: int, current_ma: IntArray, control: int, clamped: BoolArray, applied: bool
+    ) -> None:
+        self._init(cycle, current_ma, None, control, clamped, applied)
+
+    def _init(
+        self,
+        cycle: int,
+        current_ma: IntArray | None,
+        sent: list[int] | None,
+        control: int,
+        clamped: BoolArray,
+        applied: bool,
+    ) -> None:
+        _set(self, "cycle", cycle)
+        _set(self, "_current_ma", current_ma)
+        _set(self, "_sent", sent)
+        _set(self, "control", control)
+        _set(self, "clamped", clamped)
+        _set(self, "applied", applied)
+
+    @classmethod
+    def from_sent(
+        cls, cycle: int, sent_ma: list[int], control: int, clamped: BoolArray, applied: bool
+    ) -> CommandReport:
+        """The report of the setpoints ``sent_ma`` [mA] (the list is the report's own)."""
+        report = cls.__new__(cls)
+        report._init(cycle, None, sent_ma, control, clamped, applied)
+        return report
+
+    @property
+    def current_ma(self) -> IntArray:
+        """Setpoints sent [mA]."""
+        a = self._current_ma
+        if a is None:
+            a = np.array(self._sent, dtype=np.int64)
+            _set(self, "_current_ma", a)
+        return a
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name: str) -> None:
+        raise FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __reduce__(self) -> tuple[type[CommandReport], tuple[object, ...]]:
+        return (
+            type(self),
+            (self.cycle, self.current_ma, self.control, self.clamped, self.applied),
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"CommandReport(cycle={self.cycle!r}, current_ma={self.current_ma!r},"
+            f" control={self.control!r}, clamped={self.clamped!r}, applied={self.applied!r})"
+        )
 
 
 __all__ = ["CYCLING_STATES", "CommandReport", "DriverState", "FeedbackSet", "RawFeedback"]
