@@ -506,7 +506,7 @@ class EmulatedDrive:
             return []
         self._bridge_warning = bridge_saturated
         self.stats.syncs += 1
-        self._sync_count += 1
+        count = self._sync_count = self._sync_count + 1
         node_id = self.node_id
         out = [
             (
@@ -522,7 +522,7 @@ class EmulatedDrive:
                 ),
             )
         ]
-        if self._sync_count % self.params.tpdo2_transmission_type == 0:
+        if count % self.params.tpdo2_transmission_type == 0:
             current = applied_current_ma if self.operation_enabled else 0
             out.append(
                 (
