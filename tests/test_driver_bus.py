@@ -252,7 +252,7 @@ def test_the_raw_lane_between_fast_ends_gives_messages_to_recv_and_frames_to_fra
 ):
     """send_frame hands other FastVirtualBus ends one light frame; a python-can reader of such
     an end (recv) still gets a full message, a frame reader the frame, filters apply."""
-    from berthil.bus import FastVirtualBus, frame_reader
+    from berthil.bus import FastVirtualBus, frame_drain, frame_reader
     from berthil.bus.virtual import FLAG_EXTENDED, FLAG_REMOTE
 
     channel = unique_channel()
@@ -287,11 +287,22 @@ def test_the_raw_lane_between_fast_ends_gives_messages_to_recv_and_frames_to_fra
         assert (cob_id, data, flags) == (0x181, bytes(range(1, 9)), 0)
         assert t_s == msg.timestamp and type(data) is bytes
         assert read(0.0) is None  # the RPDO1 was filtered out
+        # the same, everything queued taken at once (what the master's waits do)
+        sender.send_frame(0x201, b"\x0a")
+        sender.send_frame(0x702, b"\x05")  # a heartbeat: passes
+        sender.send_frame(0x080, b"")  # the SYNC: dropped
+        assert [(f[1], f[2]) for f in frame_drain(by_frames)()] == [(0x702, b"\x05")]
+        assert frame_drain(by_frames)() == []
+        while by_recv.recv(0.0) is not None:
+            pass
         # python-can's own virtual bus hears the same frames as messages of their own
-        heard = [plain.recv(0.0), plain.recv(0.0)]
+        heard = [plain.recv(0.0) for _ in range(5)]
         assert [(m.arbitration_id, bytes(m.data)) for m in heard if m] == [
             (0x181, bytes(range(1, 9))),
             (0x201, b"\x09"),
+            (0x201, b"\x0a"),
+            (0x702, b"\x05"),
+            (0x080, b""),
         ]
         # a frame a python-can bus sends comes out of a frame reader with its flags
         plain.send(can.Message(arbitration_id=0x181, is_extended_id=True, data=b""))
