@@ -1,9 +1,11 @@
 """The master's receive path: one reader of the bus, in the caller's thread.
 
-:class:`Receiver` reads the bus itself (``bus.recv``) whenever the drive client
-has to wait for frames (a cycle's feedback, a boot-up, an SDO response) and
-before every SYNC. There is no background thread: every frame is read, checked
-and dispatched in the thread that runs the cycle.
+:class:`Receiver` reads the bus itself whenever the drive client has to wait for
+frames (a cycle's feedback, a boot-up, an SDO response) and before every SYNC: it takes
+everything queued at once (:func:`~berthil.bus.frame_drain`, light frames; on the
+virtual bus no :class:`can.Message` is built) and, in a real-time wait, blocks for the
+next frame (:func:`~berthil.bus.frame_reader`). There is no background thread: every
+frame is read, checked and dispatched in the thread that runs the cycle.
 
 Dispatch by COB-ID: TPDO1, TPDO2, heartbeat and EMCY go into the master's view
 of each drive and the health counters; SDO responses go on to canopen's SDO
