@@ -263,7 +263,7 @@ class Receiver:
         self._held_rx_s[:] = self.fast_rx_s
         self._held_sync_s[:] = self.fast_sync_s
         self.pending_fast = len(self.node_ids)
-        self.pending_slow = sum(1 for due in self.slow_due if due == cycle)
+        self.pending_slow = self.slow_due.count(cycle)
         return cycle
 
     def cycle_complete(self) -> bool:

@@ -331,14 +331,15 @@ class EmulatedArm:
         Raises:
             EmulatorError: the thread is running (stop() it first), or the arm is closed.
         """
-        self._raise_error()
+        if self.error is not None:
+            self._raise_error()
         if self._thread is not None and self._thread.is_alive():
             raise EmulatorError("pump() while the emulator thread runs: stop() it first")
         if not self._powered or self._closed:
             self.open()
-        bus = self._require_bus()
+        bus = self._bus
         take = self._take
-        if take is None:
+        if bus is None or take is None:
             raise EmulatorError("the emulated arm has no bus: open() it first")
         handle = self.node.handle
         lockstep = self._lockstep
