@@ -316,7 +316,7 @@ class EmulatedDrive:
 
     def power(self) -> tuple[int, bool]:
         """What the power stage applies this period: (setpoint after the limit [mA], on)."""
-        if self.operation_enabled:
+        if self._power is _OPERATION_ENABLED and self.nmt_state is _OPERATIONAL:
             return self._applied_setpoint_ma, True
         return 0, False
 

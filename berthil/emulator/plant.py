@@ -181,6 +181,8 @@ class ArmPlant:
         self._vel6 = np.zeros(6)
         self._zero3 = np.zeros(3)
         self._steps = 0
+        self.time_s = 0.0
+        """Simulated time since reset [s] (steps × time step, no drift); read-only."""
         d = self.mj_data
         self._qpos = d.qpos
         self._qvel = d.qvel
@@ -225,11 +227,6 @@ class ArmPlant:
         ) * np.array(me.friction_scale)
 
     # ------------------------------------------------------------------ run time
-
-    @property
-    def time_s(self) -> float:
-        """Simulated time since reset [s] (steps × time step, no drift)."""
-        return self._steps * self.timestep_s
 
     @property
     def qpos_view_rad(self) -> FloatArray:
@@ -306,6 +303,7 @@ class ArmPlant:
         m, d = self.mj_model, self.mj_data
         mujoco.mj_resetData(m, d)
         self._steps = 0
+        self.time_s = 0.0
         self.world.reset()
         d.qpos[:] = q
         d.qvel[:] = v
@@ -384,7 +382,7 @@ class ArmPlant:
             if i == last:
                 self._update_sensor_torque()
             mujoco.mj_step1(m, d)
-        world.now_s = self._steps * dt
+        self.time_s = world.now_s = self._steps * dt
         w = self._warning_counts
         if w[_BAD_QACC] or w[_BAD_QVEL] or w[_BAD_QPOS]:
             raise PlantDivergedError(self.time_s, _warnings(d))
