@@ -20,8 +20,9 @@ The raw-frame lane: a classic data frame with an 11-bit id sent by :meth:`FastVi
 send_frame` goes to the other ``FastVirtualBus`` ends as a light tuple ``(timestamp,
 arbitration_id, data, 0)`` (one tuple shared by every such receiver, ``data`` immutable
 ``bytes``), not as a :class:`can.Message` per receiver. A receiver that reads with
-:meth:`FastVirtualBus.recv_frame` (the master and the emulator, through
-:func:`berthil.bus.frame_reader`) takes the tuple as it is; one that reads with python-can's
+:meth:`FastVirtualBus.recv_frames` / :meth:`FastVirtualBus.recv_frame` (the master and the
+emulator, through :func:`berthil.bus.frame_drain` / :func:`berthil.bus.frame_reader`)
+takes the tuple as it is; one that reads with python-can's
 ``recv()`` (a ``can.Logger``, a ``Notifier``, a script) gets a :class:`can.Message` built
 for it then, the same message python-can's virtual bus would have delivered (received,
 stamped at send, on this channel). Every other receiver on the channel (python-can's own
