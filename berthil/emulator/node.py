@@ -363,6 +363,10 @@ class BusNode:
         elif self.injector.frame_faults_active:
             for c, d in self.injector.filter("rx", cob_id, bytes(data), self.time_s(), self.cycle):
                 self._handle(c, d)
+        elif (drive := self._commanded.get(cob_id)) is not None:  # _handle's first case
+            frames = drive.on_command(data, self.time_s())
+            if frames:
+                self._send_all(frames)
         else:
             self._handle(cob_id, data)
 

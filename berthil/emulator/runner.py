@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import math
 import sys
 import threading
@@ -189,7 +190,12 @@ class EmulatedArm:
             node_ids,
             eds_path=resolve(ecfg.eds_path),
             lockstep=self._lockstep,
-            time_s=self.time_s,
+            # lock-step: the physics time, read with no Python frame (once per command)
+            time_s=(
+                functools.partial(getattr, self.simulation.plant, "time_s")
+                if self._lockstep
+                else self.time_s
+            ),
             send=self._bus_send,
             injector=self.faults,
             truth=self.truth,
