@@ -286,9 +286,7 @@ class Receiver:
         count = 0
         try:
             while frames := take():
-                now = self.clock.now_s()
-                for frame in frames:
-                    dispatch(frame, now)
+                dispatch(frames, self.clock.now_s())
                 count += len(frames)
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
@@ -318,9 +316,7 @@ class Receiver:
             while True:
                 frames = take()
                 if frames:
-                    now = self.clock.now_s()
-                    for frame in frames:
-                        dispatch(frame, now)
+                    dispatch(frames, self.clock.now_s())
                     if done():
                         return True
                     continue
@@ -340,7 +336,7 @@ class Receiver:
                 waited = recv(left)
                 if waited is None:
                     return done()
-                dispatch(waited, self.clock.now_s())
+                dispatch((waited,), self.clock.now_s())
                 if done():
                     return True
         except (can.CanError, OSError, ValueError) as exc:
@@ -364,39 +360,42 @@ class Receiver:
 
     # ------------------------------------------------------------------ dispatch
 
-    def _dispatch(self, frame: Frame, now_s: float) -> None:
-        """Classify and take in one frame read at clock time ``now_s``; never raises on bad
-        input."""
-        timestamp, cob_id, data, flags = frame
-        t = now_s - frame_age_s(timestamp) if self.rx_timestamps else now_s
-        if self.taps:
-            for tap in self.taps:
-                tap(t, cob_id, data, True)
-        if not flags:
-            entry = self._lookup.get(cob_id)
-        elif flags & FLAG_ERROR:
-            self.health.bus.error_frames += 1
-            return
-        elif flags & (FLAG_EXTENDED | FLAG_REMOTE):
-            entry = None
-        else:
-            entry = self._lookup.get(cob_id)
-        if entry is None:
-            self.health.bus.unknown_id += 1
-            return
-        kind, i = entry
-        if kind == _KIND_FAST:
-            self._rx_fast(i, data, t)
-        elif kind == _KIND_SLOW:
-            self._rx_slow(i, data, t)
-        elif kind == _KIND_HEARTBEAT:
-            self._rx_heartbeat(i, data, t)
-        elif kind == _KIND_EMCY:
-            self._rx_emcy(i, data, t)
-        elif len(data) == DLC_SDO:
-            self.sdo_notify(cob_id, bytearray(data), t)
-        else:  # canopen's SDO client would fail on it, or take it as an answer later
-            self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
+    def _dispatch(self, frames: Sequence[Frame], now_s: float) -> None:
+        """Classify and take in frames read together at clock time ``now_s``, in bus order;
+        never raises on bad input."""
+        taps = self.taps
+        stamps = self.rx_timestamps
+        lookup = self._lookup
+        for timestamp, cob_id, data, flags in frames:
+            t = now_s - frame_age_s(timestamp) if stamps else now_s
+            if taps:
+                for tap in taps:
+                    tap(t, cob_id, data, True)
+            if not flags:
+                entry = lookup.get(cob_id)
+            elif flags & FLAG_ERROR:
+                self.health.bus.error_frames += 1
+                continue
+            elif flags & (FLAG_EXTENDED | FLAG_REMOTE):
+                entry = None
+            else:
+                entry = lookup.get(cob_id)
+            if entry is None:
+                self.health.bus.unknown_id += 1
+                continue
+            kind, i = entry
+            if kind == _KIND_FAST:
+                self._rx_fast(i, data, t)
+            elif kind == _KIND_SLOW:
+                self._rx_slow(i, data, t)
+            elif kind == _KIND_HEARTBEAT:
+                self._rx_heartbeat(i, data, t)
+            elif kind == _KIND_EMCY:
+                self._rx_emcy(i, data, t)
+            elif len(data) == DLC_SDO:
+                self.sdo_notify(cob_id, bytearray(data), t)
+            else:  # canopen's SDO client would fail on it, or take it as an answer later
+                self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
 
     def _rx_fast(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
