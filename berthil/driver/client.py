@@ -89,7 +89,6 @@ another; it copies counters).
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
@@ -142,7 +141,7 @@ from berthil.driver.types import (
     DriverState,
     FeedbackSet,
     FloatArray,
-    IntArray,
+    RawFeedback,
 )
 from berthil.drives import DriveSet
 from berthil.errors import ConfigError
@@ -154,7 +153,6 @@ from berthil.protocol.codec import (
     CURRENT_MA_VALID,
     ControlBit,
     NmtCommand,
-    StatusBit,
     encode_command,
     encode_nmt,
     encode_sync,
@@ -166,10 +164,7 @@ if TYPE_CHECKING:
 
 _log = logging.getLogger(__name__)
 
-_ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
-_ST_FAULT = int(StatusBit.FAULT)
-_ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
-_ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
+_SYNC = encode_sync()
 _RUN = CONTROL_ENABLE_OPERATION
 """Control bits of every command while ENABLED."""
 ENABLE_SEQUENCE: tuple[int, ...] = (
@@ -182,7 +177,6 @@ ENABLE_SEQUENCE: tuple[int, ...] = (
 """What :meth:`DriveClient.enable` sends, one command per cycle, until every drive reports
 operation enabled: shutdown, switch on, enable operation (CiA 402-like); repeated from the
 start if a drive is not enabled after three cycles of enable operation (a lost frame)."""
-_STATUS_BITS = np.array([[_ST_ENABLED], [_ST_FAULT], [_ST_LIMIT], [_ST_WATCHDOG]], dtype=np.int64)
 
 
 class DriveClient:
@@ -302,10 +296,8 @@ class DriveClient:
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
         self._limit_list: list[float] = self._limit_ma.tolist()
-        self._si_per_raw: FloatArray = np.array(
-            [drives.rad_per_count, np.full(n, 1e-3)], dtype=np.float64
-        )
-        """(2, n): [rad/count] and [rad/s per mrad/s], the TPDO1 position and velocity units."""
+        self._rad_per_count: tuple[float, ...] = tuple(drives.rad_per_count.tolist())
+        """The TPDO1 position unit [rad/count], joint order."""
         self._no_clamp = np.zeros(n, dtype=bool)
         self._no_clamp.setflags(write=False)
         self._last_report = CommandReport(0, self._zero_ma, 0, self._no_clamp, applied=False)
@@ -563,7 +555,7 @@ class DriveClient:
             ready = fb.fresh & fb.operation_enabled
             if bool(np.all(ready)):
                 self._state = DriverState.ENABLED
-                return dataclasses.replace(fb, state=DriverState.ENABLED)
+                return fb.replace(state=DriverState.ENABLED)
             if clock.now_s() >= deadline:
                 self._send_once(self._zero_list, 0)
                 self._state = DriverState.STOPPED
@@ -649,7 +641,8 @@ class DriveClient:
             StateError: not a cycling state, or the previous cycle was not collected.
             BusError: the SYNC could not be sent (the arm is stopped, state FAULT).
         """
-        self._require(CYCLING_STATES, "sync")
+        if self._state not in CYCLING_STATES:
+            self._require(CYCLING_STATES, "sync")
         rx = self._rx
         if rx.collecting:
             raise StateError("sync", self._state.name, "collect() the previous cycle first")
@@ -661,7 +654,7 @@ class DriveClient:
         self._t_sync_s = self._clock.now_s()
         rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
-        self._send(COB_ID_SYNC, encode_sync())
+        self._send(COB_ID_SYNC, _SYNC)
 
     def collect(self, timeout_s: float | None = None) -> FeedbackSet:
         """Read this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.
@@ -682,7 +675,8 @@ class DriveClient:
             StateError: not a cycling state or no SYNC since the last collect.
             BusError: the receive path failed (the arm is stopped, state FAULT).
         """
-        self._require(CYCLING_STATES, "collect")
+        if self._state not in CYCLING_STATES:
+            self._require(CYCLING_STATES, "collect")
         rx = self._rx
         if not rx.collecting:
             raise StateError("collect", self._state.name, "sync() first")
@@ -697,23 +691,31 @@ class DriveClient:
         now = self._clock.now_s()
         rx.collecting = False
         cycle = rx.cycle
-        fresh = [c == cycle for c in rx.fast_cycle]
-        slow_fresh = [c == cycle for c in rx.slow_cycle]
-        degraded = not all(fresh)
+        fresh: list[bool] = []
+        slow_fresh: list[bool] = []
         streaks: list[int] = []
+        heartbeats_s: list[float] = []
+        degraded = False
         slow_missed = False
+        fast_cycle, slow_cycle, slow_due = rx.fast_cycle, rx.slow_cycle, rx.slow_due
         for i, h in enumerate(self._health.drives):
-            if fresh[i]:
+            if fast_cycle[i] == cycle:
+                fresh.append(True)
                 h.missed_streak = 0
             else:
+                fresh.append(False)
+                degraded = True
                 h.missed_cycles += 1
                 h.missed_streak += 1
                 rx.lost_budget[i] += 1
             streaks.append(h.missed_streak)
-            if rx.slow_due[i] == cycle and not slow_fresh[i]:
+            heartbeats_s.append(h.last_heartbeat_s)
+            slow = slow_cycle[i] == cycle
+            slow_fresh.append(slow)
+            if not slow and slow_due[i] == cycle:
                 h.missed_slow += 1
                 h.missed_slow_streak += 1
-                rx.slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
+                slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
                 slow_missed = True
         bus_health = self._health.bus
         bus_health.cycles += 1
@@ -734,7 +736,7 @@ class DriveClient:
         new += judge_cycle(
             node_ids=self.node_ids,
             now_s=now,
-            last_heartbeat_s=[h.last_heartbeat_s for h in self._health.drives],
+            last_heartbeat_s=heartbeats_s,
             heartbeat_consumer_time_ms=self._bus_cfg.heartbeat_consumer_time_ms,
             missed_streak=streaks,
             max_missed_cycles=self._cfg.max_missed_cycles,
@@ -768,39 +770,27 @@ class DriveClient:
         degraded: bool,
     ) -> FeedbackSet:
         rx = self._rx
-        # One array per dtype, rows handed out as views: a few array builds per cycle.
-        ints = np.array(
-            (rx.pos, rx.vel, rx.bridge, rx.status, rx.slow_current, rx.statusword),
-            dtype=np.int64,
-        )
-        status = ints[3]
-        bits = (status & _STATUS_BITS) != 0  # (4, n): enabled, fault, limit, watchdog
-        flags = np.array((fresh, slow_fresh), dtype=bool)
-        si = ints[:2] * self._si_per_raw  # (2, n): q [rad], v [rad/s]
-        drive_fault = bits[1]
+        latched: tuple[bool, ...] | None = None
         if self._faults:
-            latched = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
-            drive_fault = drive_fault | np.array([n in latched for n in self.node_ids])
-        return FeedbackSet(
-            cycle=cycle,
-            t_sync_s=self._t_sync_s,
-            t_s=now,
-            state=self._state,
-            q_rad=si[0],
-            v_rad_s=si[1],
-            bridge_counts=ints[2],
-            applied_current_ma=ints[4],
-            statusword=ints[5],
-            status=status,
-            operation_enabled=bits[0],
-            drive_fault=drive_fault,
-            current_limit_active=bits[2],
-            watchdog_expired=bits[3],
-            fresh=flags[0],
-            slow_fresh=flags[1],
-            age_s=now - np.array(rx.fast_rx_s, dtype=np.float64),
-            degraded=degraded,
-            faults=tuple(self._faults),
+            nodes = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
+            latched = tuple(n in nodes for n in self.node_ids)
+        # The cycle's own copies of the receiver's buffers (they change next cycle); the
+        # arrays are made when the caller first reads them.
+        raw = RawFeedback(
+            rx.pos[:],
+            rx.vel[:],
+            rx.bridge[:],
+            rx.status[:],
+            rx.slow_current[:],
+            rx.statusword[:],
+            fresh,
+            slow_fresh,
+            rx.fast_rx_s[:],
+            self._rad_per_count,
+            latched,
+        )
+        return FeedbackSet.from_raw(
+            cycle, self._t_sync_s, now, self._state, raw, degraded, tuple(self._faults)
         )
 
     def send_commands(self, current_ma: npt.ArrayLike) -> CommandReport:
@@ -823,7 +813,8 @@ class DriveClient:
             StateError: not a cycling state.
             BusError: a frame could not be sent (the arm is stopped, state FAULT).
         """
-        self._require(CYCLING_STATES, "send_commands")
+        if self._state not in CYCLING_STATES:
+            self._require(CYCLING_STATES, "send_commands")
         if self._commands_cycle == self._rx.cycle:
             return self._last_report
         enabled = self._state is DriverState.ENABLED
@@ -924,13 +915,11 @@ class DriveClient:
         cycle = self._rx.cycle
         self._commands_cycle = cycle
         self._sent_history.append(current_ma)
-        report = CommandReport(
-            cycle=cycle,
-            current_ma=self._zero_ma if current_ma is self._zero_list else _ints(current_ma),
-            control=control,
-            clamped=self._no_clamp if clamped is None else clamped,
-            applied=applied,
-        )
+        flags = self._no_clamp if clamped is None else clamped
+        if current_ma is self._zero_list:
+            report = CommandReport(cycle, self._zero_ma, control, flags, applied)
+        else:
+            report = CommandReport.from_sent(cycle, current_ma, control, flags, applied)
         self._last_report = report
         node_ids = self.node_ids
         cob_ids = self._cob_ids_command
@@ -1079,11 +1068,6 @@ def _real_values(current_ma: object, n: int) -> list[float] | str:
             out.append(float(value))
         except OverflowError:
             return f"entry {k} = {value!r} is too large"
-    return out
-
-
-def _ints(values: list[int]) -> IntArray:
-    out: IntArray = np.array(values, dtype=np.int64)
     return out
 
 

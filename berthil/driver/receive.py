@@ -1,9 +1,11 @@
 """The master's receive path: one reader of the bus, in the caller's thread.
 
-:class:`Receiver` reads the bus itself (``bus.recv``) whenever the drive client
-has to wait for frames (a cycle's feedback, a boot-up, an SDO response) and
-before every SYNC. There is no background thread: every frame is read, checked
-and dispatched in the thread that runs the cycle.
+:class:`Receiver` reads the bus itself whenever the drive client has to wait for
+frames (a cycle's feedback, a boot-up, an SDO response) and before every SYNC: it takes
+everything queued at once (:func:`~berthil.bus.frame_drain`, light frames; on the
+virtual bus no :class:`can.Message` is built) and, in a real-time wait, blocks for the
+next frame (:func:`~berthil.bus.frame_reader`). There is no background thread: every
+frame is read, checked and dispatched in the thread that runs the cycle.
 
 Dispatch by COB-ID: TPDO1, TPDO2, heartbeat and EMCY go into the master's view
 of each drive and the health counters; SDO responses go on to canopen's SDO
@@ -60,7 +62,9 @@ from collections.abc import Callable, Sequence
 import can
 
 from berthil.bus.errors import BusError
+from berthil.bus.factory import FrameDrain, FrameReader, frame_drain, frame_reader
 from berthil.bus.timestamps import frame_age_s
+from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE, Frame
 from berthil.clock import Clock
 from berthil.driver.errors import DriveFault, DriverError, FaultReason
 from berthil.driver.health import HealthMonitor, RejectReason
@@ -141,8 +145,9 @@ class Receiver:
         self.clock = clock
         self.rx_timestamps = rx_timestamps
         self.sdo_notify = sdo_notify
-        self.bus: can.BusABC | None = None
-        """The bus read from (set by the client's connect)."""
+        self._bus: can.BusABC | None = None
+        self._read: FrameReader | None = None
+        self._take: FrameDrain | None = None
         self.interface: str | None = None
         self.channel: str | None = None
         self.idle: IdleHook | None = None
@@ -209,6 +214,19 @@ class Receiver:
         self.events: list[DriveFault] = []
         """Faults seen in frames (EMCY, NMT state) since the last collect."""
 
+    @property
+    def bus(self) -> can.BusABC | None:
+        """The bus read from (set by the client's connect), through its
+        :func:`~berthil.bus.frame_drain` (what is queued) and
+        :func:`~berthil.bus.frame_reader` (a real-time wait)."""
+        return self._bus
+
+    @bus.setter
+    def bus(self, bus: can.BusABC | None) -> None:
+        self._bus = bus
+        self._read = None if bus is None else frame_reader(bus)
+        self._take = None if bus is None else frame_drain(bus)
+
     # ------------------------------------------------------------------ cycle bookkeeping
 
     def reset_for_start(self) -> None:
@@ -245,7 +263,7 @@ class Receiver:
         self._held_rx_s[:] = self.fast_rx_s
         self._held_sync_s[:] = self.fast_sync_s
         self.pending_fast = len(self.node_ids)
-        self.pending_slow = sum(1 for due in self.slow_due if due == cycle)
+        self.pending_slow = self.slow_due.count(cycle)
         return cycle
 
     def cycle_complete(self) -> bool:
@@ -263,13 +281,13 @@ class Receiver:
         Raises:
             BusError: receiving failed (operation ``"receive"``).
         """
-        recv = self._bus_recv()
+        take = self._bus_take()
         dispatch = self._dispatch
         count = 0
         try:
-            while (msg := recv(0.0)) is not None:
-                dispatch(msg)
-                count += 1
+            while frames := take():
+                dispatch(frames, self.clock.now_s())
+                count += len(frames)
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
         return count
@@ -278,7 +296,8 @@ class Receiver:
         """Read and dispatch frames until ``done()`` holds; returns ``done()``.
 
         Args:
-            done: the condition, checked after every frame.
+            done: the condition, checked after the frames that were queued together
+                (each one read in a real-time wait).
             deadline_s: real-time bound (``time.perf_counter`` base) when there is no
                 idle hook; with one the wait ends when the hook reports nothing to do.
 
@@ -288,15 +307,16 @@ class Receiver:
         """
         if done():
             return True
+        take = self._bus_take()
         recv = self._bus_recv()
         dispatch = self._dispatch
         idle = self.idle
         idle_calls = 0
         try:
             while True:
-                msg = recv(0.0)
-                if msg is not None:
-                    dispatch(msg)
+                frames = take()
+                if frames:
+                    dispatch(frames, self.clock.now_s())
                     if done():
                         return True
                     continue
@@ -313,21 +333,26 @@ class Receiver:
                 left = deadline_s - time.perf_counter()
                 if left <= 0.0:
                     return False
-                msg = recv(left)
-                if msg is None:
+                waited = recv(left)
+                if waited is None:
                     return done()
-                dispatch(msg)
+                dispatch((waited,), self.clock.now_s())
                 if done():
                     return True
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
 
-    def _bus_recv(self) -> Callable[[float], can.Message | None]:
-        bus = self.bus
-        if bus is None:
+    def _bus_take(self) -> FrameDrain:
+        take = self._take
+        if take is None:
             raise BusError(self.interface, self.channel, "receive", "not connected")
-        recv: Callable[[float], can.Message | None] = bus.recv
-        return recv
+        return take
+
+    def _bus_recv(self) -> FrameReader:
+        read = self._read
+        if read is None:
+            raise BusError(self.interface, self.channel, "receive", "not connected")
+        return read
 
     def _receive_error(self, exc: BaseException) -> BusError:
         self.health.bus.bus_errors += 1
@@ -335,40 +360,44 @@ class Receiver:
 
     # ------------------------------------------------------------------ dispatch
 
-    def _dispatch(self, msg: can.Message) -> None:
-        """Classify and take in one frame; never raises on bad input."""
-        if self.rx_timestamps:
-            t = self.clock.now_s() - frame_age_s(msg.timestamp)
-        else:
-            t = self.clock.now_s()
-        if self.taps:
-            data_bytes = bytes(msg.data)
-            for tap in self.taps:
-                tap(t, msg.arbitration_id, data_bytes, True)
-        if msg.is_error_frame:
-            self.health.bus.error_frames += 1
-            return
-        entry = None
-        if not (msg.is_extended_id or msg.is_remote_frame):
-            entry = self._lookup.get(msg.arbitration_id)
-        if entry is None:
-            self.health.bus.unknown_id += 1
-            return
-        kind, i = entry
-        if kind == _KIND_FAST:
-            self._rx_fast(i, msg.data, t)
-        elif kind == _KIND_SLOW:
-            self._rx_slow(i, msg.data, t)
-        elif kind == _KIND_HEARTBEAT:
-            self._rx_heartbeat(i, msg.data, t)
-        elif kind == _KIND_EMCY:
-            self._rx_emcy(i, msg.data, t)
-        elif len(msg.data) == DLC_SDO:
-            self.sdo_notify(msg.arbitration_id, msg.data, t)
-        else:  # canopen's SDO client would fail on it, or take it as an answer later
-            self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
+    def _dispatch(self, frames: Sequence[Frame], now_s: float) -> None:
+        """Classify and take in frames read together at clock time ``now_s``, in bus order;
+        never raises on bad input."""
+        taps = self.taps
+        stamps = self.rx_timestamps
+        lookup = self._lookup
+        for timestamp, cob_id, data, flags in frames:
+            t = now_s - frame_age_s(timestamp) if stamps else now_s
+            if taps:
+                for tap in taps:
+                    tap(t, cob_id, data, True)
+            if not flags:
+                entry = lookup.get(cob_id)
+            elif flags & FLAG_ERROR:
+                self.health.bus.error_frames += 1
+                continue
+            elif flags & (FLAG_EXTENDED | FLAG_REMOTE):
+                entry = None
+            else:
+                entry = lookup.get(cob_id)
+            if entry is None:
+                self.health.bus.unknown_id += 1
+                continue
+            kind, i = entry
+            if kind == _KIND_FAST:
+                self._rx_fast(i, data, t)
+            elif kind == _KIND_SLOW:
+                self._rx_slow(i, data, t)
+            elif kind == _KIND_HEARTBEAT:
+                self._rx_heartbeat(i, data, t)
+            elif kind == _KIND_EMCY:
+                self._rx_emcy(i, data, t)
+            elif len(data) == DLC_SDO:
+                self.sdo_notify(cob_id, bytearray(data), t)
+            else:  # canopen's SDO client would fail on it, or take it as an answer later
+                self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
 
-    def _rx_fast(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_fast(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
         cycle = self.cycle
         if not self.collecting:
@@ -404,7 +433,7 @@ class Receiver:
         self._fast_data[i] = data
         self.pending_fast -= 1
 
-    def _rx_late(self, i: int, data: bytearray, *, fast: bool) -> None:
+    def _rx_late(self, i: int, data: bytes, *, fast: bool) -> None:
         """A TPDO1 / TPDO2 read outside any collect: checked and counted, not taken."""
         try:
             if fast:
@@ -416,7 +445,7 @@ class Receiver:
             return
         self.health.bus.late_frames += 1
 
-    def _rx_fast_again(self, i: int, data: bytearray) -> None:
+    def _rx_fast_again(self, i: int, data: bytes) -> None:
         """A second TPDO1 of drive ``i`` in this cycle: a duplicate, a conflict or junk."""
         h = self.health.drives[i]
         try:
@@ -443,7 +472,7 @@ class Receiver:
         self.fast_rx_s[i] = self._held_rx_s[i]
         self.fast_sync_s[i] = self._held_sync_s[i]
 
-    def _rx_slow(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_slow(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
         if not self.collecting:
             self._rx_late(i, data, fast=False)
@@ -466,7 +495,7 @@ class Receiver:
                 self.pending_slow -= 1
         self.slow_due[i] = cycle + self._tpdo2_n
 
-    def _rx_heartbeat(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_heartbeat(self, i: int, data: bytes, t: float) -> None:
         node_id = self.node_ids[i]
         h = self.health.drives[i]
         try:
@@ -494,7 +523,7 @@ class Receiver:
                 )
             )
 
-    def _rx_emcy(self, i: int, data: bytearray, t: float) -> None:
+    def _rx_emcy(self, i: int, data: bytes, t: float) -> None:
         node_id = self.node_ids[i]
         h = self.health.drives[i]
         try:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import math
 import sys
 import threading
@@ -43,8 +44,17 @@ from typing import TYPE_CHECKING, Literal, Protocol
 
 import can
 
-from berthil.bus.factory import FrameSender, frame_sender, open_bus
+from berthil.bus.factory import (
+    FrameDrain,
+    FrameReader,
+    FrameSender,
+    frame_drain,
+    frame_reader,
+    frame_sender,
+    open_bus,
+)
 from berthil.bus.filters import master_to_drive_filters
+from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveSdoParams, DriveStats
 from berthil.emulator.errors import EmulatorError, EmulatorStoppedError
@@ -181,7 +191,12 @@ class EmulatedArm:
             node_ids,
             eds_path=resolve(ecfg.eds_path),
             lockstep=self._lockstep,
-            time_s=self.time_s,
+            # lock-step: the physics time, read with no Python frame (once per command)
+            time_s=(
+                functools.partial(getattr, self.simulation.plant, "time_s")
+                if self._lockstep
+                else self.time_s
+            ),
             send=self._bus_send,
             injector=self.faults,
             truth=self.truth,
@@ -193,6 +208,8 @@ class EmulatedArm:
         self.node_ids = node_ids
         self._bus = bus
         self._tx: FrameSender | None = frame_sender(bus) if bus is not None else None
+        self._rx: FrameReader | None = frame_reader(bus) if bus is not None else None
+        self._take: FrameDrain | None = frame_drain(bus) if bus is not None else None
         self._owns_bus = bus is None
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -243,6 +260,8 @@ class EmulatedArm:
             bus.set_filters(master_to_drive_filters(self.node_ids))
             self._bus = bus
             self._tx = frame_sender(bus)
+            self._rx = frame_reader(bus)
+            self._take = frame_drain(bus)
         if self._powered:
             return self
         with self._lock:
@@ -328,54 +347,77 @@ class EmulatedArm:
         Raises:
             EmulatorError: the thread is running (stop() it first), or the arm is closed.
         """
-        self._raise_error()
+        if self.error is not None:
+            self._raise_error()
         if self._thread is not None and self._thread.is_alive():
             raise EmulatorError("pump() while the emulator thread runs: stop() it first")
         if not self._powered or self._closed:
             self.open()
-        bus = self._require_bus()
-        recv = bus.recv
+        bus = self._bus
+        take = self._take
+        if bus is None or take is None:
+            raise EmulatorError("the emulated arm has no bus: open() it first")
         handle = self.node.handle
         lockstep = self._lockstep
         handled = 0
         with self._lock:
             if not lockstep:
                 self._tick_due()
-            wait = timeout_s
             try:
-                while (msg := recv(wait)) is not None:
-                    wait = 0.0
-                    handled += 1
-                    if msg.is_error_frame or msg.is_remote_frame:
-                        self.node.unknown_frames += 1
-                    else:
-                        handle(msg.arbitration_id, msg.data, msg.is_extended_id)
-                    if not lockstep:
-                        self._tick_due()
+                frames = take()  # everything queued now, in bus order
+                if not frames and timeout_s > 0.0:
+                    first = self._reader()(timeout_s)
+                    frames = [] if first is None else [first]
+                while frames:
+                    for _, cob_id, data, flags in frames:
+                        handled += 1
+                        if not flags:
+                            handle(cob_id, data)
+                        else:
+                            self._on_flagged(cob_id, data, flags)
+                        if not lockstep:
+                            self._tick_due()
+                    frames = take()  # what came in meanwhile (real time)
             except can.CanError as exc:
                 raise EmulatorBusError(
                     "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
                 ) from exc
         return handled
 
+    def _on_flagged(self, cob_id: int, data: bytes, flags: int) -> None:
+        """A frame that is not a classic 11-bit data frame: error and remote frames are
+        unknown to the drives, an extended id is handed on (and counted there)."""
+        if flags & (FLAG_ERROR | FLAG_REMOTE):
+            self.node.unknown_frames += 1
+        else:
+            self.node.handle(cob_id, data, bool(flags & FLAG_EXTENDED))
+
+    def _reader(self) -> FrameReader:
+        if self._rx is None:
+            raise EmulatorError("the emulated arm has no bus: open() it first")
+        return self._rx
+
     def _require_bus(self) -> can.BusABC:
         if self._bus is None:
             raise EmulatorError("the emulated arm has no bus: open() it first")
         return self._bus
 
-    def _recv(self, bus: can.BusABC, timeout_s: float) -> can.Message | None:
+    def _recv(self, bus: can.BusABC, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for one frame and handle it (under the lock)."""
+        recv = self._reader()
         try:
-            return bus.recv(timeout_s)
+            frame = recv(timeout_s)
         except can.CanError as exc:
             raise EmulatorBusError(
                 "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
             ) from exc
-
-    def _on_message(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame:
-            self.node.unknown_frames += 1
-            return
-        self.node.handle(msg.arbitration_id, msg.data, extended=msg.is_extended_id)
+        if frame is not None:
+            _, cob_id, data, flags = frame
+            with self._lock:
+                if not flags:
+                    self.node.handle(cob_id, data)
+                else:
+                    self._on_flagged(cob_id, data, flags)
 
     def _tick_due(self) -> float:
         """Real time: step every period due by the clock; returns the next tick time."""
@@ -399,20 +441,14 @@ class EmulatedArm:
         try:
             if self._lockstep:
                 while not stop.is_set():
-                    msg = self._recv(bus, IDLE_WAIT_S)
-                    if msg is not None:
-                        with lock:
-                            self._on_message(msg)
+                    self._recv(bus, IDLE_WAIT_S)
             else:
                 clock = self.clock
                 while not stop.is_set():
                     with lock:
                         next_tick = self._tick_due()
                     wait = min(max(next_tick - clock.now_s(), 0.0), IDLE_WAIT_S)
-                    msg = self._recv(bus, wait)
-                    if msg is not None:
-                        with lock:
-                            self._on_message(msg)
+                    self._recv(bus, wait)
         except BaseException as exc:  # noqa: BLE001  (kept in .error, raised by stop()/close())
             self.error = exc
 
