@@ -3,7 +3,7 @@
 # Run it on a machine nothing else is using: the real-time sections measure the machine.
 #   tools/bench_all.sh            # all of them
 #   tools/bench_all.sh cycle loop # only these (names as in tools/bench_NAME.py)
-set -euo pipefail
+set -uo pipefail
 cd "$(dirname "$0")/.."
 py=${PYTHON:-.venv/bin/python}
 
@@ -14,8 +14,11 @@ run() {  # name, then the tool's arguments
         return
     fi
     echo "== ${name} $*"
-    "$py" "tools/bench_${name}.py" --write "$@"
+    if ! "$py" "tools/bench_${name}.py" --write "$@"; then
+        failed+=("${name}")
+    fi
 }
+failed=()
 
 selected=("$@")
 run codec
@@ -32,3 +35,7 @@ run realtime --iterations 60000 --repeats 1 --emulator external --spawn-emulator
     -c config/hardware/tcp_loopback.yaml --set bus.control_rate_hz=1000 \
     --set bus.accept_overload=true  # 60 s at 1 kHz, drives in another process
 run xproc
+if [ "${#failed[@]}" -gt 0 ]; then
+    echo "failed: ${failed[*]}" >&2
+    exit 1
+fi

@@ -37,11 +37,13 @@ FRAMES_PER_CYCLE = 1 + 3 * len(NODES)
 
 # One cycle's raw values per node: current [mA], control, position [counts],
 # velocity [mrad/s], bridge [counts], status bits, applied current [mA], statusword.
+# Control bits: 0 enable operation, 1 quick stop, 2 fault reset, 3 switch on (enable
+# operation needs switch on: 0b1001 runs).
 VALUES = {
-    1: (1500, 1, 3890, -412, -1203, 0x1, 1498, 0x0007),
-    2: (-2750, 1, -65000, 8191, 32000, 0x5, -2750, 0x0807),
-    3: (0, 0, 131071, -8192, -32768, 0x0, 0, 0x0003),
-    4: (3000, 3, -131072, 17, 5, 0x9, 2999, 0x4007),
+    1: (1500, 0b1001, 3890, -412, -1203, 0x1, 1498, 0x0007),
+    2: (-2750, 0b1001, -65000, 8191, 32000, 0x5, -2750, 0x0807),
+    3: (0, 0b1000, 131071, -8192, -32768, 0x0, 0, 0x0003),
+    4: (3000, 0b1011, -131072, 17, 5, 0x9, 2999, 0x4007),
 }
 
 
@@ -102,7 +104,7 @@ def _signals(node: int) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]
         "EnableOperation": control & 1,
         "QuickStop": (control >> 1) & 1,
         "FaultReset": (control >> 2) & 1,
-        "ControlReserved": 0,
+        "SwitchOn": (control >> 3) & 1,
         "AliveCounter": 5,
         "CRC": 0,
     }

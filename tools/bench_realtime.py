@@ -19,6 +19,8 @@ session per segment; the figures pool all segments of a variant):
   never blocks (a stand-in for telemetry encoding): a thread holding the interpreter
   lock keeps the control thread from running after its wake-up for up to one switch
   interval;
+* a reference row: a thread that only sleeps to the same deadlines, with the session's
+  scheduling, no bus and no emulator: how late this machine wakes a thread at all;
 * ``--emulator external``: the drives are another process on the bus profile given
   with ``-c`` (e.g. a cross-process bus, or SocketCAN with real drives);
   ``--spawn-emulator`` starts ``berthil emulate --mode realtime`` with the same
@@ -49,11 +51,13 @@ import numpy.typing as npt
 from benchlib import bench_main, machine_line
 
 from berthil.bus import BusError, open_bus
+from berthil.clock import MonotonicClock
 from berthil.config import BerthilConfig, load_config
 from berthil.driver import DriverError
 from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
-from berthil.session import RealtimeSession
+from berthil.scheduling import freeze_heap, restore, set_realtime, thaw_heap
+from berthil.session import DeadlineMonitor, RealtimeSession
 
 FloatArray = npt.NDArray[np.float64]
 SPAWN_WAIT_S = 60.0
@@ -66,6 +70,7 @@ class Variant:
     overrides: tuple[str, ...]
     lateness_s: list[FloatArray]
     busy_thread: bool = False
+    sleeper: bool = False
     failed_starts: int = 0
     cycles: int = 0
     late: int = 0
@@ -151,8 +156,37 @@ def busy_python_thread(on: bool) -> Iterator[None]:
         thread.join(5.0)
 
 
+def sleeper_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
+    """The machine's own floor: a thread that only sleeps to the same deadlines (no bus,
+    no emulator, no Python work), scheduled as the session's control thread is."""
+    clock = MonotonicClock()
+    period = 1.0 / cfg.bus.control_rate_hz
+    monitor = DeadlineMonitor(cfg.session.late_threshold_fraction * period, period)
+    before = set_realtime(cfg.session.realtime_priority, what="sleeper thread")
+    freeze_heap()
+    try:
+        t_next = clock.now_s()
+        for _ in range(iterations):
+            t_next += period
+            clock.sleep_until(t_next)
+            if monitor.record(clock.now_s() - t_next):
+                t_next = clock.now_s()
+    finally:
+        thaw_heap()
+        restore(before)
+    stats = monitor.stats()
+    v.lateness_s.append(monitor.samples())
+    v.cycles += stats.cycles
+    v.late += stats.late_cycles
+    v.overruns += stats.overruns
+    v.max_s = max(v.max_s, stats.lateness_max_s)
+
+
 def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
     cfg = make_config(args, v.overrides)
+    if v.sleeper:
+        sleeper_segment(v, cfg, iterations)
+        return
     commands = make_commands(cfg, iterations)
     with (
         RealtimeSession.from_config(cfg, emulator=args.emulator) as session,
@@ -187,6 +221,12 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
         gil_ms = f"{gil * 1e3:g} ms" if gil else "unchanged"
         other = ("session.realtime_priority=null",)
         variants = [
+            Variant(
+                f"a thread that only sleeps to the deadlines, {fifo} (the machine's floor)",
+                (),
+                [],
+                sleeper=True,
+            ),
             Variant(
                 "emulator thread, GIL switch 5 ms, default scheduler (Python's defaults)",
                 ("session.gil_switch_interval_s=0.005", *other),
