@@ -100,5 +100,6 @@ def test_the_session_shortens_the_gil_switch_interval_while_it_runs_and_restores
     before = sys.getswitchinterval()
     with RealtimeSession.from_config(config("session.gil_switch_interval_s=0.0003")) as session:
         session.start()
-        assert sys.getswitchinterval() == pytest.approx(0.0003)
-    assert sys.getswitchinterval() == pytest.approx(before)
+        assert sys.getswitchinterval() == pytest.approx(0.0003, abs=2e-6)
+    # CPython keeps the interval in whole microseconds (0.0002 s can read back 199 us)
+    assert sys.getswitchinterval() == pytest.approx(before, abs=2e-6)

@@ -192,6 +192,18 @@ def test_emulate_on_the_virtual_bus_says_no_other_process_can_reach_it(
     assert "-c config/hardware/tcp_loopback.yaml" in out
 
 
+def test_emulate_called_in_process_gives_the_process_back_as_it_found_it() -> None:
+    """Its GIL switch interval and the frozen heap are for its own run only."""
+    import gc
+    import sys
+
+    interval, frozen = sys.getswitchinterval(), gc.get_freeze_count()
+    argv = ["emulate", "--set", "bus.channel=xproc_restore", "--set"]
+    assert main([*argv, "session.gil_switch_interval_s=0.0007", "--duration-s", "0.05"]) == 0
+    assert sys.getswitchinterval() == pytest.approx(interval, abs=2e-6)
+    assert gc.get_freeze_count() == frozen == 0
+
+
 def test_bus_serve_runs_a_hub_alone(capsys: pytest.CaptureFixture[str]) -> None:
     args = ["bus", "serve", "-c", PROFILE, "--set", "bus.channel=127.0.0.1:0"]
     assert main([*args, "--duration-s", "0.05"]) == 0

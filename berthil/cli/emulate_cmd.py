@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from berthil.bus.tcp_hub import host_hub
     from berthil.clock import MonotonicClock
     from berthil.emulator.runner import EmulatedArm
-    from berthil.scheduling import freeze_heap
+    from berthil.scheduling import freeze_heap, thaw_heap
 
     duration_s = checked_duration_s(args)
     cfg = load_config_from_args(args)
@@ -90,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             hub.close()
         raise
     interrupted = False
+    switch_interval_s = sys.getswitchinterval()
     if cfg.session.gil_switch_interval_s is not None:  # the hub and drive threads take turns
         sys.setswitchinterval(cfg.session.gil_switch_interval_s)
     freeze_heap()  # no ~20 ms full garbage collection while the drives answer SYNCs
@@ -111,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if hub is not None:
                 hub.close()
+            thaw_heap()  # the process may go on (berthil.cli.main called in-process)
+            sys.setswitchinterval(switch_interval_s)
     f = stats.faults
     print(
         f"{'interrupted' if interrupted else 'done'}: {stats.cycles} SYNCs,"
