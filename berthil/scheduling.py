@@ -37,6 +37,7 @@ from __future__ import annotations
 import gc
 import logging
 import os
+import sys
 from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
@@ -168,6 +169,56 @@ def thaw_heap() -> None:
     gc.unfreeze()
 
 
+class RealtimePhase:
+    """What a process does while its real-time threads run, and undoes afterwards: the
+    GIL switch interval (``sys.setswitchinterval``), ``SCHED_FIFO`` for the calling thread
+    (:func:`set_realtime`), the frozen heap (:func:`freeze_heap`).
+
+    Args:
+        priority: the calling thread's ``SCHED_FIFO`` priority; ``None``: left as it is.
+        gil_switch_interval_s: the switch interval while it runs [s]; ``None``: left.
+        what: the thread, for the warning of :func:`set_realtime`.
+
+    :meth:`enter` once, :meth:`exit` any number of times (also after a failed enter);
+    or ``with RealtimePhase(...):``.
+    """
+
+    def __init__(
+        self, *, priority: int | None, gil_switch_interval_s: float | None, what: str
+    ) -> None:
+        self.priority = priority
+        self.gil_switch_interval_s = gil_switch_interval_s
+        self.what = what
+        self._switch_interval_s: float | None = None
+        self._scheduling_before: ThreadScheduling | None = None
+        self._frozen = False
+
+    def enter(self) -> None:
+        if self.gil_switch_interval_s is not None:
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(self.gil_switch_interval_s)
+        self._scheduling_before = set_realtime(self.priority, what=self.what)
+        freeze_heap()  # no full garbage collection walks the whole heap mid-run
+        self._frozen = True
+
+    def exit(self) -> None:
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)
+            self._switch_interval_s = None
+        restore(self._scheduling_before)
+        self._scheduling_before = None
+        if self._frozen:
+            thaw_heap()
+            self._frozen = False
+
+    def __enter__(self) -> RealtimePhase:
+        self.enter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.exit()
+
+
 def _warn_once(key: str, message: str) -> None:
     if key in _warned:
         return
@@ -178,6 +229,7 @@ def _warn_once(key: str, message: str) -> None:
 __all__ = [
     "PRIORITY_MAX",
     "PRIORITY_MIN",
+    "RealtimePhase",
     "ThreadScheduling",
     "emulator_priority",
     "freeze_heap",

@@ -56,7 +56,7 @@ from berthil.config import BerthilConfig, load_config
 from berthil.driver import DriverError
 from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
-from berthil.scheduling import freeze_heap, restore, set_realtime, thaw_heap
+from berthil.scheduling import RealtimePhase
 from berthil.session import DeadlineMonitor, RealtimeSession
 
 FloatArray = npt.NDArray[np.float64]
@@ -78,6 +78,15 @@ class Variant:
     degraded: int = 0
     faults: int = 0
     max_s: float = 0.0
+
+    def add(self, monitor: DeadlineMonitor) -> None:
+        """Pool one segment's deadlines."""
+        stats = monitor.stats()
+        self.lateness_s.append(monitor.samples())
+        self.cycles += stats.cycles
+        self.late += stats.late_cycles
+        self.overruns += stats.overruns
+        self.max_s = max(self.max_s, stats.lateness_max_s)
 
 
 def make_config(args: argparse.Namespace, overrides: tuple[str, ...] = ()) -> BerthilConfig:
@@ -162,24 +171,18 @@ def sleeper_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
     clock = MonotonicClock()
     period = 1.0 / cfg.bus.control_rate_hz
     monitor = DeadlineMonitor(cfg.session.late_threshold_fraction * period, period)
-    before = set_realtime(cfg.session.realtime_priority, what="sleeper thread")
-    freeze_heap()
-    try:
+    with RealtimePhase(
+        priority=cfg.session.realtime_priority,
+        gil_switch_interval_s=cfg.session.gil_switch_interval_s,
+        what="sleeper thread",
+    ):
         t_next = clock.now_s()
         for _ in range(iterations):
             t_next += period
             clock.sleep_until(t_next)
             if monitor.record(clock.now_s() - t_next):
                 t_next = clock.now_s()
-    finally:
-        thaw_heap()
-        restore(before)
-    stats = monitor.stats()
-    v.lateness_s.append(monitor.samples())
-    v.cycles += stats.cycles
-    v.late += stats.late_cycles
-    v.overruns += stats.overruns
-    v.max_s = max(v.max_s, stats.lateness_max_s)
+    v.add(monitor)
 
 
 def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
@@ -201,12 +204,7 @@ def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
         degraded = 0
         for cmd in commands:
             degraded += step(cmd).degraded
-        stats = session.deadline_stats()
-        v.lateness_s.append(session.deadline.samples())
-        v.cycles += stats.cycles
-        v.late += stats.late_cycles
-        v.overruns += stats.overruns
-        v.max_s = max(v.max_s, stats.lateness_max_s)
+        v.add(session.deadline)
         v.degraded += degraded
         v.faults += len(session.client.faults)
 

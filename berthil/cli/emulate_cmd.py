@@ -13,7 +13,6 @@ it hosts the bus's hub, so masters and tools in other processes join it, unless
 from __future__ import annotations
 
 import argparse
-import sys
 
 from berthil.cli.common import (
     add_config_options,
@@ -56,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from berthil.bus.tcp_hub import host_hub
     from berthil.clock import MonotonicClock
     from berthil.emulator.runner import EmulatedArm
-    from berthil.scheduling import freeze_heap, thaw_heap
+    from berthil.scheduling import RealtimePhase
 
     duration_s = checked_duration_s(args)
     cfg = load_config_from_args(args)
@@ -90,10 +89,14 @@ def run(args: argparse.Namespace) -> int:
             hub.close()
         raise
     interrupted = False
-    switch_interval_s = sys.getswitchinterval()
-    if cfg.session.gil_switch_interval_s is not None:  # the hub and drive threads take turns
-        sys.setswitchinterval(cfg.session.gil_switch_interval_s)
-    freeze_heap()  # no ~20 ms full garbage collection while the drives answer SYNCs
+    # the hub and drive threads take turns at the GIL; no ~20 ms full garbage collection
+    # while the drives answer SYNCs (each thread sets its own SCHED_FIFO priority)
+    phase = RealtimePhase(
+        priority=None,
+        gil_switch_interval_s=cfg.session.gil_switch_interval_s,
+        what="berthil emulate",
+    )
+    phase.enter()
     try:
         arm.start(thread_priority=cfg.session.realtime_priority)
         print(
@@ -112,8 +115,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if hub is not None:
                 hub.close()
-            thaw_heap()  # the process may go on (berthil.cli.main called in-process)
-            sys.setswitchinterval(switch_interval_s)
+            phase.exit()  # the process may go on (berthil.cli.main called in-process)
     f = stats.faults
     print(
         f"{'interrupted' if interrupted else 'done'}: {stats.cycles} SYNCs,"

@@ -42,21 +42,13 @@ An emulator thread that died raises :class:`EmulatorDeadError` at the next step.
 
 from __future__ import annotations
 
-import sys
 from typing import TYPE_CHECKING, Literal
 
 from berthil.clock import Clock, MonotonicClock
 from berthil.driver.client import DriveClient
 from berthil.drives import DriveSet
 from berthil.paths import resolve
-from berthil.scheduling import (
-    ThreadScheduling,
-    emulator_priority,
-    freeze_heap,
-    restore,
-    set_realtime,
-    thaw_heap,
-)
+from berthil.scheduling import RealtimePhase, emulator_priority
 from berthil.session.base import (
     EmulatorDeadError,
     SessionError,
@@ -127,9 +119,11 @@ class RealtimeSession:
         self._t_next_s = 0.0
         self._started = False
         self._closed = False
-        self._switch_interval_s: float | None = None
-        self._scheduling_before: ThreadScheduling | None = None
-        self._frozen = False
+        self._phase = RealtimePhase(
+            priority=cfg.session.realtime_priority,
+            gil_switch_interval_s=cfg.session.gil_switch_interval_s,
+            what="control thread",
+        )
 
     @classmethod
     def from_config(
@@ -150,16 +144,9 @@ class RealtimeSession:
         if self._started:
             raise SessionError("start() was already called")
         self._started = True
-        gil = self.cfg.session.gil_switch_interval_s
-        if gil is not None:
-            self._switch_interval_s = sys.getswitchinterval()
-            sys.setswitchinterval(gil)
-        priority = self.cfg.session.realtime_priority
-        self._scheduling_before = set_realtime(priority, what="control thread")
-        freeze_heap()  # no full garbage collection walks the whole heap mid-run
-        self._frozen = True
+        self._phase.enter()
         if self.arm is not None:
-            self.arm.start(thread_priority=emulator_priority(priority))
+            self.arm.start(thread_priority=emulator_priority(self._phase.priority))
         fb = self.client.bring_up()
         self._t_next_s = fb.t_sync_s
         self.deadline.reset()
@@ -231,14 +218,7 @@ class RealtimeSession:
                     self.arm.close()
             finally:
                 self._release_channel()
-                if self._switch_interval_s is not None:
-                    sys.setswitchinterval(self._switch_interval_s)
-                    self._switch_interval_s = None
-                restore(self._scheduling_before)
-                self._scheduling_before = None
-                if self._frozen:
-                    thaw_heap()
-                    self._frozen = False
+                self._phase.exit()
 
     def _release_channel(self) -> None:
         if self._claimed is not None:
