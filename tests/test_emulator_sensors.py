@@ -330,3 +330,18 @@ def test_at_rest_with_a_nonzero_offset_the_raw_counts_are_not_the_torque() -> No
     em.reset(np.zeros(4))  # hanging straight down: no gravity torque
     r = em.step_period(np.zeros(4))
     np.testing.assert_array_equal(r.bridge_counts, [500, 500, 500, 500])
+
+
+def test_readings_lists_and_arrays_are_the_same_values_and_the_arrays_are_read_only() -> None:
+    em = make("emulator.sensors.bridge.offset_counts=[500, -300, 20, 7]")
+    em.reset(np.radians([10.0, 20.0, -30.0, -40.0]))
+    r = em.step_period(np.array([1200.4, -800.6, 3500.0, 0.5]))
+    position, velocity, bridge, current, saturated = r.lists
+    assert position == r.position_counts.tolist() and velocity == r.velocity_mrad_s.tolist()
+    assert bridge == r.bridge_counts.tolist() and current == r.current_ma.tolist()
+    assert saturated == r.bridge_saturated.tolist()
+    assert current[2] == 3000 and r.current_limit_active.tolist() == [False, False, True, False]
+    assert all(type(v) is int for v in position + velocity + bridge + current)
+    # what the drives encode cannot be changed through the arrays a caller reads
+    with pytest.raises(ValueError, match="read-only"):
+        r.bridge_counts[0] = 0

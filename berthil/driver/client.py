@@ -641,7 +641,7 @@ class DriveClient:
             StateError: not a cycling state, or the previous cycle was not collected.
             BusError: the SYNC could not be sent (the arm is stopped, state FAULT).
         """
-        if self._state not in CYCLING_STATES:
+        if self._state not in _CYCLING:
             self._require(CYCLING_STATES, "sync")
         rx = self._rx
         if rx.collecting:
@@ -675,7 +675,7 @@ class DriveClient:
             StateError: not a cycling state or no SYNC since the last collect.
             BusError: the receive path failed (the arm is stopped, state FAULT).
         """
-        if self._state not in CYCLING_STATES:
+        if self._state not in _CYCLING:
             self._require(CYCLING_STATES, "collect")
         rx = self._rx
         if not rx.collecting:
@@ -813,7 +813,7 @@ class DriveClient:
             StateError: not a cycling state.
             BusError: a frame could not be sent (the arm is stopped, state FAULT).
         """
-        if self._state not in CYCLING_STATES:
+        if self._state not in _CYCLING:
             self._require(CYCLING_STATES, "send_commands")
         if self._commands_cycle == self._rx.cycle:
             return self._last_report
@@ -1030,6 +1030,9 @@ class DriveClient:
         if self._state not in allowed:
             raise StateError(op, self._state.name, hint)
 
+
+_CYCLING = (DriverState.ENABLED, *sorted(CYCLING_STATES - {DriverState.ENABLED}, key=str))
+"""CYCLING_STATES as a tuple for the per-cycle checks (identity tests, no enum hashing)."""
 
 _REAL_DTYPE_KINDS = frozenset("fiu")
 """numpy dtype kinds of a current command: floating, signed and unsigned integer."""

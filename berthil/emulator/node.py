@@ -299,7 +299,7 @@ class BusNode:
         n = simulation.n
         self._current_ma = [0] * n
         self._enabled = [False] * n
-        self._readings = self._lists(simulation.last_readings)
+        self._readings = simulation.last_readings.lists
         self._sync_fast: list[Frame] = []
         self._sync_slow: list[Frame] = []
         simulation.set_current_limit_ma([float(d.params.current_limit_ma) for d in self.drives])
@@ -480,20 +480,8 @@ class BusNode:
             current[i], enabled[i] = drive.power()
         em = self.simulation
         readings = em.step_period(current, enabled)
-        self._readings = self._lists(readings)
+        self._readings = readings.lists
         self.truth.after_period(em.time_s, em.truth)
-
-    @staticmethod
-    def _lists(
-        r: SensorReadings,
-    ) -> tuple[list[int], list[int], list[int], list[int], list[bool]]:
-        return (
-            r.position_counts.tolist(),
-            r.velocity_mrad_s.tolist(),
-            r.bridge_counts.tolist(),
-            r.current_ma.tolist(),
-            r.bridge_saturated.tolist(),
-        )
 
     def _apply(self, action: FaultAction, now_s: float) -> None:
         if isinstance(action, BridgeFaultAction):

@@ -28,7 +28,6 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -62,10 +61,14 @@ class BridgeFault(enum.Enum):
     """Reads −adc_max_count."""
 
 
-class SensorReadings(NamedTuple):
+_Arrays = tuple[IntArray, IntArray, IntArray, IntArray, BoolArray, BoolArray]
+
+
+class SensorReadings:
     """One control period's feedback of all drives, in protocol units (all shape (n,)).
 
-    A NamedTuple (cheap to build once a period, like the codec's decoded frames).
+    Built once a period from plain lists (what the drives encode); the numpy arrays are
+    made on first access, so the bus side, which encodes the lists, pays for no arrays.
 
     Attributes:
         position_counts: joint encoder [counts], signed 18-bit wrapped, int64.
@@ -74,14 +77,92 @@ class SensorReadings(NamedTuple):
         current_ma: applied motor current [mA], int64.
         current_limit_active: the command exceeded the current limit and was clamped.
         bridge_saturated: the bridge reading is at (or was clamped to) the ADC rail.
+        lists: (position_counts, velocity_mrad_s, bridge_counts, current_ma,
+            bridge_saturated) as lists of Python ints and bools, joint order; the same
+            values as the arrays (do not modify them).
     """
 
-    position_counts: IntArray
-    velocity_mrad_s: IntArray
-    bridge_counts: IntArray
-    current_ma: IntArray
-    current_limit_active: BoolArray
-    bridge_saturated: BoolArray
+    __slots__ = ("_arrays", "_limit", "lists")
+
+    def __init__(
+        self,
+        position_counts: Sequence[int],
+        velocity_mrad_s: Sequence[int],
+        bridge_counts: Sequence[int],
+        current_ma: Sequence[int],
+        current_limit_active: Sequence[bool],
+        bridge_saturated: Sequence[bool],
+    ) -> None:
+        self.lists: tuple[list[int], list[int], list[int], list[int], list[bool]] = (
+            [int(v) for v in position_counts],
+            [int(v) for v in velocity_mrad_s],
+            [int(v) for v in bridge_counts],
+            [int(v) for v in current_ma],
+            [bool(v) for v in bridge_saturated],
+        )
+        self._limit = [bool(v) for v in current_limit_active]
+        self._arrays: _Arrays | None = None
+
+    @classmethod
+    def _from_lists(
+        cls,
+        lists: tuple[list[int], list[int], list[int], list[int], list[bool]],
+        current_limit_active: list[bool],
+    ) -> SensorReadings:
+        """From lists of Python ints and bools that the caller hands over (no copies)."""
+        self = cls.__new__(cls)
+        self.lists = lists
+        self._limit = current_limit_active
+        self._arrays = None
+        return self
+
+    def _make_arrays(self) -> _Arrays:
+        position, velocity, bridge, current, saturated = self.lists
+        ints: IntArray = np.array(position + velocity + bridge + current, dtype=np.int64)
+        flags: BoolArray = np.array(self._limit + saturated, dtype=np.bool_)
+        ints.flags.writeable = False
+        flags.flags.writeable = False
+        n = len(position)
+        self._arrays = (
+            ints[:n],
+            ints[n : 2 * n],
+            ints[2 * n : 3 * n],
+            ints[3 * n :],
+            flags[:n],
+            flags[n:],
+        )
+        return self._arrays
+
+    @property
+    def position_counts(self) -> IntArray:
+        return (self._arrays or self._make_arrays())[0]
+
+    @property
+    def velocity_mrad_s(self) -> IntArray:
+        return (self._arrays or self._make_arrays())[1]
+
+    @property
+    def bridge_counts(self) -> IntArray:
+        return (self._arrays or self._make_arrays())[2]
+
+    @property
+    def current_ma(self) -> IntArray:
+        return (self._arrays or self._make_arrays())[3]
+
+    @property
+    def current_limit_active(self) -> BoolArray:
+        return (self._arrays or self._make_arrays())[4]
+
+    @property
+    def bridge_saturated(self) -> BoolArray:
+        return (self._arrays or self._make_arrays())[5]
+
+    def __repr__(self) -> str:
+        p, v, b, c, s = self.lists
+        return (
+            f"SensorReadings(position_counts={p}, velocity_mrad_s={v}, bridge_counts={b},"
+            f" current_ma={c}, current_limit_active={self._limit}, bridge_saturated={s})"
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -328,9 +409,8 @@ class DriveSensors:
                 saturated.append(False)
             bridge.append(b)
         self._last_bridge = bridge
-        # one conversion for all integers and one for all flags (rows are views)
-        ints = np.array(position + velocity + bridge, dtype=np.int64).reshape(3, -1)
-        flags = np.array(current_limit_active.tolist() + saturated, dtype=np.bool_).reshape(2, -1)
-        return SensorReadings(
-            ints[0], ints[1], ints[2], np.rint(current_ma).astype(np.int64), flags[0], flags[1]
+        # round half to even, as np.rint
+        current = [round(c) for c in current_ma.tolist()]
+        return SensorReadings._from_lists(
+            (position, velocity, bridge, current, saturated), current_limit_active.tolist()
         )
