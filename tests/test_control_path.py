@@ -11,12 +11,14 @@ import pytest
 
 from berthil.config import load_config
 from berthil.control.path import (
+    CompliantPath,
     PathLimitError,
     PathUnreachableError,
     check_experiment,
     posture_ik,
 )
 from berthil.control.posture import PostureParams, posture_potential_gradient
+from berthil.control.reference_model import ReferenceModel
 from berthil.control.trajectory import (
     CircleXZTrajectory,
     HoldTrajectory,
@@ -160,3 +162,60 @@ def test_every_shipped_experiment_passes_the_path_check(arm: ArmModel, layer: Pa
     report = check_experiment(load_config([layer]), arm)
     margin = load_config([layer]).controller.trajectory.path_margin_deg
     assert np.all(report.margin_rad >= math.radians(margin))
+
+
+# ---------------------------------------------------------------------- scripted forces
+
+FIG5 = CONFIG_DIR / "experiments" / "push_fig5.yaml"
+
+
+def step_script(start_s: float, end_s: float, force_n: list[float]):  # type: ignore[no-untyped-def]
+    def force(t_s: float) -> list[float]:
+        return force_n if start_s <= t_s < end_s else [0.0, 0.0, 0.0]
+
+    return force
+
+
+def test_the_compliant_path_yields_along_the_force_by_f_over_k() -> None:
+    cfg = load_config([FIG5])  # K_s = 10, 20, 10 N/m
+    hold = HoldTrajectory(START, CENTRE, approach_s=2.0)
+    path = CompliantPath(
+        hold,
+        ReferenceModel.from_config(cfg.controller.reference, 0.002),
+        step_script(5.0, 60.0, [0.3, -0.6, 0.15]),
+        60.0,
+    )
+    assert path.check_horizon_s == 60.0
+    before = np.array(path.sample(4.9)[0])
+    np.testing.assert_allclose(before, CENTRE, atol=1e-12)  # nothing before the push
+    settled = np.array(path.sample(59.0)[0]) - CENTRE
+    np.testing.assert_allclose(settled, [0.03, -0.03, 0.015], rtol=0.01)  # F / K_s, eq. (8)
+
+
+def test_without_forces_the_compliant_path_is_the_reference_path() -> None:
+    cfg = load_config()
+    hold = HoldTrajectory(START, CENTRE, approach_s=2.0)
+    path = CompliantPath(
+        hold,
+        ReferenceModel.from_config(cfg.controller.reference, 0.002),
+        lambda t: (0.0, 0.0, 0.0),
+        60.0,
+    )
+    assert path.check_horizon_s == hold.check_horizon_s  # nothing to check past the approach
+    assert path.sample(1.0) == hold.sample(1.0)
+
+
+def test_a_push_too_large_for_the_workspace_is_refused_naming_joint_time_and_x_d(
+    arm: ArmModel,
+) -> None:
+    cfg = load_config([FIG5])
+    # 1.6 N along -y against K_s,y = 20 N/m: 8 cm, where the workspace leaves ~3 cm
+    with pytest.raises(PathLimitError) as info:
+        check_experiment(cfg, arm, force_on_hand_n=step_script(18.0, 30.0, [0.0, -1.6, 0.0]))
+    err = info.value
+    assert 18.0 < err.time_s < 30.0
+    assert "X_d" in str(err) and f"t = {err.time_s:.2f} s" in str(err)
+    assert err.position_in_base_m[1] < CENTRE[1] - 0.02  # where the push had moved the hand
+    # the shipped pushes (3 cm) pass, and so does the same path without the push
+    check_experiment(cfg, arm, force_on_hand_n=step_script(18.0, 30.0, [0.0, -0.6, 0.0]))
+    check_experiment(cfg, arm)

@@ -43,13 +43,17 @@ def run_check(args: argparse.Namespace) -> int:
 
     from berthil.bus.factory import configured_bus_load
     from berthil.control.path import check_experiment
+    from berthil.emulator.world import World
     from berthil.model import ArmModel
     from berthil.paths import resolve
 
     cfg = load_config_from_args(args)
     report, warnings = configured_bus_load(cfg.bus)
     model = ArmModel.from_mjcf(resolve(cfg.model.mjcf_path))
-    path = check_experiment(cfg, model)
+    # the emulated world's scripted pushes move the hand along X_d (eq. (8)): checked too
+    path = check_experiment(
+        cfg, model, force_on_hand_n=World(cfg.emulator.world).scripted_force_on_hand_n
+    )
     layers = ["config/default.yaml", *args.config]
     print(
         f"config OK: {' + '.join(layers)}"

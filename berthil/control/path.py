@@ -13,11 +13,19 @@ controller's posture stays close to it.
 the path and refuses it with :class:`PathLimitError`, naming the joint and the time,
 when a joint comes closer than the margin to a limit; :func:`check_experiment` does so
 for a whole config (the start pose is the emulator's initial pose unless given).
+
+Scripted forces (the emulator's pushes and pulls) move the hand off X_r: the controller
+tracks X_d, which the reference model (8) makes yield along the force. With a force
+script, :class:`CompliantPath` is the path checked: X_r plus eq. (8)'s response to the
+script, over the whole run, so a push that would drive a joint into its limit is refused
+before anything is enabled (e.g. 0.8 N against K_s = 10 N/m: 8 cm where the workspace
+around the Fig. 4 centre leaves 3-4 cm along y and z).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +33,8 @@ import numpy.typing as npt
 
 from berthil.config.schema import BerthilConfig
 from berthil.control.posture import PostureParams, posture_potential_gradient
-from berthil.control.trajectory import Trajectory, trajectory_from_config
+from berthil.control.reference_model import ReferenceModel
+from berthil.control.trajectory import Sample, Trajectory, trajectory_from_config
 from berthil.errors import BerthilError
 from berthil.model import ArmModel
 
@@ -49,7 +58,8 @@ class PathLimitError(PathCheckError):
         q_rad: the predicted joint angles then [rad], (4,).
         margin_rad: how far inside its limits the joint still is [rad] (negative: beyond).
         required_margin_rad: the margin asked for [rad].
-        position_in_base_m: X_r at that time [m], (3,).
+        position_in_base_m: the hand's demanded position then [m], (3,): X_r, or X_d
+            for a :class:`CompliantPath`.
     """
 
     def __init__(
@@ -61,6 +71,7 @@ class PathLimitError(PathCheckError):
         required_margin_rad: float,
         position_in_base_m: FloatArray,
         limit_rad: float,
+        path_label: str = "X_r",
     ) -> None:
         self.joint_name = joint_name
         self.time_s = time_s
@@ -72,7 +83,7 @@ class PathLimitError(PathCheckError):
         super().__init__(
             f"path leaves the joint-limit margin: {joint_name} at t = {time_s:.2f} s is"
             f" {math.degrees(margin_rad):.2f}° from its limit {math.degrees(limit_rad):.1f}°"
-            f" (needs >= {math.degrees(required_margin_rad):.2f}°), hand at X_r = [{x}] m"
+            f" (needs >= {math.degrees(required_margin_rad):.2f}°), hand at {path_label} = [{x}] m"
         )
 
 
@@ -189,6 +200,68 @@ def posture_ik(
     return q, residual
 
 
+ForceScript = Callable[[float], Sequence[float]]
+"""Force on the hand at a time [s] → 3 floats [N], base frame (e.g. the emulator's
+:meth:`~berthil.emulator.world.World.scripted_force_on_hand_n`)."""
+
+
+class CompliantPath:
+    """X_d predicted from a reference path and a force script: X_r + eq. (8)'s response.
+
+    The reference model (8) is run at its own period over ``horizon_s`` with F_ext =
+    −(force on the hand) from the script (the paper's sign), as the controller runs it
+    with an ideal force estimate; :meth:`sample` returns X_r(t) + ε(t) (Ẋ_r, Ẍ_r as the
+    trajectory's). A :class:`Trajectory` for :func:`check_path`.
+
+    Args:
+        trajectory: the reference path X_r.
+        reference: the reference model (``controller.reference`` at the control period);
+            it is reset and run here.
+        force_on_hand_n: the script.
+        horizon_s: how long the run lasts [s]; at least the trajectory's horizon is
+            checked.
+    """
+
+    label = "X_d (X_r + the eq. (8) response to the scripted forces)"
+
+    def __init__(
+        self,
+        trajectory: Trajectory,
+        reference: ReferenceModel,
+        force_on_hand_n: ForceScript,
+        horizon_s: float,
+    ) -> None:
+        if not horizon_s >= 0.0:
+            raise ValueError(f"horizon_s must be >= 0, got {horizon_s}")
+        self.trajectory = trajectory
+        self._horizon_s = max(float(horizon_s), trajectory.check_horizon_s)
+        self._period_s = reference.period_s
+        steps = math.ceil(self._horizon_s / self._period_s) + 1
+        deviation = np.empty((steps, 3))
+        zero = [0.0, 0.0, 0.0]
+        reference.reset()
+        for k in range(steps):
+            f = force_on_hand_n(k * self._period_s)
+            x_d, _, _ = reference.advance(zero, zero, zero, [-f[0], -f[1], -f[2]])
+            deviation[k] = x_d
+        reference.reset()
+        if not deviation.any():  # no force in the run: the trajectory's own horizon will do
+            self._horizon_s = trajectory.check_horizon_s
+            deviation = deviation[: math.ceil(self._horizon_s / self._period_s) + 1]
+        self.deviation_m = deviation
+        """ε = X_d − X_r at each period from t = 0, (steps, 3) [m]."""
+
+    @property
+    def check_horizon_s(self) -> float:
+        return self._horizon_s
+
+    def sample(self, t_s: float) -> Sample:
+        x_r, xd_r, xdd_r = self.trajectory.sample(t_s)
+        k = min(max(round(t_s / self._period_s), 0), len(self.deviation_m) - 1)
+        e0, e1, e2 = self.deviation_m[k].tolist()
+        return [x_r[0] + e0, x_r[1] + e1, x_r[2] + e2], xd_r, xdd_r
+
+
 def check_path(
     model: ArmModel,
     trajectory: Trajectory,
@@ -232,12 +305,26 @@ def check_path(
                 margin[j], worst_t[j] = here[j], t
             if here[j] < margin_rad:
                 limit = lower[j] if to_lower[j] < to_upper[j] else upper[j]
-                raise PathLimitError(names[j], float(t), q, float(here[j]), margin_rad, x_r, limit)
+                raise PathLimitError(
+                    names[j],
+                    float(t),
+                    q,
+                    float(here[j]),
+                    margin_rad,
+                    x_r,
+                    limit,
+                    getattr(trajectory, "label", "X_r"),
+                )
     return PathReport(times_s=times, q_rad=qs, margin_rad=margin, worst_time_s=worst_t)
 
 
 def check_experiment(
-    config: BerthilConfig, model: ArmModel, q_start_rad: npt.ArrayLike | None = None
+    config: BerthilConfig,
+    model: ArmModel,
+    q_start_rad: npt.ArrayLike | None = None,
+    *,
+    force_on_hand_n: ForceScript | None = None,
+    duration_s: float | None = None,
 ) -> PathReport:
     """:func:`check_path` for a whole config: its trajectory, posture and margin.
 
@@ -245,13 +332,28 @@ def check_experiment(
         config: the loaded config (``controller.trajectory``, ``controller.posture``).
         model: the arm model.
         q_start_rad: start pose [rad]; default the emulator's ``initial_position_deg``.
+        force_on_hand_n: a force script (the emulated world's pushes): the path checked
+            is then the :class:`CompliantPath` over the run.
+        duration_s: how long the run lasts [s] (with a force script); default
+            ``controller.duration_s``.
     """
     traj_cfg = config.controller.trajectory
     if q_start_rad is None:
         q_start = np.deg2rad(np.array(config.emulator.initial_position_deg, dtype=np.float64))
     else:
         q_start = np.asarray(q_start_rad, dtype=np.float64)
-    trajectory = trajectory_from_config(traj_cfg, model.position_ee_in_base(q_start).tolist())
+    trajectory: Trajectory = trajectory_from_config(
+        traj_cfg, model.position_ee_in_base(q_start).tolist()
+    )
+    if force_on_hand_n is not None:
+        trajectory = CompliantPath(
+            trajectory,
+            ReferenceModel.from_config(
+                config.controller.reference, 1.0 / config.bus.control_rate_hz
+            ),
+            force_on_hand_n,
+            config.controller.duration_s if duration_s is None else duration_s,
+        )
     posture = PostureParams.from_config(
         config.controller.posture, model.lower_limits_rad, model.upper_limits_rad
     )

@@ -414,6 +414,22 @@ class World:
             self._force_events = [ev for ev in self._force_events if t_s < ev.end_s]
         return (fx, fy, fz)
 
+    def scripted_force_on_hand_n(self, t_s: float) -> Vec3:
+        """Sum of the scheduled force profiles (pushes and pulls) at ``t_s`` [N], base frame.
+
+        Only :class:`ForceEvent` s: what a script applies whatever the arm does (clamps and
+        obstacles depend on the hand's motion, payloads are mass). Changes nothing, so a
+        run can be predicted before it starts (the controller's path check).
+        """
+        fx = fy = fz = 0.0
+        for ev in self._force_events:
+            if isinstance(ev, ForceEvent):
+                f = ev.force_n(t_s)
+                fx += f[0]
+                fy += f[1]
+                fz += f[2]
+        return (fx, fy, fz)
+
     def payload_mass_kg(self, t_s: float) -> float:
         """Total mass hung at the hand at ``t_s`` [kg]; payloads that are over are dropped."""
         m = 0.0
