@@ -15,6 +15,7 @@ from berthil.control.path import (
     PathLimitError,
     PathUnreachableError,
     check_experiment,
+    check_experiment_pushes,
     posture_ik,
 )
 from berthil.control.posture import PostureParams, posture_potential_gradient
@@ -24,6 +25,7 @@ from berthil.control.trajectory import (
     HoldTrajectory,
     trajectory_from_config,
 )
+from berthil.emulator.world import World
 from berthil.model import ArmModel
 from berthil.paths import CONFIG_DIR
 
@@ -205,17 +207,20 @@ def test_without_forces_the_compliant_path_is_the_reference_path() -> None:
     assert path.sample(1.0) == hold.sample(1.0)
 
 
-def test_a_push_too_large_for_the_workspace_is_refused_naming_joint_time_and_x_d(
+def test_a_push_too_large_for_the_workspace_is_predicted_naming_joint_time_and_x_d(
     arm: ArmModel,
 ) -> None:
     cfg = load_config([FIG5])
     # 1.6 N along -y against K_s,y = 20 N/m: 8 cm, where the workspace leaves ~3 cm
-    with pytest.raises(PathLimitError) as info:
-        check_experiment(cfg, arm, force_on_hand_n=step_script(18.0, 30.0, [0.0, -1.6, 0.0]))
-    err = info.value
-    assert 18.0 < err.time_s < 30.0
+    err = check_experiment_pushes(cfg, arm, step_script(18.0, 30.0, [0.0, -1.6, 0.0]))
+    assert isinstance(err, PathLimitError)
+    assert 18.0 < err.time_s < 30.0 and err.margin_rad < 0.0  # at (past) a limit
     assert "X_d" in str(err) and f"t = {err.time_s:.2f} s" in str(err)
     assert err.position_in_base_m[1] < CENTRE[1] - 0.02  # where the push had moved the hand
-    # the shipped pushes (3 cm) pass, and so does the same path without the push
-    check_experiment(cfg, arm, force_on_hand_n=step_script(18.0, 30.0, [0.0, -0.6, 0.0]))
-    check_experiment(cfg, arm)
+    # the shipped pushes (3 cm) and a 4 cm one that runs well (K_s,y = 15) are not flagged
+    assert check_experiment_pushes(cfg, arm, step_script(18.0, 30.0, [0.0, -0.6, 0.0])) is None
+    softer = load_config([FIG5], overrides=["controller.reference.stiffness_n_per_m=[8,15,8]"])
+    assert (
+        check_experiment_pushes(softer, arm, World(softer.emulator.world).scripted_force_on_hand_n)
+        is None
+    )

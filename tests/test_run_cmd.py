@@ -91,18 +91,19 @@ def test_run_refuses_a_path_outside_the_margin_before_enabling(
     assert "elbow_flexion at t = " in err
 
 
-def test_run_refuses_a_scripted_push_that_would_drive_a_joint_into_its_limit(
+def test_run_warns_of_a_scripted_push_that_would_drive_a_joint_into_its_limit(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     results = tmp_path / "results"
     write_truth_results(load_config(), results)
-    push = "emulator.world.forces=[{profile: step, start_s: 2.0, duration_s: null,"
-    push += " peak_force_n: [0.0, -1.6, 0.0]}]"
+    push = "emulator.world.forces=[{profile: step, start_s: 2.5, duration_s: null,"
+    push += " peak_force_n: [0.0, -8.0, 0.0]}]"
     hold = "controller.trajectory.kind=hold"
     args = ["run", "--set", f"calibration.results_dir={results}", "--set", hold, "--set", push]
-    args += ["--set", f"log.folder={tmp_path / 'sessions'}", "--no-status"]
-    assert main(args) == 2
-    err = capsys.readouterr().err
-    assert "scripted forces" in err and "from its limit" in err
-    t_s = float(err.split(" at t = ")[1].split(" s")[0])
-    assert t_s > 2.0  # while the push moves the hand, not on the way to the hold point
+    args += ["--set", f"log.folder={tmp_path / 'sessions'}", "--no-status", "--duration-s", "4"]
+    code = main(args)
+    out, err = capsys.readouterr()
+    assert "warning: the scripted pushes (predicted)" in err and "X_d" in err
+    assert (
+        "stopped: joint_limit" in out and code == 1
+    )  # the run went ahead and its check stopped it

@@ -42,7 +42,7 @@ def run_check(args: argparse.Namespace) -> int:
     import math
 
     from berthil.bus.factory import configured_bus_load
-    from berthil.control.path import check_experiment
+    from berthil.control.path import check_experiment, check_experiment_pushes
     from berthil.emulator.world import World
     from berthil.model import ArmModel
     from berthil.paths import resolve
@@ -50,10 +50,9 @@ def run_check(args: argparse.Namespace) -> int:
     cfg = load_config_from_args(args)
     report, warnings = configured_bus_load(cfg.bus)
     model = ArmModel.from_mjcf(resolve(cfg.model.mjcf_path))
-    # the emulated world's scripted pushes move the hand along X_d (eq. (8)): checked too
-    path = check_experiment(
-        cfg, model, force_on_hand_n=World(cfg.emulator.world).scripted_force_on_hand_n
-    )
+    path = check_experiment(cfg, model)
+    # the emulated world's scripted pushes move the hand along X_d (eq. (8)): predicted too
+    pushes = check_experiment_pushes(cfg, model, World(cfg.emulator.world).scripted_force_on_hand_n)
     layers = ["config/default.yaml", *args.config]
     print(
         f"config OK: {' + '.join(layers)}"
@@ -70,6 +69,8 @@ def run_check(args: argparse.Namespace) -> int:
         f" limits; closest {model.joint_names[closest]}"
         f" {math.degrees(path.margin_rad[closest]):.1f}° at t = {path.worst_time_s[closest]:.2f} s"
     )
+    if pushes is not None:
+        warnings = [*warnings, f"the scripted pushes (predicted): {pushes}"]
     for warning in warnings:
         print(f"warning: {warning}")
     return 0

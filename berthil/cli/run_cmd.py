@@ -198,6 +198,14 @@ def run(args: argparse.Namespace) -> int:
         f" gravity parameters {calibration.gravity.identification_id[:12]}",
         flush=True,
     )
+    if emulated:  # the emulated world's scripted pushes: would one take a joint to its limit?
+        from berthil.control.path import check_experiment_pushes
+        from berthil.emulator.world import World
+
+        pushes = World(cfg.emulator.world).scripted_force_on_hand_n
+        predicted = check_experiment_pushes(cfg, model, pushes, duration)
+        if predicted is not None:
+            print(f"warning: the scripted pushes (predicted): {predicted}", file=sys.stderr)
     results = ResultPaths.from_config(cfg.calibration)
     with session:
         tel = Telemetry.from_config(

@@ -17,9 +17,11 @@ for a whole config (the start pose is the emulator's initial pose unless given).
 Scripted forces (the emulator's pushes and pulls) move the hand off X_r: the controller
 tracks X_d, which the reference model (8) makes yield along the force. With a force
 script, :class:`CompliantPath` is the path checked: X_r plus eq. (8)'s response to the
-script, over the whole run, so a push that would drive a joint into its limit is refused
-before anything is enabled (e.g. 0.8 N against K_s = 10 N/m: 8 cm where the workspace
-around the Fig. 4 centre leaves 3-4 cm along y and z).
+script, over the whole run: :func:`check_pushes` says whether a push would take a joint
+to its limit (e.g. 1.6 N against K_s,y = 20 N/m: 8 cm where the workspace around the
+Fig. 4 centre leaves 3-4 cm along y and z), a warning before the run (``berthil run``,
+``berthil config check``), since the prediction is approximate and the run's own
+joint-limit check decides.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from berthil.config.schema import BerthilConfig
+from berthil.config.schema import BerthilConfig, ControllerConfig
 from berthil.control.posture import PostureParams, posture_potential_gradient
 from berthil.control.reference_model import ReferenceModel
 from berthil.control.trajectory import Sample, Trajectory, trajectory_from_config
@@ -94,14 +96,20 @@ class PathUnreachableError(PathCheckError):
         time_s: when [s]; position_in_base_m: X_r then [m]; residual_m: distance left [m].
     """
 
-    def __init__(self, time_s: float, position_in_base_m: FloatArray, residual_m: float) -> None:
+    def __init__(
+        self,
+        time_s: float,
+        position_in_base_m: FloatArray,
+        residual_m: float,
+        path_label: str = "X_r",
+    ) -> None:
         self.time_s = time_s
         self.position_in_base_m = np.array(position_in_base_m)
         self.residual_m = residual_m
         x = ", ".join(f"{v:.4f}" for v in self.position_in_base_m)
         super().__init__(
             f"path unreachable at t = {time_s:.2f} s: the inverse kinematics from the previous"
-            f" sample ends {residual_m * 1e3:.1f} mm short of X_r = [{x}] m"
+            f" sample ends {residual_m * 1e3:.1f} mm short of {path_label} = [{x}] m"
         )
 
 
@@ -286,6 +294,7 @@ def check_path(
         raise ValueError(f"step_s must be > 0, got {step_s}")
     lower, upper = model.lower_limits_rad, model.upper_limits_rad
     names = model.joint_names
+    label = getattr(trajectory, "label", "X_r")
     horizon = trajectory.check_horizon_s
     times = np.arange(0.0, horizon + 0.5 * step_s, step_s)
     q = np.array(q_start_rad, dtype=np.float64)
@@ -296,7 +305,7 @@ def check_path(
         x_r = np.array(trajectory.sample(float(t))[0])
         q, residual = posture_ik(model, x_r, q, posture, max_iterations=200 if k == 0 else 50)
         if residual > reach_tol_m:
-            raise PathUnreachableError(float(t), x_r, residual)
+            raise PathUnreachableError(float(t), x_r, residual, label)
         qs[k] = q
         to_lower, to_upper = q - lower, upper - q
         here = np.minimum(to_lower, to_upper)
@@ -313,18 +322,93 @@ def check_path(
                     margin_rad,
                     x_r,
                     limit,
-                    getattr(trajectory, "label", "X_r"),
+                    label,
                 )
     return PathReport(times_s=times, q_rad=qs, margin_rad=margin, worst_time_s=worst_t)
 
 
-def check_experiment(
+def check_pushes(
+    model: ArmModel,
+    trajectory: Trajectory,
+    q_start_rad: npt.ArrayLike,
+    config: ControllerConfig,
+    period_s: float,
+    force_on_hand_n: ForceScript,
+    duration_s: float,
+) -> PathCheckError | None:
+    """Would the scripted pushes take a joint to its limit? A prediction, not a verdict.
+
+    X_d (:class:`CompliantPath` over ``duration_s``) is followed with the posture the
+    controller settles in; the answer is the first joint it takes to (or past) its limit,
+    or a hand more than 1 mm out of reach, as the error :func:`check_path` would raise.
+    Such a push is likely to end the run in the safety layer's joint-limit stop, or to
+    leave the hand short of X_d (the compliance then stiffens). The prediction assumes an
+    ideal F_ext (the estimate's dead zone yields a little less) and has been seen 0.6° off
+    near the abduction limit, so it warns rather than refuses: the run's own joint-limit
+    check has the last word.
+
+    Args:
+        model: the arm model.
+        trajectory: X_r from the start.
+        q_start_rad: the start pose [rad], (4,).
+        config: the ``controller`` section (trajectory, posture, reference).
+        period_s: the control period [s] (the reference model's).
+        force_on_hand_n: the emulated world's scripted pushes.
+        duration_s: how long the run lasts [s].
+
+    Returns:
+        None when X_d stays inside the limits (or there is no force), else the error.
+    """
+    compliant = CompliantPath(
+        trajectory,
+        ReferenceModel.from_config(config.reference, period_s),
+        force_on_hand_n,
+        duration_s,
+    )
+    if not compliant.deviation_m.any():
+        return None
+    posture = PostureParams.from_config(
+        config.posture, model.lower_limits_rad, model.upper_limits_rad
+    )
+    step_s = config.trajectory.path_check_step_s
+    try:
+        check_path(model, compliant, q_start_rad, posture, 0.0, step_s, reach_tol_m=1e-3)
+    except PathCheckError as exc:
+        return exc
+    return None
+
+
+def check_experiment_pushes(
     config: BerthilConfig,
     model: ArmModel,
-    q_start_rad: npt.ArrayLike | None = None,
-    *,
-    force_on_hand_n: ForceScript | None = None,
+    force_on_hand_n: ForceScript,
     duration_s: float | None = None,
+) -> PathCheckError | None:
+    """:func:`check_pushes` for a whole config, from the emulator's start pose.
+
+    Args:
+        config: the loaded config.
+        model: the arm model.
+        force_on_hand_n: the scripted pushes (the emulated world's).
+        duration_s: how long the run lasts [s]; default ``controller.duration_s``.
+    """
+    q_start = np.deg2rad(np.array(config.emulator.initial_position_deg, dtype=np.float64))
+    trajectory = trajectory_from_config(
+        config.controller.trajectory, model.position_ee_in_base(q_start).tolist()
+    )
+    return check_pushes(
+        model,
+        trajectory,
+        q_start,
+        config.controller,
+        1.0 / config.bus.control_rate_hz,
+        force_on_hand_n,
+        config.controller.duration_s if duration_s is None else duration_s,
+    )
+
+
+def check_experiment(
+    config: BerthilConfig, model: ArmModel, q_start_rad: npt.ArrayLike | None = None
 ) -> PathReport:
     """:func:`check_path` for a whole config: its trajectory, posture and margin.
 
@@ -332,28 +416,13 @@ def check_experiment(
         config: the loaded config (``controller.trajectory``, ``controller.posture``).
         model: the arm model.
         q_start_rad: start pose [rad]; default the emulator's ``initial_position_deg``.
-        force_on_hand_n: a force script (the emulated world's pushes): the path checked
-            is then the :class:`CompliantPath` over the run.
-        duration_s: how long the run lasts [s] (with a force script); default
-            ``controller.duration_s``.
     """
     traj_cfg = config.controller.trajectory
     if q_start_rad is None:
         q_start = np.deg2rad(np.array(config.emulator.initial_position_deg, dtype=np.float64))
     else:
         q_start = np.asarray(q_start_rad, dtype=np.float64)
-    trajectory: Trajectory = trajectory_from_config(
-        traj_cfg, model.position_ee_in_base(q_start).tolist()
-    )
-    if force_on_hand_n is not None:
-        trajectory = CompliantPath(
-            trajectory,
-            ReferenceModel.from_config(
-                config.controller.reference, 1.0 / config.bus.control_rate_hz
-            ),
-            force_on_hand_n,
-            config.controller.duration_s if duration_s is None else duration_s,
-        )
+    trajectory = trajectory_from_config(traj_cfg, model.position_ee_in_base(q_start).tolist())
     posture = PostureParams.from_config(
         config.controller.posture, model.lower_limits_rad, model.upper_limits_rad
     )

@@ -37,9 +37,8 @@ from berthil.calibration.external import ExternalForceEstimator
 from berthil.config.schema import BerthilConfig
 from berthil.control.hold import HoldGains, JointHold
 from berthil.control.law import ComplianceController, NonFiniteControlError
-from berthil.control.path import CompliantPath, check_path
+from berthil.control.path import check_path
 from berthil.control.posture import PostureParams
-from berthil.control.reference_model import ReferenceModel
 from berthil.control.trajectory import Trajectory, trajectory_from_config
 from berthil.driver.types import FeedbackSet
 from berthil.errors import BerthilError
@@ -184,9 +183,7 @@ class ControllerLoop:
             )
             x_check = self.model.position_ee_in_base(checked_start).tolist()
             self._check_path(
-                trajectory_from_config(self.cfg.controller.trajectory, x_check),
-                checked_start,
-                duration_s,
+                trajectory_from_config(self.cfg.controller.trajectory, x_check), checked_start
             )
         self._set_state(LoopState.ENABLING, None)
         try:
@@ -262,20 +259,13 @@ class ControllerLoop:
 
     # ------------------------------------------------------------------ internals
 
-    def _check_path(self, traj: Trajectory, q_start_rad: FloatArray, duration_s: float) -> None:
+    def _check_path(self, traj: Trajectory, q_start_rad: FloatArray) -> None:
         """The reference path from ``q_start_rad`` against the joint-limit margin.
-
-        On an emulated arm whose world scripts pushes (``session.world``), the path checked
-        is X_d over the run: X_r plus eq. (8)'s response to them (:class:`CompliantPath`).
 
         Raises:
             PathCheckError: naming the joint and the time.
         """
         c = self.cfg.controller
-        script = getattr(getattr(self.session, "world", None), "scripted_force_on_hand_n", None)
-        if script is not None:
-            reference = ReferenceModel.from_config(c.reference, self.session.period_s)
-            traj = CompliantPath(traj, reference, script, duration_s)
         posture = PostureParams.from_config(
             c.posture, self.model.lower_limits_rad, self.model.upper_limits_rad
         )
