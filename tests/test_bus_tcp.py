@@ -447,8 +447,13 @@ def test_a_chunk_queued_at_the_hand_over_is_not_held_until_the_timeout(hub: TcpH
         assert hub._poll_lock.acquire(timeout=5.0)  # ... and this thread takes its place
         try:
             hub._poll_owner = hub._hub_ident
+            hub._handover = False
             reader.start()
-            time.sleep(0.05)  # the reader asked for the sockets and waits for them
+            asked = time.monotonic() + 5.0  # the reader asks for the sockets and waits for them
+            while not hub._handover and time.monotonic() < asked:
+                time.sleep(0.001)
+            assert hub._handover
+            time.sleep(0.01)
             port.deliver(chunk)  # a frame for it came in on this poll round
             time.sleep(0.01)
             with contextlib.suppress(BlockingIOError):
