@@ -4,6 +4,7 @@ second-order fit on its own."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import Counter
 from pathlib import Path
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from berthil.cli.main import main
-from berthil.log.report import fit_second_order
+from berthil.log.report import Series, clamp_metrics, fit_second_order
 from berthil.telemetry.keys import KeySpace
 from tests.telemetry_helpers import berthil_run, read_log
 from tests.telemetry_helpers import truth_results as truth_results  # the fixture
@@ -140,3 +141,56 @@ def test_the_second_order_fit_recovers_stiffness_damping_and_mass() -> None:
     assert fit.r_squared > 0.99
     flipped = fit_second_order(t, eps, -push)  # the wrong sign of F_ext in eq. (8)
     assert flipped.stiffness_n_per_m < 0
+
+
+def windup_series(recovers: bool) -> Series:
+    """A synthetic log: a clamp from 1 s to 2 s (its phase events); c drops inside it,
+    ‖f̂‖ grows while clamped; the error is 20 mm until 2.3 s, then 1 mm (or stays)."""
+    t = np.arange(2500) * 0.002  # 5 s at 500 Hz
+    n = t.size
+    clamped = (t >= 1.0) & (t < 2.0)
+    err = np.where(t < 2.3, 0.02, 0.001 if recovers else 0.02)
+    x_r = np.zeros((n, 3))
+    x = x_r + np.column_stack([err, np.zeros(n), np.zeros(n)])
+    current = np.where(clamped, 3000.0, 500.0)
+    return Series(
+        t_s=t,
+        running=np.ones(n, dtype=bool),
+        x_m=x,
+        x_r_m=x_r,
+        x_d_m=x_r.copy(),
+        f_ext_n=np.zeros((n, 3)),
+        c=np.where(clamped, 0.3, 1.0),
+        f_hat_norm=np.where(clamped, 10.0 + 30.0 * (t - 1.0), 10.0),
+        k_hat_norm=np.where(clamped, 0.5, 0.1),
+        current_ma=np.column_stack([current, -current / 2, np.zeros(n), np.zeros(n)]),
+        current_limit_ma=np.full((n, 4), 3000.0),
+        saturated=np.zeros((n, 4), dtype=bool),
+        lateness_s=np.zeros(n),
+        truth_t_s=np.zeros(0),
+        truth_hand_m=np.zeros((0, 3)),
+        truth_f_ext_n=np.zeros((0, 3)),
+        config=None,
+        events=[
+            {"t_s": 1.0, "kind": "phase", "name": "clamp#1 start"},
+            {"t_s": 2.0, "kind": "phase", "name": "clamp#1 end"},
+        ],
+    )
+
+
+def test_the_anti_windup_metrics_of_a_clamp_come_from_its_phase_events() -> None:
+    m = clamp_metrics(windup_series(recovers=True))
+    assert m is not None and m["c_one_fraction_outside"] == 1.0
+    (clamp,) = m["clamps"]
+    assert (clamp["label"], clamp["start_s"], clamp["end_s"]) == ("clamp#1", 1.0, 2.0)
+    assert clamp["max_abs_current_ma"] == 3000.0 and clamp["current_limit_ma"] == 3000.0
+    assert clamp["f_hat_norm_at_start_n"] == pytest.approx(10.0)
+    assert clamp["f_hat_norm_peak_n"] == pytest.approx(40.0, abs=0.1)
+    assert clamp["k_hat_norm_peak"] == pytest.approx(0.5)
+    assert clamp["recovery_s"] == pytest.approx(0.3, abs=0.003)  # under 5 mm from 2.3 s
+    assert clamp["error_after_release_m"] == pytest.approx(0.001)  # from 4 s (2 s after)
+    stuck = clamp_metrics(windup_series(recovers=False))
+    assert stuck is not None and stuck["clamps"][0]["recovery_s"] is None
+    assert stuck["clamps"][0]["error_after_release_m"] == pytest.approx(0.02)
+    no_clamp = dataclasses.replace(windup_series(True), events=[])
+    assert clamp_metrics(no_clamp) is None

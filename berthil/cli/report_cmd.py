@@ -65,6 +65,33 @@ def run(args: argparse.Namespace) -> int:
             f" {push['damping_n_s_per_m']:.2f} N·s/m, M {push['mass_kg']:.2f} kg"
             f" (R² {push['r_squared']:.3f}), static K {_static(push)}{scored}"
         )
+    windup = m.get("anti_windup")
+    if windup is not None:
+        outside = windup["c_one_fraction_outside"]
+        for cl in windup["clamps"]:
+            err, rec, end = cl["error_after_release_m"], cl["recovery_s"], cl["end_s"]
+            when = (
+                f"{cl['start_s']:.2f}-{end:.2f} s"
+                if end is not None
+                else (f"from {cl['start_s']:.2f} s (not released)")
+            )
+            c_part = (
+                f" c = 1 in {outside:.1%} of the cycles outside clamps;"
+                if outside is not None
+                else ""
+            )
+            f_part = f"{cl['f_hat_norm_at_start_n']:.1f} -> peak {_num(cl['f_hat_norm_peak_n'])}"
+            k_part = f"{cl['k_hat_norm_at_start']:.2f} -> peak {_num(cl['k_hat_norm_peak'], '.2f')}"
+            err_mm = _num(None if err is None else err * 1e3, ".2f")
+            recovered = f" {rec:.2f} s after the release" if rec is not None else ": never"
+            print(
+                f"{cl['label']} {when}:{c_part} max |current|"
+                f" {_num(cl['max_abs_current_ma'], '.0f')} mA (limit"
+                f" {_num(cl['current_limit_ma'], '.0f')}); ||f_hat|| {f_part} N, ||K_hat||"
+                f" {k_part}; |X - X_r| from {windup['recovery_check_s']:g} s after the release:"
+                f" max {err_mm} mm; under {windup['recovered_error_m'] * 1e3:g} mm for good"
+                f"{recovered}"
+            )
     for p in [*pngs, metrics_path]:
         print(f"wrote {p}")
     return 0
@@ -73,3 +100,7 @@ def run(args: argparse.Namespace) -> int:
 def _static(fit: dict[str, object]) -> str:
     k = fit["static_stiffness_n_per_m"]
     return f"{k:.2f} N/m" if isinstance(k, float) else "n/a (not settled)"
+
+
+def _num(value: float | None, fmt: str = ".1f") -> str:
+    return "n/a" if value is None else format(value, fmt)

@@ -11,7 +11,10 @@ Plots (PNG):
 Metrics (``metrics.json``): tracking RMS of X − X_r per axis (``running`` cycles; under
 a push this is the compliance itself), and of X − X_d (the inner loop's error); against
 the truth (where logged) the RMS of the hand position and of F_ext; per push the
-apparent stiffness, damping and mass; time in saturation; statistics of c; late cycles.
+apparent stiffness, damping and mass; time in saturation; statistics of c; late cycles;
+and where the log has clamps (Fig. 7), ``anti_windup``: c outside the clamps, the largest
+current, how far ‖f̂‖ and ‖K̂‖ grew, the error after each release and its recovery time
+(:func:`clamp_metrics`).
 
 **Apparent stiffness.** The compliance the paper prescribes is eq. (8) for the deviation
 ε = X_d − X_r, ``M_s ε̈ + C_s ε̇ + K_s ε = −F_ext``, with F_ext the paper's sensed force
@@ -92,6 +95,9 @@ class Series:
     x_d_m: FloatArray
     f_ext_n: FloatArray
     c: FloatArray
+    f_hat_norm: FloatArray
+    """‖f̂‖ per sample [N]; ``k_hat_norm`` ‖K̂‖ [N·s/m]."""
+    k_hat_norm: FloatArray
     current_ma: FloatArray
     current_limit_ma: FloatArray
     saturated: npt.NDArray[np.bool_]
@@ -142,6 +148,8 @@ def load_series(path: Path, robot: str | None = None) -> Series:
         x_d_m=arr(control, "x_d_m"),
         f_ext_n=arr(control, "f_ext_n"),
         c=arr(control, "c"),
+        f_hat_norm=arr(control, "f_hat_norm"),
+        k_hat_norm=arr(control, "k_hat_norm"),
         current_ma=arr(control, "current_ma"),
         current_limit_ma=arr(control, "current_limit_ma"),
         saturated=np.asarray([r["saturated"] for r in control], dtype=bool),
@@ -381,6 +389,70 @@ def _fit_dict(fit: SecondOrderFit) -> dict[str, float | None]:
     }
 
 
+RECOVERED_ERROR_M = 0.005
+"""After a clamp's release the tracking error counts as recovered once it stays under
+this (Fig. 7's acceptance: under 5 mm within 2 s of the release) [m]."""
+RECOVERY_CHECK_S = 2.0
+"""``error_after_release_m``: the largest |X − X_r| from this long after the release on [s]."""
+
+
+def clamp_metrics(s: Series) -> dict[str, Any] | None:
+    """Fig. 7: the anti-windup around each clamp of the log's ``phase`` events, or None.
+
+    ``c_one_fraction_outside``: running cycles outside every clamp with c = 1; per clamp:
+    the largest |current| against the limit, ‖f̂‖ and ‖K̂‖ at the clamp's start and their
+    peaks until the next clamp (or the end), the largest |X − X_r| from
+    ``RECOVERY_CHECK_S`` after the release until then, and ``recovery_s``: how long after
+    the release |X − X_r| falls under ``RECOVERED_ERROR_M`` for good (None: never).
+    """
+    windows = [(lab, t0, t1) for lab, t0, t1 in phase_windows(s.events) if lab.startswith("clamp")]
+    if not windows:
+        return None
+    t, run = s.t_s, s.running
+    err = np.linalg.norm(s.x_m - s.x_r_m, axis=1)
+    inside = np.zeros(len(t), dtype=bool)
+    for _, t0, t1 in windows:
+        inside |= (t >= t0) & (t < t1)
+    outside = run & ~inside
+    clamps = []
+    for k, (label, t0, t1) in enumerate(windows):
+        until = windows[k + 1][1] if k + 1 < len(windows) else math.inf
+        span = run & (t >= t0) & (t < until)
+        after = run & (t >= t1) & (t < until)
+        start = int(np.argmax(t >= t0))
+        recovery: float | None = None
+        if after.any():
+            above = np.flatnonzero(after & (err >= RECOVERED_ERROR_M))
+            if not above.size:
+                recovery = 0.0
+            elif above[-1] < np.flatnonzero(after)[-1]:
+                recovery = float(t[above[-1] + 1] - t1)
+        late = after & (t >= t1 + RECOVERY_CHECK_S)
+        clamps.append(
+            {
+                "label": label,
+                "start_s": t0,
+                "end_s": t1 if math.isfinite(t1) else None,  # None: not released in the log
+                "max_abs_current_ma": float(np.abs(s.current_ma[span]).max())
+                if span.any()
+                else None,
+                "current_limit_ma": float(s.current_limit_ma[span].max()) if span.any() else None,
+                "f_hat_norm_at_start_n": float(s.f_hat_norm[start]),
+                "f_hat_norm_peak_n": float(s.f_hat_norm[span].max()) if span.any() else None,
+                "k_hat_norm_at_start": float(s.k_hat_norm[start]),
+                "k_hat_norm_peak": float(s.k_hat_norm[span].max()) if span.any() else None,
+                "error_after_release_m": float(err[late].max()) if late.any() else None,
+                "recovery_s": recovery,
+            }
+        )
+    return {
+        "c_one_fraction_outside": float(np.mean(s.c[outside] >= 1.0)) if outside.any() else None,
+        "recovered_error_m": RECOVERED_ERROR_M,
+        "recovery_check_s": RECOVERY_CHECK_S,
+        "clamps": clamps,
+    }
+
+
 def metrics(s: Series) -> dict[str, Any]:
     """Everything ``metrics.json`` holds (see the module docstring)."""
     dt = np.diff(s.t_s)
@@ -423,6 +495,9 @@ def metrics(s: Series) -> dict[str, Any]:
         },
         "events": [f"{e['t_s']:.3f} {e['kind']} {e['name']}" for e in s.events],
     }
+    windup = clamp_metrics(s)
+    if windup is not None:
+        out["anti_windup"] = windup
     has_truth = s.truth_t_s.size >= 2
     if has_truth:
         hand = np.column_stack([np.interp(s.truth_t_s, s.t_s, s.x_m[:, k]) for k in range(3)])
