@@ -299,8 +299,10 @@ def _install_stop_handlers(loop: ControllerLoop) -> dict[int, Any]:
 
 def _print_summary(result: Any, stats: RunStatistics, tel: Any, tel_stats: Any) -> None:
     reason = result.stop_reason
+    # the run's own time (a real-time session's clock counts from the machine's boot)
     lines = [
-        f"stopped: {reason}",
+        f"stopped: {reason.cause.value} ({reason.category.value} stop) at"
+        f" {result.run_time_s:.3f} s of run time (cycle {reason.cycle}): {reason.message}",
         f"state {result.state.value} after {result.run_time_s:.2f} s of run time,"
         f" {result.cycles} cycles",
         f"tracking |X - X_r| (measured X): RMS {stats.rms_error_m * 1e3:.2f} mm after the"
