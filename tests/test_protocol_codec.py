@@ -715,3 +715,36 @@ def test_a_skip_of_at_most_max_lost_frames_is_accepted_as_some_lost() -> None:
     assert (later.reason, later.missing) == (CounterStatus.OK_SOME_LOST, 3)
     repeated = check.check(10, max_lost=15)  # a repeat is never "some lost"
     assert (repeated.accepted, repeated.reject) == (False, RejectReason.REPEATED_COUNTER)
+
+
+@given(
+    node=st.integers(1, 127),
+    current=st.integers(-32768, 32767),
+    control=st.sampled_from([0, 8, 9, 10, 12, 13]),
+    alive=st.integers(0, 15),
+    position=st.integers(-(1 << 17), (1 << 17) - 1),
+    velocity=st.integers(-8192, 8191),
+    bridge=st.integers(-32768, 32767),
+)
+def test_the_per_cycle_by_cob_id_paths_give_the_checked_functions_bytes(
+    node: int,
+    current: int,
+    control: int,
+    alive: int,
+    position: int,
+    velocity: int,
+    bridge: int,
+) -> None:
+    rpdo1, tpdo1 = ids.COB_ID_RPDO1_BASE + node, ids.COB_ID_TPDO1_BASE + node
+    command = codec.encode_command(node, current, control, alive)
+    assert codec.encode_command_values(rpdo1, node, current, control, alive) == command
+    assert codec.decode_command_values(rpdo1, node, command) == tuple(
+        codec.decode_command(node, command)
+    )
+    fast = codec.encode_feedback_fast(node, position, velocity, bridge, 5, alive)
+    assert (
+        codec.encode_feedback_fast_values(tpdo1, node, position, velocity, bridge, 5, alive, False)
+        == fast
+    )
+    with pytest.raises(ProtocolError):  # the CRC is still checked
+        codec.decode_command_values(rpdo1, node, command[:3] + bytes([command[3] ^ 1]))

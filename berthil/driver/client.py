@@ -154,6 +154,7 @@ from berthil.protocol.codec import (
     ControlBit,
     NmtCommand,
     encode_command,
+    encode_command_values,
     encode_nmt,
     encode_sync,
 )
@@ -930,7 +931,7 @@ class DriveClient:
             raise StateError("send", self._state.name, "connect() first")
         for i, current in enumerate(current_ma):
             cob_id = cob_ids[i]
-            data = encode_command(node_ids[i], current, control, alive[i])
+            data = encode_command_values(cob_id, node_ids[i], current, control, alive[i])
             if taps:
                 self._tap_tx(cob_id, data)
             try:

@@ -61,9 +61,9 @@ from berthil.protocol.codec import (
     RejectReason,
     StatusBit,
     Statusword,
-    decode_command,
+    decode_command_values,
     encode_emcy,
-    encode_feedback_fast,
+    encode_feedback_fast_values,
     encode_feedback_slow,
     encode_heartbeat,
 )
@@ -390,7 +390,7 @@ class EmulatedDrive:
             stats.commands_rejected[RejectReason.NOT_OPERATIONAL] += 1
             return []
         try:
-            setpoint, control, alive = decode_command(self.node_id, data)
+            setpoint, control, alive = decode_command_values(self.cob_id_rpdo1, self.node_id, data)
         except ProtocolError as exc:
             reason = exc.reason or RejectReason.MALFORMED
             stats.commands_rejected[reason] += 1
@@ -508,20 +508,18 @@ class EmulatedDrive:
         self.stats.syncs += 1
         count = self._sync_count = self._sync_count + 1
         node_id = self.node_id
-        out = [
-            (
-                self.cob_id_tpdo1,
-                encode_feedback_fast(
-                    node_id,
-                    position_counts,
-                    velocity_mrad_s,
-                    bridge_counts,
-                    self.status,
-                    self._tx_fast.next(),
-                    saturate=True,
-                ),
-            )
-        ]
+        cob_id = self.cob_id_tpdo1
+        data = encode_feedback_fast_values(
+            cob_id,
+            node_id,
+            position_counts,
+            velocity_mrad_s,
+            bridge_counts,
+            self.status,
+            self._tx_fast.next(),
+            True,  # saturate the readings to their fields, as the drive does
+        )
+        out = [(cob_id, data)]
         if count % self.params.tpdo2_transmission_type == 0:
             current = applied_current_ma if self.operation_enabled else 0
             out.append(

@@ -557,6 +557,8 @@ _ENCODE_ERRORS = (TypeError, ValueError, StructError)
 
 
 def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
+    """RPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the fields
+    as :func:`encode_command`."""
     try:
         if (
             INT16_MIN <= current_ma <= INT16_MAX
@@ -585,6 +587,8 @@ def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, aliv
 def _unpack_command(
     cob_id: int, node_id: int, data: bytes | bytearray | memoryview
 ) -> tuple[int, int, int]:
+    """(current_ma, control, alive) of an RPDO1 with COB-ID ``cob_id`` of ``node_id``
+    (checked by the caller once); checks DLC, CRC and the control bits."""
     if len(data) != DLC_COMMAND:
         raise _length_error("RPDO1 command", data, DLC_COMMAND, cob_id, node_id)
     t = _T
@@ -612,6 +616,8 @@ def _pack_feedback_fast(
     alive: int,
     saturate: bool,
 ) -> bytes:
+    """TPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the
+    fields as :func:`encode_feedback_fast`."""
     try:
         if (
             POSITION_COUNTS_MIN <= position_counts <= POSITION_COUNTS_MAX
@@ -889,6 +895,14 @@ def decode_feedback_slow(node_id: int, data: bytes | bytearray | memoryview) -> 
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise _node_error(node_id, "TPDO2 feedback")
     return _new(FeedbackSlow, _unpack_feedback_slow(COB_ID_TPDO2_BASE + node_id, node_id, data))
+
+
+# The per-cycle paths of a drive that checked its node id and COB-IDs once: the same
+# functions as behind encode_feedback_fast / decode_command, without the node-id check
+# and the NamedTuple of every call.
+decode_command_values = _unpack_command
+encode_feedback_fast_values = _pack_feedback_fast
+encode_command_values = _pack_command
 
 
 def encode_emcy(
