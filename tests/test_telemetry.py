@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -239,3 +240,68 @@ def test_a_real_time_run_logs_each_cycles_lateness_from_the_deadline_monitor(
     assert len(logged) >= 0.3 * 500
     assert logged[0] == 0.0 and logged[1:] == monitored[: len(logged) - 1]
     assert all(x > 0.0 for x in logged[1:])  # a SYNC never goes out before its deadline
+
+
+class _CopyObserver:
+    """Copies, in the cycle, the values the telemetry observer only keeps references to."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def on_cycle(self, loop: Any, fb: Any, current_ma: Any) -> None:
+        ctl, est = loop.controller, loop.estimator
+        norm = lambda m: float(np.linalg.norm(np.array(m, dtype=float)))  # noqa: E731
+        self.rows.append(
+            {
+                "cycle": fb.cycle, "t_s": fb.t_s, "state": loop.state.value,
+                "q_rad": fb.q_rad.tolist(), "v_rad_s": fb.v_rad_s.tolist(),
+                "x_m": list(ctl.x_m), "x_r_m": list(loop.x_r_m), "x_d_m": list(ctl.x_d_m),
+                "f_ext_n": list(est.f_ext_n), "tau_measured_n_m": list(est.torque_measured_n_m),
+                "tau_gravity_n_m": list(est.torque_gravity_n_m),
+                "current_ma": [float(x) for x in current_ma],
+                "applied_current_ma": [float(x) for x in fb.applied_current_ma],
+                "saturated": fb.current_limit_active.tolist(), "c": ctl.c, "dz": ctl.dz_n,
+                "f_hat_norm": norm(ctl.f_hat), "a_hat_norm": norm(ctl.a_hat),
+                "b_hat_norm": norm(ctl.b_hat), "k_hat_norm": norm(ctl.k_hat),
+            }
+        )  # fmt: skip
+
+    def on_state(self, *args: Any) -> None:
+        pass
+
+
+def test_every_logged_control_value_is_the_one_of_its_own_cycle(tmp_path: Path) -> None:
+    """The observer keeps only references in the cycle and reads them at the flush: every
+    logged ``…/control`` value equals a copy taken in its cycle (nothing the loop changed
+    in place afterwards; a push makes the values move), through the hold of the stop."""
+    from loop_helpers import truth_estimator
+
+    from berthil.loop.controller import ControllerLoop
+    from berthil.loop.telemetry import TelemetryObserver
+    from berthil.model import ArmModel
+    from berthil.session import LockstepSession
+
+    cfg = telemetry_config(
+        tmp_path, "controller.safety.stop_hold_s=0.04", "emulator.world.forces=[{profile: step,"
+        " start_s: 0.02, duration_s: 0.1, peak_force_n: [0.0, 1.5, 0.0]}]", zenoh=False,
+    )  # fmt: skip
+    model = ArmModel.from_mjcf()
+    copies = _CopyObserver()
+    with LockstepSession.from_config(cfg) as session:
+        force = truth_estimator(cfg, session, model, n_poses=40)
+        tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
+        observers = [TelemetryObserver.for_session(tel, session), copies]
+        try:
+            ControllerLoop(session, model, cfg, force, observers=observers).run(0.12)
+        finally:
+            stats = tel.close()
+    logged = [json.loads(p) for _, p in read_log(tel.path)[KEYS.control]]  # type: ignore[arg-type]
+    assert stats.dropped_records == 0 and len(logged) == len(copies.rows) > 60
+    assert {r["state"] for r in copies.rows} == {"running", "stopping"}
+    assert len({tuple(r["f_ext_n"]) for r in copies.rows}) > 30  # the values do move
+    norms = ("f_hat_norm", "a_hat_norm", "b_hat_norm", "k_hat_norm")
+    for got, want in zip(logged, copies.rows, strict=True):
+        assert {k: got[k] for k in want if k not in norms} == {
+            k: v for k, v in want.items() if k not in norms
+        }
+        assert [got[k] for k in norms] == pytest.approx([want[k] for k in norms], rel=1e-12)

@@ -19,6 +19,16 @@ onto :class:`~berthil.telemetry.facade.Telemetry`:
   escalates), an immediate stop also as a ``fault`` (drive fault, feedback lost, bus
   error: the message names the drive), and the emulator world's scripted events as
   experiment phases (``phase``: ``force_step#1 start``, ``clamp#3 end``, ...).
+
+The cycle itself only keeps references (one tuple: the feedback, the loop's state and
+the lists of the law, the estimator and the loop, which are new objects every cycle and
+never changed afterwards; the feedback is immutable): the values are read, the norms
+computed and the record packed at the telemetry's next flush, for a batch of ~20 cycles
+(:meth:`~berthil.telemetry.facade.Telemetry.publish_control_later`). A cycle thus spends
+~1 µs here instead of the ~4 µs (warm) to ~18 µs (between real cycles, with cold
+caches) of gathering and packing its own record. ``tests/test_loop_telemetry.py``
+checks every logged value against a copy taken in the cycle (the guard against an
+object changed in place).
 """
 
 from __future__ import annotations
@@ -117,6 +127,8 @@ class TelemetryObserver:
         self._truth_every = telemetry.truth_every_n_cycles
         self._stop_told: StopReason | None = None
         self._cycle: int | None = None
+        telemetry.set_control_source(self._control_fields)
+        self._later = telemetry.publish_control_later
 
     @classmethod
     def for_session(cls, telemetry: Telemetry, session: Any) -> TelemetryObserver:
@@ -139,40 +151,34 @@ class TelemetryObserver:
 
     def on_cycle(self, loop: ControllerLoop, fb: FeedbackSet, current_ma: Sequence[float]) -> None:
         tel = self.telemetry
-        ctl = loop.controller
-        est = loop.estimator
         self._cycle = cycle = fb.cycle
         if not cycle % self._drives_every:
             tel.publish_drives(fb, loop.session.health)
         if self._truth is not None and not cycle % self._truth_every:
             tel.publish_truth(cycle, fb.t_s, self._truth)
         if self._phases is not None:
-            self._phases.poll(tel, fb.cycle, fb.t_s)
-        a, b, k = ctl.a_hat, ctl.b_hat, ctl.k_hat
-        tel.publish_control(
-            cycle=fb.cycle,
-            t_s=fb.t_s,
-            state=loop.state.value,
-            q_rad=fb.q_rad,
-            v_rad_s=fb.v_rad_s,
-            x_m=ctl.x_m,
-            x_r_m=loop.x_r_m,
-            x_d_m=ctl.x_d_m,
-            f_ext_n=est.f_ext_n,
-            tau_measured_n_m=est.torque_measured_n_m,
-            tau_gravity_n_m=est.torque_gravity_n_m,
-            current_ma=current_ma,
-            applied_current_ma=fb.applied_current_ma,
-            current_limit_ma=self._limit,
-            saturated=fb.current_limit_active,
-            c=ctl.c,
-            dz=ctl.dz_n,
-            f_hat_norm=math.hypot(*ctl.f_hat),
-            a_hat_norm=math.hypot(*a[0], *a[1], *a[2]),
-            b_hat_norm=math.hypot(*b[0], *b[1], *b[2]),
-            k_hat_norm=math.hypot(*k[0], *k[1], *k[2]),
-            lateness_s=self._deadline.last_lateness_s if self._deadline is not None else 0.0,
-        )
+            self._phases.poll(tel, cycle, fb.t_s)
+        ctl, est, deadline = loop.controller, loop.estimator, self._deadline
+        self._later(
+            (fb, loop.state, ctl.x_m, loop.x_r_m, ctl.x_d_m, est.f_ext_n,
+             est.torque_measured_n_m, est.torque_gravity_n_m, current_ma, ctl.c, ctl.dz_n,
+             ctl.f_hat, ctl.a_hat, ctl.b_hat, ctl.k_hat,
+             0.0 if deadline is None else deadline.last_lateness_s)
+        )  # fmt: skip
+
+    def _control_fields(self, capture: tuple[Any, ...]) -> tuple[Any, ...]:
+        """The ``…/control`` values of one cycle's capture (at the telemetry's flush, for a
+        batch of cycles at once: the norms and the feedback's arrays are made here, not in
+        the cycle)."""
+        (fb, state, x, x_r, x_d, f_ext, tau_m, tau_g, current, c, dz, f, a, b, k,
+         late) = capture  # fmt: skip
+        hypot = math.hypot
+        return (
+            fb.cycle, fb.t_s, state.value, fb.q_rad, fb.v_rad_s, x, x_r, x_d, f_ext, tau_m,
+            tau_g, current, fb.applied_current_ma, self._limit, fb.current_limit_active, c,
+            dz, hypot(*f), hypot(*a[0], *a[1], *a[2]), hypot(*b[0], *b[1], *b[2]),
+            hypot(*k[0], *k[1], *k[2]), late,
+        )  # fmt: skip
 
     def on_state(self, loop: ControllerLoop, state: LoopState, reason: StopReason | None) -> None:
         tel = self.telemetry

@@ -1,8 +1,11 @@
 """What the controller loop calls: :class:`Telemetry`, publisher and recorder in one.
 
-The loop packs each cycle's control values into one binary record (one ``struct.pack``,
-no JSON: :mod:`berthil.telemetry.wire`); the frame tap keeps each CAN frame as a tuple,
-packed with the others at the flush. Every ``BATCH_S`` (20 ms) the batch goes to the
+Each cycle's control values become one binary record (one ``struct.pack``, no JSON:
+:mod:`berthil.telemetry.wire`): at once (:meth:`Telemetry.publish_control`), or, for the
+controller loop, at the flush from the references its cycle kept
+(:meth:`Telemetry.publish_control_later`: the cycle pays ~1 µs, the batch is packed with
+warm caches); the frame tap keeps each CAN frame as a tuple, packed with the others at
+the flush. Every ``BATCH_S`` (20 ms) the batch goes to the
 telemetry process (:mod:`berthil.telemetry.agent`) through a non-blocking pipe: one
 ``os.writev``, not one write per cycle. JSON encoding, Zenoh, MCAP, compression and
 disk I/O run in that process, so they cost the control loop neither GIL time nor a
@@ -202,8 +205,10 @@ class Telemetry:
         self.robot = tcfg.robot
         self.stats = TelemetryStats()
         self._frames: list[tuple[float, int, bytes, bool]] = []
-        self._records: list[bytes] = []
-        """Records of the current batch (joined at the flush)."""
+        self._records: list[Any] = []
+        """Records of the current batch (joined at the flush): bytes, or the captures of
+        :meth:`publish_control_later` (packed at the flush)."""
+        self._control_fields: Callable[[Any], Sequence[Any]] | None = None
         self._buf_records = 0
         self._next_write_s = 0.0
         self._unsent: collections.deque[list[Any]] = collections.deque()
@@ -459,9 +464,84 @@ class Telemetry:
         """
         if not self.active:
             return
+        self._records.append(
+            self._control_record(
+                cycle, t_s, state, q_rad, v_rad_s, x_m, x_r_m, x_d_m, f_ext_n,
+                tau_measured_n_m, tau_gravity_n_m, current_ma, applied_current_ma,
+                current_limit_ma, saturated, c, dz, f_hat_norm, a_hat_norm, b_hat_norm,
+                k_hat_norm, lateness_s,
+            )
+        )  # fmt: skip
+        self._buf_records += 1
+        if time.perf_counter() >= self._next_write_s:
+            self.flush()
+
+    def set_control_source(self, fields: Callable[[Any], Sequence[Any]]) -> None:
+        """Let :meth:`publish_control_later` take captures that ``fields`` turns into a
+        control sample's values: ``fields(capture)`` returns the arguments of
+        :meth:`publish_control` in its order (``cycle, t_s, state, q_rad, …,
+        lateness_s``), as values or objects that still hold them at the next flush."""
+        self._control_fields = fields
+
+    def publish_control_later(self, capture: Any) -> None:
+        """Publish and log one ``…/control`` sample from ``capture`` (not bytes, not None),
+        read at the next flush through the function given to :meth:`set_control_source`.
+
+        The hot path of :class:`~berthil.loop.telemetry.TelemetryObserver`: the loop only
+        keeps the references of its cycle (its objects are new every cycle and never
+        changed afterwards), and the values are gathered and packed at the flush, for a
+        whole batch at once. The sample keeps its place among the other records.
+
+        Raises (at the flush):
+            TelemetryError: as :meth:`publish_control`, or no control source was set.
+        """
+        if not self.active:
+            return
+        self._records.append(capture)
+        self._buf_records += 1
+        if time.perf_counter() >= self._next_write_s:
+            self.flush()
+
+    def _pack_captures(self) -> None:
+        """Replace the captures of the current batch by their control records."""
+        fields = self._control_fields
+        records = self._records
+        pack = self._control_record
+        for i, r in enumerate(records):
+            if r.__class__ is not bytes:
+                if fields is None:
+                    raise TelemetryError("publish_control_later needs set_control_source() first")
+                records[i] = pack(*fields(r))
+
+    def _control_record(
+        self,
+        cycle: int,
+        t_s: float,
+        state: str,
+        q_rad: Vector,
+        v_rad_s: Vector,
+        x_m: Vector,
+        x_r_m: Vector,
+        x_d_m: Vector,
+        f_ext_n: Vector,
+        tau_measured_n_m: Vector,
+        tau_gravity_n_m: Vector,
+        current_ma: Vector,
+        applied_current_ma: Vector,
+        current_limit_ma: Vector,
+        saturated: Vector,
+        c: float,
+        dz: float,
+        f_hat_norm: float,
+        a_hat_norm: float,
+        b_hat_norm: float,
+        k_hat_norm: float,
+        lateness_s: float,
+    ) -> bytes:
+        """One binary control record (header included)."""
         nd = np.ndarray  # vectors: numpy arrays via tolist (their items are slow to pack)
         try:
-            record = self._pack_control(
+            return self._pack_control(
                 Kind.CONTROL, self._control_size, t_s, cycle, t_s,
                 self._states.get(state) or self._state_code(state),
                 *(q_rad.tolist() if isinstance(q_rad, nd) else q_rad),
@@ -487,10 +567,6 @@ class Telemetry:
                        tau_gravity_n_m, current_ma, applied_current_ma, current_limit_ma,
                        saturated)  # fmt: skip
             raise self._control_error(vectors, exc) from exc
-        self._records.append(record)
-        self._buf_records += 1
-        if time.perf_counter() >= self._next_write_s:
-            self.flush()
 
     def _state_code(self, state: str) -> bytes:
         code = state.encode()
@@ -606,6 +682,14 @@ class Telemetry:
             self._records.append(payload)  # counted as frames, not as a record
         if not self._records:
             return
+        try:
+            self._pack_captures()
+        except TelemetryError:  # a batch that cannot be packed is not sent
+            self.stats.dropped_records += self._buf_records
+            self.stats.dropped_frames += n_frames
+            self._records.clear()
+            self._buf_records = 0
+            raise
         buf, records = b"".join(self._records), self._buf_records
         self._records.clear()
         self._buf_records = 0
