@@ -184,6 +184,7 @@ telemetry:                    # live telemetry over Zenoh (berthil/telemetry), o
   truth_every_n_cycles: 10    # .../truth (emulator ground truth): every n-th cycle (the emulator takes ~15 us per snapshot)
   queue_bytes: 4194304        # loop side: records waiting for the telemetry process; beyond, dropped and counted
   start_timeout_s: 20.0       # the telemetry process must be up (Zenoh open, log created) within this
+  process_nice: 5             # the telemetry process runs SCHED_BATCH at this nice value (0-19): it yields to the loop
   params:                     # parameter channel berthil/<robot>/params/<key.path>: OFF by default
     enabled: false            # false: no subscriber is declared, nothing received can change anything
     allowed: []               # key paths a put may ask the controller to change, e.g. controller.reference.stiffness_n_per_m

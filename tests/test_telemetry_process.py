@@ -245,3 +245,21 @@ def test_shipped_zenoh_configs_parse(name: str) -> None:
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     if name == "router":
         assert json.loads(cfg.get_json("access_control/default_permission")) == "deny"
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_the_telemetry_process_yields_to_the_loop_batch_scheduled_at_its_nice_value(
+    tmp_path: Path,
+) -> None:
+    """``telemetry.process_nice`` and SCHED_BATCH for the telemetry process (and the
+    threads Zenoh starts in it); the loop's own process keeps its scheduling."""
+    cfg = telemetry_config(tmp_path, "telemetry.process_nice=7")
+    own = os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0)
+    with Telemetry.from_config(cfg, joint_names=JOINTS, log_path=tmp_path / "n.mcap") as tel:
+        assert tel._proc is not None
+        tids = [int(t) for t in os.listdir(f"/proc/{tel._proc.pid}/task")]
+        assert len(tids) > 1  # Zenoh's threads too
+        for tid in tids:
+            assert os.sched_getscheduler(tid) == os.SCHED_BATCH
+            assert os.getpriority(os.PRIO_PROCESS, tid) == own[1] + 7
+    assert (os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0)) == own

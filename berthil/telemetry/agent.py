@@ -71,6 +71,8 @@ class StartInfo(msgspec.Struct, frozen=True, kw_only=True):
     zenoh: ZenohConfig | None
     params_enabled: bool
     params_allowed: list[str]
+    nice: int = 0
+    """The process's nice value (with SCHED_BATCH): :func:`yield_to_the_loop`."""
     metadata: dict[str, dict[str, str]]
     attachments: list[Attachment]
     session: dict[str, Any]
@@ -308,6 +310,19 @@ def _attachment_bytes(att: Attachment) -> bytes:
     return Path(att.path).read_bytes()
 
 
+def yield_to_the_loop(nice: int) -> None:
+    """Let the control loop run first when the two compete for a core: SCHED_BATCH (this
+    process never preempts another task on waking up: the loop's cycle is not cut by the
+    agent's 5 ms polls) and ``nice`` (a smaller share of a busy core; at 5 still ~3x
+    what the agent needs at 1 kHz against two busy tasks on two cores). Linux only
+    (elsewhere nothing changes); called before Zenoh starts its threads, which inherit
+    both."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    if nice > 0:
+        os.nice(nice)
+
+
 def run(fd_in: int, fd_out: int) -> int:
     """The agent's main loop; returns the exit code."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -324,7 +339,9 @@ def run(fd_in: int, fd_out: int) -> int:
             records = list(reader.feed(data))
             for i, (kind, _t, payload) in enumerate(records):
                 if kind is Kind.START:
-                    agent = Agent(_start_decoder.decode(payload), status)
+                    start = _start_decoder.decode(payload)
+                    yield_to_the_loop(start.nice)
+                    agent = Agent(start, status)
                     backlog = records[i + 1 :]
                     break
         status.send(ready={"pid": os.getpid(), "path": agent.start.log_path})

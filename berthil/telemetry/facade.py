@@ -276,6 +276,7 @@ class Telemetry:
             "log_path": str(self.path) if self.path else None,
             "log": to_plain(lcfg) if self.log_on else None,
             "zenoh": to_plain(tcfg.zenoh) if self.zenoh_on else None,
+            "nice": tcfg.process_nice,
             "params_enabled": self.zenoh_on and tcfg.params.enabled,
             "params_allowed": list(tcfg.params.allowed),
             "metadata": {
