@@ -33,6 +33,8 @@ Usage: ``python tools/bench_telemetry.py [--iterations N] [--repeats R] [--write
 
 from __future__ import annotations
 
+import math
+import os
 import queue
 import tempfile
 import threading
@@ -314,6 +316,17 @@ class _Switched:
         self.observer.on_state(*args)
 
 
+def process_cpu_s(pid: int | None) -> float:
+    """CPU time (user + system, all threads) of process ``pid`` so far [s] (Linux
+    ``/proc``; NaN without it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, TypeError):
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
     """The controller loop paced at 1 kHz, telemetry on and off in alternating blocks of
     ``block`` cycles (see the module docstring)."""
@@ -347,8 +360,11 @@ def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
             session, model, cfg, truth_estimator(cfg, session, model),
             observers=[switched, pacer],
         )  # fmt: skip
+        pid = tel._proc.pid if tel._proc is not None else None
+        cpu0, wall0 = process_cpu_s(pid), time.monotonic()
         try:
             loop.run((cycles + WARM_UP_CYCLES) * session.period_s)
+            agent_cpu = (process_cpu_s(pid) - cpu0) / (time.monotonic() - wall0)
         finally:
             tel.close()
     settle = block // 5  # the first cycles of a block still see the other's after-effects
@@ -363,6 +379,7 @@ def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
         "observer": switched.spent,
         "tap_per_cycle": [switched.tap_s / max(1, len(switched.spent))],
         "dropped": [float(tel.stats.dropped_records)],
+        "agent_cpu": [agent_cpu],
     }
 
 
@@ -371,6 +388,7 @@ def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
     off: list[float] = []
     observer: list[float] = []
     taps: list[float] = []
+    agent_cpu: list[float] = []
     dropped = 0
     diffs = []
     with tempfile.TemporaryDirectory() as d:
@@ -380,6 +398,7 @@ def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
             off += r["off"]
             observer += r["observer"]
             taps += r["tap_per_cycle"]
+            agent_cpu += r["agent_cpu"]
             dropped += int(sum(r["dropped"]))
             diffs.append(us(r["on"], 50) - us(r["off"], 50))
     rows = [
@@ -406,7 +425,11 @@ def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
         f" {cost_mean:.1f} us on mean; inside the observer alone: median {us(observer, 50):.1f}"
         f" us, mean {float(np.mean(observer)) * 1e6:.1f} us, p99 {us(observer, 99):.1f} us; in"
         f" the frame tap (inside the session step, ~13 frames per cycle, timed per call):"
-        f" {float(np.mean(taps)) * 1e6:.1f} us per cycle. Records dropped: {dropped}. Budget"
+        f" {float(np.mean(taps)) * 1e6:.1f} us per cycle. The telemetry process (Zenoh, MCAP;"
+        " its CPU time over the run's wall time, all its threads, telemetry on half the"
+        f" time): {100 * float(np.mean(agent_cpu)):.1f} % of a core"
+        f" ({', '.join(f'{100 * x:.1f}' for x in agent_cpu)} per run)."
+        f" Records dropped: {dropped}. Budget"
         " (issue 11): 30 us median.\n"
     )
 
