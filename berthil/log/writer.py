@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
@@ -113,6 +113,7 @@ class SessionWriter:
         self._last_flush_s = time.monotonic()
         self.stats = WriterStats()
         self._channel_ids: dict[str, int] = {}
+        self._control_topic = keys.control
         schema_ids: dict[str, int] = {}
         for topic, cls in keys.logged().items():
             name = SCHEMA_NAMES[cls]
@@ -158,7 +159,7 @@ class SessionWriter:
             publish_time=log_time,
         )
         self.stats.messages += 1
-        if topic == self.keys.control:
+        if topic == self._control_topic:
             self._controls += 1
             if self.joint_names and self._controls % self._joint_every == 1 % self._joint_every:
                 self._write_joint_states(log_time, payload)
@@ -198,6 +199,32 @@ class SessionWriter:
     def write_frame_payload(self, t_s: float, payload: bytes) -> None:
         self.write(self.keys.can, t_s, payload)
         self.stats.frames += 1
+
+    def write_frames(self, frames: Iterable[tuple[float, int, bytes, bool]]) -> list[bytes]:
+        """Write CAN frames ``(t_s, arbitration_id, data, is_rx)`` as ``berthil.CanFrame``
+        messages (as :meth:`frame_payload` + :meth:`write_frame_payload` each, in one loop:
+        ~13 per control cycle) and return their payloads."""
+        add = self._writer.add_message
+        channel_id = self._channel_ids[self.keys.can]
+        channel, epoch_ns, t0_s = self.channel, self.epoch_ns, self.t0_s
+        out = []
+        for t, fid, data, rx in frames:
+            payload = encode(
+                CanFrame(
+                    t_s=t,
+                    id=fid,
+                    dlc=len(data),
+                    data=list(data),
+                    direction="rx" if rx else "tx",
+                    channel=channel,
+                )
+            )
+            log_time = max(0, epoch_ns + round((t - t0_s) * 1e9))  # as log_time_ns
+            add(channel_id=channel_id, log_time=log_time, data=payload, publish_time=log_time)
+            out.append(payload)
+        self.stats.messages += len(out)
+        self.stats.frames += len(out)
+        return out
 
     # ------------------------------------------------------------------ flushing
 

@@ -121,6 +121,7 @@ class Agent:
         self.params_refused = 0
         self.frames_too_long = 0
         self._codec = ControlCodec(len(start.joint_names)) if start.joint_names else None
+        self._can_key = self.keys.can
         self._topic = {
             Kind.CONTROL: self.keys.control,
             Kind.DRIVES: self.keys.drives,
@@ -223,21 +224,19 @@ class Agent:
             self.published += 1
 
     def _frames(self, payload: bytes) -> None:
-        writer = self.writer
-        channel = self.start.channel
-        parts = []
-        for t, fid, data, rx in unpack_frames(payload):
-            if len(data) > MAX_DLC:  # cut to 8 bytes on the way: not a frame to log
-                self._frame_too_long(fid, len(data))
-                continue
-            if writer is not None:
-                p = writer.frame_payload(t, fid, data, rx)
-                writer.write_frame_payload(t, p)
-            else:
-                p = _frame_json(t, fid, data, rx, channel)
-            parts.append(p)
+        frames = list(unpack_frames(payload))
+        if any(len(f[2]) > MAX_DLC for f in frames):  # cut to 8 bytes on the way: not logged
+            for _, fid, data, _ in frames:
+                if len(data) > MAX_DLC:
+                    self._frame_too_long(fid, len(data))
+            frames = [f for f in frames if len(f[2]) <= MAX_DLC]
+        if self.writer is not None:
+            parts = self.writer.write_frames(frames)
+        else:
+            channel = self.start.channel
+            parts = [_frame_json(t, fid, data, rx, channel) for t, fid, data, rx in frames]
         if parts:
-            self._publish(self.keys.can, b'{"frames":[' + b",".join(parts) + b"]}")
+            self._publish(self._can_key, b'{"frames":[' + b",".join(parts) + b"]}")
 
     def _frame_too_long(self, fid: int, dlc: int) -> None:
         self.frames_too_long += 1
