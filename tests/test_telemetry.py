@@ -97,6 +97,52 @@ def test_a_control_sample_goes_over_in_binary_and_is_logged_as_its_json(tmp_path
     }
 
 
+def test_captured_control_samples_are_packed_in_order_and_a_bad_one_is_an_error(
+    tmp_path: Path,
+) -> None:
+    """``publish_control_later``: the captures become the same records as
+    ``publish_control`` would make, in their places among the other records; a capture
+    that does not fit is a TelemetryError at its packing and its batch is counted as
+    dropped, not sent."""
+    cfg = telemetry_config(tmp_path, zenoh=False)
+    tel = Telemetry.from_config(cfg, clock=ManualClock(), joint_names=JOINTS)
+    fields = [synthetic_control(k, 0.002 * k) for k in range(12)]
+    try:
+
+        def later_then_flush(capture: int) -> None:  # packed at the latest at the flush
+            tel.publish_control_later(capture)
+            tel.flush()
+
+        with pytest.raises(TelemetryError, match="set_control_source"):
+            later_then_flush(0)
+        assert tel.stats.dropped_records == 1
+        tel.set_control_source(lambda k: tuple(fields[k].values()))
+        for k in range(6):
+            tel.publish_control_later(k)
+        tel.event("phase", "between")
+        tel.publish_control(**fields[6])
+        for k in range(7, 12):
+            tel.publish_control_later(k)
+        tel.flush()
+        bad = {**fields[0], "x_m": [0.0, 0.0]}
+        tel.set_control_source(lambda k: tuple(bad.values()))
+        with pytest.raises(TelemetryError, match=r"x_m.*2 values, expected 3"):
+            later_then_flush(0)
+    finally:
+        tel.close()
+    assert tel.stats.dropped_records == 2 and tel.stats.records == 13
+    log = read_log(tel.path)  # type: ignore[arg-type]
+    assert [p for _, p in log[KEYS.control]] == [encode(control_message(f)) for f in fields]
+    assert [json.loads(p)["name"] for _, p in log[KEYS.events]] == ["between"]
+    with open(tel.path, "rb") as f:  # type: ignore[arg-type]
+        order = [
+            json.loads(m.data).get("cycle", "event") if c.topic != KEYS.events else "event"
+            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+            if c.topic in (KEYS.control, KEYS.events)
+        ]
+    assert order == [0, 1, 2, 3, 4, 5, "event", 6, 7, 8, 9, 10, 11]
+
+
 # --------------------------------------------------------------------------- zenoh
 
 

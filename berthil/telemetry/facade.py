@@ -88,6 +88,10 @@ BATCH_S = 0.02
 per cycle would put a syscall (~10-40 µs here) in every cycle; at 1 kHz this is one
 write per 20 cycles, and a subscriber sees the samples ~20 ms late (a monitor refreshes
 at ~10 Hz). Events, ``flush()`` and ``close()`` write at once."""
+CAPTURES_PER_PACK = 5
+"""The captures of :meth:`Telemetry.publish_control_later` are packed every this many
+cycles (and at each flush): in groups, with warm caches, but not all of a 20 ms batch in
+the one cycle that writes it (which would add ~0.3 ms to that cycle at 1 kHz)."""
 IOV_MAX_BATCHES = 64
 """At most this many queued batches per ``os.writev``."""
 CLOSE_TIMEOUT_S = 30.0
@@ -209,6 +213,10 @@ class Telemetry:
         """Records of the current batch (joined at the flush): bytes, or the captures of
         :meth:`publish_control_later` (packed at the flush)."""
         self._control_fields: Callable[[Any], Sequence[Any]] | None = None
+        self._captures = 0
+        """Captures of :meth:`publish_control_later` not yet packed."""
+        self._first_capture = 0
+        """Index in ``_records`` from which captures may be waiting."""
         self._buf_records = 0
         self._next_write_s = 0.0
         self._unsent: collections.deque[list[Any]] = collections.deque()
@@ -500,19 +508,33 @@ class Telemetry:
             return
         self._records.append(capture)
         self._buf_records += 1
+        self._captures += 1
         if time.perf_counter() >= self._next_write_s:
             self.flush()
+        elif self._captures >= CAPTURES_PER_PACK:
+            self._pack_captures()
 
     def _pack_captures(self) -> None:
         """Replace the captures of the current batch by their control records."""
         fields = self._control_fields
         records = self._records
         pack = self._control_record
-        for i, r in enumerate(records):
-            if r.__class__ is not bytes:
-                if fields is None:
-                    raise TelemetryError("publish_control_later needs set_control_source() first")
-                records[i] = pack(*fields(r))
+        try:
+            for i in range(self._first_capture, len(records)):
+                r = records[i]
+                if r.__class__ is not bytes:
+                    if fields is None:
+                        raise TelemetryError(
+                            "publish_control_later needs set_control_source() first"
+                        )
+                    records[i] = pack(*fields(r))
+        except TelemetryError:  # a batch that cannot be packed is not sent
+            self.stats.dropped_records += self._buf_records
+            records.clear()
+            self._buf_records = self._captures = self._first_capture = 0
+            raise
+        self._first_capture = len(records)
+        self._captures = 0
 
     def _control_record(
         self,
@@ -669,6 +691,8 @@ class Telemetry:
         if not self.active:
             return
         self._next_write_s = time.perf_counter() + BATCH_S
+        if self._captures:
+            self._pack_captures()
         frames = self._frames
         n_frames = len(frames)
         if n_frames:
@@ -683,17 +707,9 @@ class Telemetry:
             self._records.append(payload)  # counted as frames, not as a record
         if not self._records:
             return
-        try:
-            self._pack_captures()
-        except TelemetryError:  # a batch that cannot be packed is not sent
-            self.stats.dropped_records += self._buf_records
-            self.stats.dropped_frames += n_frames
-            self._records.clear()
-            self._buf_records = 0
-            raise
         buf, records = b"".join(self._records), self._buf_records
         self._records.clear()
-        self._buf_records = 0
+        self._buf_records = self._first_capture = 0
         if self._dead or self._unsent_bytes > self._queue_bytes:
             self.stats.dropped_records += records
             self.stats.dropped_frames += n_frames
