@@ -2,7 +2,8 @@
 
 **Synthetic cycle.** A loop paced at 1 kHz by ``MonotonicClock.sleep_until`` runs one
 cycle's telemetry calls with realistic inputs: a ``…/control`` sample from numpy arrays
-and lists (as :class:`~berthil.loop.telemetry.TelemetryObserver` passes them), the
+and lists, kept by reference and packed at the flush (``publish_control_later``, as
+:class:`~berthil.loop.telemetry.TelemetryObserver` hands them over), the
 drives sample from a FeedbackSet and a HealthSnapshot, 13 CAN frames through
 ``frame_tap``, a truth sample from a GroundTruth. Measured per cycle: the time the loop
 spends in the telemetry calls (the cost), and how late the loop woke up against its
@@ -197,6 +198,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
 
             fbs = [feedback(k) for k in range(cycles)]  # the session's, not telemetry's cost
             fields = [control(k, x, q) for k in range(cycles)]  # the loop has them at hand
+            tel.set_control_source(lambda d: tuple(d.values()))  # in publish_control's order
 
             def step(k: int) -> None:
                 t = k * PERIOD_S
@@ -204,7 +206,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
                     tel.frame_tap(t, fid, frame, fid > 0x180)
                 tel.publish_drives(fbs[k], lambda: health.snapshot(t))
                 tel.publish_truth(k, t, lambda: truth(t))
-                tel.publish_control(**fields[k])
+                tel.publish_control_later(fields[k])
 
             try:
                 return run_loop(cycles, step)
@@ -542,7 +544,8 @@ def run_synthetic(iterations: int, repeats: int) -> str:
         )
     doc = (
         "Synthetic cycle: a 1 kHz loop (MonotonicClock.sleep_until) runs one realistic cycle of"
-        " telemetry calls: a control sample from numpy arrays and lists (as the loop has them),"
+        " telemetry calls: a control sample from numpy arrays and lists (as the loop has them;"
+        " kept by reference, packed every 5 cycles and at the flush),"
         " 13 CAN frames through `frame_tap`, the drives sample (FeedbackSet + HealthSnapshot)"
         " and a truth sample (at the configured rates, or every cycle). *cost* = time in the"
         " telemetry calls per cycle; *wake-up late* = how late the loop woke against its"
