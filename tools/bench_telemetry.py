@@ -24,7 +24,7 @@ Synthetic variants, interleaved per repeat:
 
 * *none*: the same loop without telemetry (wake-up baseline);
 * *process, default rates*: :class:`~berthil.telemetry.facade.Telemetry` as shipped
-  (drives every 10th, truth every 5th cycle), Zenoh and MCAP in the telemetry process;
+  (drives every 20th, truth every 10th cycle), Zenoh and MCAP in the telemetry process;
 * *process, all every cycle*: the same with drives and truth every cycle;
 * *writer thread*: the design the facade avoids: the same encoded messages handed to a
   thread in the loop's process that writes the MCAP and puts on Zenoh.
@@ -545,7 +545,8 @@ def run_synthetic(iterations: int, repeats: int) -> str:
     doc = (
         "Synthetic cycle: a 1 kHz loop (MonotonicClock.sleep_until) runs one realistic cycle of"
         " telemetry calls: a control sample from numpy arrays and lists (as the loop has them;"
-        " kept by reference, packed every 5 cycles and at the flush),"
+        " kept by reference, packed in the cycles that add a drives or truth sample and at the"
+        " flush),"
         " 13 CAN frames through `frame_tap`, the drives sample (FeedbackSet + HealthSnapshot)"
         " and a truth sample (at the configured rates, or every cycle). *cost* = time in the"
         " telemetry calls per cycle; *wake-up late* = how late the loop woke against its"

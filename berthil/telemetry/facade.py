@@ -2,10 +2,11 @@
 
 Each cycle's control values become one binary record (one ``struct.pack``, no JSON:
 :mod:`berthil.telemetry.wire`): at once (:meth:`Telemetry.publish_control`), or, for the
-controller loop, at the flush from the references its cycle kept
-(:meth:`Telemetry.publish_control_later`: the cycle pays ~1 µs, the batch is packed with
-warm caches); the frame tap keeps each CAN frame as a tuple, packed with the others at
-the flush. Every ``BATCH_S`` (20 ms) the batch goes to the
+controller loop, later from the references its cycle kept
+(:meth:`Telemetry.publish_control_later`: the cycle pays ~1 µs, the records are packed
+with warm caches in the cycles that do heavy work anyway, :data:`MAX_CAPTURES`); the
+frame tap keeps each CAN frame as a tuple, packed with the others at the flush. Every
+``BATCH_S`` (20 ms) the batch goes to the
 telemetry process (:mod:`berthil.telemetry.agent`) through a non-blocking pipe: one
 ``os.writev``, not one write per cycle. JSON encoding, Zenoh, MCAP, compression and
 disk I/O run in that process, so they cost the control loop neither GIL time nor a
@@ -88,10 +89,12 @@ BATCH_S = 0.02
 per cycle would put a syscall (~10-40 µs here) in every cycle; at 1 kHz this is one
 write per 20 cycles, and a subscriber sees the samples ~20 ms late (a monitor refreshes
 at ~10 Hz). Events, ``flush()`` and ``close()`` write at once."""
-CAPTURES_PER_PACK = 5
-"""The captures of :meth:`Telemetry.publish_control_later` are packed every this many
-cycles (and at each flush): in groups, with warm caches, but not all of a 20 ms batch in
-the one cycle that writes it (which would add ~0.3 ms to that cycle at 1 kHz)."""
+MAX_CAPTURES = 20
+"""The captures of :meth:`Telemetry.publish_control_later` are packed in the cycles that
+do heavy work anyway: before a drives, truth or event record is added (every 10th cycle
+with the emulator's truth), at the flush (every ``BATCH_S``), and when this many wait.
+Packing in other cycles would make more cycles heavy and so the loop's median cycle
+slower; packing all of a batch in one cycle would add ~0.3 ms to it."""
 IOV_MAX_BATCHES = 64
 """At most this many queued batches per ``os.writev``."""
 CLOSE_TIMEOUT_S = 30.0
@@ -511,7 +514,7 @@ class Telemetry:
         self._captures += 1
         if time.perf_counter() >= self._next_write_s:
             self.flush()
-        elif self._captures >= CAPTURES_PER_PACK:
+        elif self._captures >= MAX_CAPTURES:
             self._pack_captures()
 
     def _pack_captures(self) -> None:
@@ -670,6 +673,8 @@ class Telemetry:
         return list(self._session_info["session"]["joint_names"])
 
     def _add(self, kind: Kind, payload: bytes, t_s: float) -> None:
+        if self._captures:  # a heavy cycle anyway (see MAX_CAPTURES)
+            self._pack_captures()
         self._records.append(HEADER.pack(kind, len(payload), t_s) + payload)
         self._buf_records += 1
 
