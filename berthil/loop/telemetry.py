@@ -23,8 +23,9 @@ onto :class:`~berthil.telemetry.facade.Telemetry`:
 The cycle itself only keeps references (one tuple: the feedback, the loop's state and
 the lists of the law, the estimator and the loop, which are new objects every cycle and
 never changed afterwards; the feedback is immutable): the values are read, the norms
-computed and the record packed at the telemetry's next flush, for a batch of ~20 cycles
-(:meth:`~berthil.telemetry.facade.Telemetry.publish_control_later`). A cycle thus spends
+computed and the records packed later, several cycles at once, in a cycle that does heavy
+work anyway (a drives or truth sample, the 20 ms write:
+:meth:`~berthil.telemetry.facade.Telemetry.publish_control_later`). A cycle thus spends
 ~1 µs here instead of the ~4 µs (warm) to ~18 µs (between real cycles, with cold
 caches) of gathering and packing its own record. ``tests/test_loop_telemetry.py``
 checks every logged value against a copy taken in the cycle (the guard against an
@@ -167,9 +168,9 @@ class TelemetryObserver:
         )  # fmt: skip
 
     def _control_fields(self, capture: tuple[Any, ...]) -> tuple[Any, ...]:
-        """The ``…/control`` values of one cycle's capture (at the telemetry's flush, for a
-        batch of cycles at once: the norms and the feedback's arrays are made here, not in
-        the cycle)."""
+        """The ``…/control`` values of one cycle's capture (when the telemetry packs its
+        captures, several cycles at once: the norms and the feedback's arrays are made
+        here, not in the cycle)."""
         (fb, state, x, x_r, x_d, f_ext, tau_m, tau_g, current, c, dz, f, a, b, k,
          late) = capture  # fmt: skip
         hypot = math.hypot

@@ -214,7 +214,7 @@ class Telemetry:
         self._frames: list[tuple[float, int, bytes, bool]] = []
         self._records: list[Any] = []
         """Records of the current batch (joined at the flush): bytes, or the captures of
-        :meth:`publish_control_later` (packed at the flush)."""
+        :meth:`publish_control_later` (packed before the flush, MAX_CAPTURES)."""
         self._control_fields: Callable[[Any], Sequence[Any]] | None = None
         self._captures = 0
         """Captures of :meth:`publish_control_later` not yet packed."""
@@ -496,16 +496,18 @@ class Telemetry:
         self._control_fields = fields
 
     def publish_control_later(self, capture: Any) -> None:
-        """Publish and log one ``…/control`` sample from ``capture`` (not bytes, not None),
-        read at the next flush through the function given to :meth:`set_control_source`.
+        """Publish and log one ``…/control`` sample from ``capture`` (not bytes), read
+        later through the function given to :meth:`set_control_source`: at the latest at
+        the next flush (:data:`MAX_CAPTURES` says when).
 
         The hot path of :class:`~berthil.loop.telemetry.TelemetryObserver`: the loop only
         keeps the references of its cycle (its objects are new every cycle and never
-        changed afterwards), and the values are gathered and packed at the flush, for a
-        whole batch at once. The sample keeps its place among the other records.
+        changed afterwards), and the values are gathered and packed for several cycles at
+        once. The sample keeps its place among the other records.
 
-        Raises (at the flush):
-            TelemetryError: as :meth:`publish_control`, or no control source was set.
+        Raises (when the captures are packed: here, or in the call that packs them):
+            TelemetryError: as :meth:`publish_control`, or no control source was set; the
+                records of the batch are then dropped (and counted).
         """
         if not self.active:
             return
