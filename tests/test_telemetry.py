@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -94,6 +95,52 @@ def test_a_control_sample_goes_over_in_binary_and_is_logged_as_its_json(tmp_path
         "state": "stopping",
         "c": 0.25,
     }
+
+
+def test_captured_control_samples_are_packed_in_order_and_a_bad_one_is_an_error(
+    tmp_path: Path,
+) -> None:
+    """``publish_control_later``: the captures become the same records as
+    ``publish_control`` would make, in their places among the other records; a capture
+    that does not fit is a TelemetryError at its packing and its batch is counted as
+    dropped, not sent."""
+    cfg = telemetry_config(tmp_path, zenoh=False)
+    tel = Telemetry.from_config(cfg, clock=ManualClock(), joint_names=JOINTS)
+    fields = [synthetic_control(k, 0.002 * k) for k in range(12)]
+    try:
+
+        def later_then_flush(capture: int) -> None:  # packed at the latest at the flush
+            tel.publish_control_later(capture)
+            tel.flush()
+
+        with pytest.raises(TelemetryError, match="set_control_source"):
+            later_then_flush(0)
+        assert tel.stats.dropped_records == 1
+        tel.set_control_source(lambda k: tuple(fields[k].values()))
+        for k in range(6):
+            tel.publish_control_later(k)
+        tel.event("phase", "between")
+        tel.publish_control(**fields[6])
+        for k in range(7, 12):
+            tel.publish_control_later(k)
+        tel.flush()
+        bad = {**fields[0], "x_m": [0.0, 0.0]}
+        tel.set_control_source(lambda k: tuple(bad.values()))
+        with pytest.raises(TelemetryError, match=r"x_m.*2 values, expected 3"):
+            later_then_flush(0)
+    finally:
+        tel.close()
+    assert tel.stats.dropped_records == 2 and tel.stats.records == 13
+    log = read_log(tel.path)  # type: ignore[arg-type]
+    assert [p for _, p in log[KEYS.control]] == [encode(control_message(f)) for f in fields]
+    assert [json.loads(p)["name"] for _, p in log[KEYS.events]] == ["between"]
+    with open(tel.path, "rb") as f:  # type: ignore[arg-type]
+        order = [
+            json.loads(m.data).get("cycle", "event") if c.topic != KEYS.events else "event"
+            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+            if c.topic in (KEYS.control, KEYS.events)
+        ]
+    assert order == [0, 1, 2, 3, 4, 5, "event", 6, 7, 8, 9, 10, 11]
 
 
 # --------------------------------------------------------------------------- zenoh
@@ -239,3 +286,68 @@ def test_a_real_time_run_logs_each_cycles_lateness_from_the_deadline_monitor(
     assert len(logged) >= 0.3 * 500
     assert logged[0] == 0.0 and logged[1:] == monitored[: len(logged) - 1]
     assert all(x > 0.0 for x in logged[1:])  # a SYNC never goes out before its deadline
+
+
+class _CopyObserver:
+    """Copies, in the cycle, the values the telemetry observer only keeps references to."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def on_cycle(self, loop: Any, fb: Any, current_ma: Any) -> None:
+        ctl, est = loop.controller, loop.estimator
+        norm = lambda m: float(np.linalg.norm(np.array(m, dtype=float)))  # noqa: E731
+        self.rows.append(
+            {
+                "cycle": fb.cycle, "t_s": fb.t_s, "state": loop.state.value,
+                "q_rad": fb.q_rad.tolist(), "v_rad_s": fb.v_rad_s.tolist(),
+                "x_m": list(ctl.x_m), "x_r_m": list(loop.x_r_m), "x_d_m": list(ctl.x_d_m),
+                "f_ext_n": list(est.f_ext_n), "tau_measured_n_m": list(est.torque_measured_n_m),
+                "tau_gravity_n_m": list(est.torque_gravity_n_m),
+                "current_ma": [float(x) for x in current_ma],
+                "applied_current_ma": [float(x) for x in fb.applied_current_ma],
+                "saturated": fb.current_limit_active.tolist(), "c": ctl.c, "dz": ctl.dz_n,
+                "f_hat_norm": norm(ctl.f_hat), "a_hat_norm": norm(ctl.a_hat),
+                "b_hat_norm": norm(ctl.b_hat), "k_hat_norm": norm(ctl.k_hat),
+            }
+        )  # fmt: skip
+
+    def on_state(self, *args: Any) -> None:
+        pass
+
+
+def test_every_logged_control_value_is_the_one_of_its_own_cycle(tmp_path: Path) -> None:
+    """The observer keeps only references in the cycle and reads them at the flush: every
+    logged ``…/control`` value equals a copy taken in its cycle (nothing the loop changed
+    in place afterwards; a push makes the values move), through the hold of the stop."""
+    from loop_helpers import truth_estimator
+
+    from berthil.loop.controller import ControllerLoop
+    from berthil.loop.telemetry import TelemetryObserver
+    from berthil.model import ArmModel
+    from berthil.session import LockstepSession
+
+    cfg = telemetry_config(
+        tmp_path, "controller.safety.stop_hold_s=0.04", "emulator.world.forces=[{profile: step,"
+        " start_s: 0.02, duration_s: 0.1, peak_force_n: [0.0, 1.5, 0.0]}]", zenoh=False,
+    )  # fmt: skip
+    model = ArmModel.from_mjcf()
+    copies = _CopyObserver()
+    with LockstepSession.from_config(cfg) as session:
+        force = truth_estimator(cfg, session, model, n_poses=40)
+        tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
+        observers = [TelemetryObserver.for_session(tel, session), copies]
+        try:
+            ControllerLoop(session, model, cfg, force, observers=observers).run(0.12)
+        finally:
+            stats = tel.close()
+    logged = [json.loads(p) for _, p in read_log(tel.path)[KEYS.control]]  # type: ignore[arg-type]
+    assert stats.dropped_records == 0 and len(logged) == len(copies.rows) > 60
+    assert {r["state"] for r in copies.rows} == {"running", "stopping"}
+    assert len({tuple(r["f_ext_n"]) for r in copies.rows}) > 30  # the values do move
+    norms = ("f_hat_norm", "a_hat_norm", "b_hat_norm", "k_hat_norm")
+    for got, want in zip(logged, copies.rows, strict=True):
+        assert {k: got[k] for k in want if k not in norms} == {
+            k: v for k, v in want.items() if k not in norms
+        }
+        assert [got[k] for k in norms] == pytest.approx([want[k] for k in norms], rel=1e-12)

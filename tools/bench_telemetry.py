@@ -2,7 +2,8 @@
 
 **Synthetic cycle.** A loop paced at 1 kHz by ``MonotonicClock.sleep_until`` runs one
 cycle's telemetry calls with realistic inputs: a ``…/control`` sample from numpy arrays
-and lists (as :class:`~berthil.loop.telemetry.TelemetryObserver` passes them), the
+and lists, kept by reference and packed at the flush (``publish_control_later``, as
+:class:`~berthil.loop.telemetry.TelemetryObserver` hands them over), the
 drives sample from a FeedbackSet and a HealthSnapshot, 13 CAN frames through
 ``frame_tap``, a truth sample from a GroundTruth. Measured per cycle: the time the loop
 spends in the telemetry calls (the cost), and how late the loop woke up against its
@@ -23,7 +24,7 @@ Synthetic variants, interleaved per repeat:
 
 * *none*: the same loop without telemetry (wake-up baseline);
 * *process, default rates*: :class:`~berthil.telemetry.facade.Telemetry` as shipped
-  (drives every 10th, truth every 5th cycle), Zenoh and MCAP in the telemetry process;
+  (drives every 20th, truth every 10th cycle), Zenoh and MCAP in the telemetry process;
 * *process, all every cycle*: the same with drives and truth every cycle;
 * *writer thread*: the design the facade avoids: the same encoded messages handed to a
   thread in the loop's process that writes the MCAP and puts on Zenoh.
@@ -33,6 +34,8 @@ Usage: ``python tools/bench_telemetry.py [--iterations N] [--repeats R] [--write
 
 from __future__ import annotations
 
+import math
+import os
 import queue
 import tempfile
 import threading
@@ -195,6 +198,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
 
             fbs = [feedback(k) for k in range(cycles)]  # the session's, not telemetry's cost
             fields = [control(k, x, q) for k in range(cycles)]  # the loop has them at hand
+            tel.set_control_source(lambda d: tuple(d.values()))  # in publish_control's order
 
             def step(k: int) -> None:
                 t = k * PERIOD_S
@@ -202,7 +206,7 @@ def variants(tmp: Path) -> dict[str, Callable[[int], tuple[list[float], list[flo
                     tel.frame_tap(t, fid, frame, fid > 0x180)
                 tel.publish_drives(fbs[k], lambda: health.snapshot(t))
                 tel.publish_truth(k, t, lambda: truth(t))
-                tel.publish_control(**fields[k])
+                tel.publish_control_later(fields[k])
 
             try:
                 return run_loop(cycles, step)
@@ -314,6 +318,17 @@ class _Switched:
         self.observer.on_state(*args)
 
 
+def process_cpu_s(pid: int | None) -> float:
+    """CPU time (user + system, all threads) of process ``pid`` so far [s] (Linux
+    ``/proc``; NaN without it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, TypeError):
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
     """The controller loop paced at 1 kHz, telemetry on and off in alternating blocks of
     ``block`` cycles (see the module docstring)."""
@@ -347,8 +362,11 @@ def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
             session, model, cfg, truth_estimator(cfg, session, model),
             observers=[switched, pacer],
         )  # fmt: skip
+        pid = tel._proc.pid if tel._proc is not None else None
+        cpu0, wall0 = process_cpu_s(pid), time.monotonic()
         try:
             loop.run((cycles + WARM_UP_CYCLES) * session.period_s)
+            agent_cpu = (process_cpu_s(pid) - cpu0) / (time.monotonic() - wall0)
         finally:
             tel.close()
     settle = block // 5  # the first cycles of a block still see the other's after-effects
@@ -363,6 +381,7 @@ def real_loop(cycles: int, block: int, tmp: Path) -> dict[str, list[float]]:
         "observer": switched.spent,
         "tap_per_cycle": [switched.tap_s / max(1, len(switched.spent))],
         "dropped": [float(tel.stats.dropped_records)],
+        "agent_cpu": [agent_cpu],
     }
 
 
@@ -371,6 +390,7 @@ def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
     off: list[float] = []
     observer: list[float] = []
     taps: list[float] = []
+    agent_cpu: list[float] = []
     dropped = 0
     diffs = []
     with tempfile.TemporaryDirectory() as d:
@@ -380,6 +400,7 @@ def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
             off += r["off"]
             observer += r["observer"]
             taps += r["tap_per_cycle"]
+            agent_cpu += r["agent_cpu"]
             dropped += int(sum(r["dropped"]))
             diffs.append(us(r["on"], 50) - us(r["off"], 50))
     rows = [
@@ -406,7 +427,11 @@ def run_real_loop(cycles: int, repeats: int, block: int = 100) -> str:
         f" {cost_mean:.1f} us on mean; inside the observer alone: median {us(observer, 50):.1f}"
         f" us, mean {float(np.mean(observer)) * 1e6:.1f} us, p99 {us(observer, 99):.1f} us; in"
         f" the frame tap (inside the session step, ~13 frames per cycle, timed per call):"
-        f" {float(np.mean(taps)) * 1e6:.1f} us per cycle. Records dropped: {dropped}. Budget"
+        f" {float(np.mean(taps)) * 1e6:.1f} us per cycle. The telemetry process (Zenoh, MCAP;"
+        " its CPU time over the run's wall time, all its threads, telemetry on half the"
+        f" time): {100 * float(np.mean(agent_cpu)):.1f} % of a core"
+        f" ({', '.join(f'{100 * x:.1f}' for x in agent_cpu)} per run)."
+        f" Records dropped: {dropped}. Budget"
         " (issue 11): 30 us median.\n"
     )
 
@@ -519,7 +544,9 @@ def run_synthetic(iterations: int, repeats: int) -> str:
         )
     doc = (
         "Synthetic cycle: a 1 kHz loop (MonotonicClock.sleep_until) runs one realistic cycle of"
-        " telemetry calls: a control sample from numpy arrays and lists (as the loop has them),"
+        " telemetry calls: a control sample from numpy arrays and lists (as the loop has them;"
+        " kept by reference, packed in the cycles that add a drives or truth sample and at the"
+        " flush),"
         " 13 CAN frames through `frame_tap`, the drives sample (FeedbackSet + HealthSnapshot)"
         " and a truth sample (at the configured rates, or every cycle). *cost* = time in the"
         " telemetry calls per cycle; *wake-up late* = how late the loop woke against its"

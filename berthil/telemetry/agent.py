@@ -71,6 +71,8 @@ class StartInfo(msgspec.Struct, frozen=True, kw_only=True):
     zenoh: ZenohConfig | None
     params_enabled: bool
     params_allowed: list[str]
+    nice: int = 0
+    """The process's nice value (with SCHED_BATCH): :func:`yield_to_the_loop`."""
     metadata: dict[str, dict[str, str]]
     attachments: list[Attachment]
     session: dict[str, Any]
@@ -119,6 +121,7 @@ class Agent:
         self.params_refused = 0
         self.frames_too_long = 0
         self._codec = ControlCodec(len(start.joint_names)) if start.joint_names else None
+        self._can_key = self.keys.can
         self._topic = {
             Kind.CONTROL: self.keys.control,
             Kind.DRIVES: self.keys.drives,
@@ -221,21 +224,19 @@ class Agent:
             self.published += 1
 
     def _frames(self, payload: bytes) -> None:
-        writer = self.writer
-        channel = self.start.channel
-        parts = []
-        for t, fid, data, rx in unpack_frames(payload):
-            if len(data) > MAX_DLC:  # cut to 8 bytes on the way: not a frame to log
-                self._frame_too_long(fid, len(data))
-                continue
-            if writer is not None:
-                p = writer.frame_payload(t, fid, data, rx)
-                writer.write_frame_payload(t, p)
-            else:
-                p = _frame_json(t, fid, data, rx, channel)
-            parts.append(p)
+        frames = list(unpack_frames(payload))
+        if any(len(f[2]) > MAX_DLC for f in frames):  # cut to 8 bytes on the way: not logged
+            for _, fid, data, _ in frames:
+                if len(data) > MAX_DLC:
+                    self._frame_too_long(fid, len(data))
+            frames = [f for f in frames if len(f[2]) <= MAX_DLC]
+        if self.writer is not None:
+            parts = self.writer.write_frames(frames)
+        else:
+            channel = self.start.channel
+            parts = [_frame_json(t, fid, data, rx, channel) for t, fid, data, rx in frames]
         if parts:
-            self._publish(self.keys.can, b'{"frames":[' + b",".join(parts) + b"]}")
+            self._publish(self._can_key, b'{"frames":[' + b",".join(parts) + b"]}")
 
     def _frame_too_long(self, fid: int, dlc: int) -> None:
         self.frames_too_long += 1
@@ -308,6 +309,19 @@ def _attachment_bytes(att: Attachment) -> bytes:
     return Path(att.path).read_bytes()
 
 
+def yield_to_the_loop(nice: int) -> None:
+    """Let the control loop run first when the two compete for a core: SCHED_BATCH (this
+    process never preempts another task on waking up: the loop's cycle is not cut by the
+    agent's 5 ms polls) and ``nice`` (a smaller share of a busy core; at 5 still ~3x
+    what the agent needs at 1 kHz against two busy tasks on two cores). Linux only
+    (elsewhere nothing changes); called before Zenoh starts its threads, which inherit
+    both."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    if nice > 0:
+        os.nice(nice)
+
+
 def run(fd_in: int, fd_out: int) -> int:
     """The agent's main loop; returns the exit code."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -324,7 +338,9 @@ def run(fd_in: int, fd_out: int) -> int:
             records = list(reader.feed(data))
             for i, (kind, _t, payload) in enumerate(records):
                 if kind is Kind.START:
-                    agent = Agent(_start_decoder.decode(payload), status)
+                    start = _start_decoder.decode(payload)
+                    yield_to_the_loop(start.nice)
+                    agent = Agent(start, status)
                     backlog = records[i + 1 :]
                     break
         status.send(ready={"pid": os.getpid(), "path": agent.start.log_path})
