@@ -120,6 +120,14 @@ def test_phi_folded_onto_the_products_equals_phi_times_w(q: list[float], seed: i
         rows, constant = regressor.fold(phi)
         folded = np.array(constant) + np.array(rows) @ regressor.monomials_list(q)
         assert np.allclose(folded, phi @ regressor.evaluate(np.array(q)), rtol=0.0, atol=1e-12)
+        # the compiled form: the same floats, summed left to right, bit for bit
+        expected = []
+        for row, k in zip(rows, constant, strict=True):
+            acc = 0.0
+            for r, m in zip(row, regressor.monomials_list(q), strict=True):
+                acc += r * m
+            expected.append(k + acc)
+        assert regressor.folded_function(phi)(*q) == expected
     with pytest.raises(CalibrationError, match="7 columns"):
         AXIAL.fold(np.zeros((4, 6)))
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from operator import mul
 from typing import NamedTuple
 
 import numpy as np
@@ -378,8 +377,8 @@ class ExternalForceEstimator:
 
     __slots__ = (
         "_dz",
-        "_g_constant",
-        "_g_rows",
+        "_fast_sigma",
+        "_g_folded",
         "_method",
         "_offset",
         "_phi",
@@ -417,12 +416,17 @@ class ExternalForceEstimator:
         self._offset = [float(o) for o in offset_counts]
         self._phi: list[list[float]] = phi_a.tolist()
         self._regressor = regressor
-        # φ·W(q) = constant + rows · (the regressor's products at q)
-        self._g_rows, self._g_constant = regressor.fold(phi_a)
+        # φ·W(q) = constant + rows · (the regressor's products at q), compiled
+        self._g_folded = regressor.folded_function(phi_a)
         self._dz = [float(w) for w in dead_zone_n_m]
         self._method = ForceInverse(method)
         self._sigma_min = float(min_singular_value_m_per_rad)
         self._rho = float(damping_m_per_rad)
+        # σ_min of the well-conditioned shortcut (svd: its own, pinv: 0; damped: none)
+        self._fast_sigma: float | None = {
+            ForceInverse.SVD: self._sigma_min,
+            ForceInverse.PINV: 0.0,
+        }.get(self._method)
 
     @property
     def method(self) -> ForceInverse:
@@ -470,10 +474,8 @@ class ExternalForceEstimator:
 
     def gravity_torque_list(self, q_rad: Sequence[float]) -> list[float]:
         """T_G = φ·W(q) [N·m], 4 floats (scalar math, φ folded onto W's products)."""
-        m = self._regressor.monomials_list(q_rad)
-        (r0, r1, r2, r3), (k0, k1, k2, k3) = self._g_rows, self._g_constant
-        return [k0 + sum(map(mul, r0, m)), k1 + sum(map(mul, r1, m)),
-                k2 + sum(map(mul, r2, m)), k3 + sum(map(mul, r3, m))]  # fmt: skip
+        q0, q1, q2, q3 = q_rad
+        return self._g_folded(q0, q1, q2, q3)
 
     def gravity_torque_n_m(self, q_rad: npt.ArrayLike) -> FloatArray:
         """T_G = φ·W(q) of eq. (19) [N·m], shape (4,)."""
@@ -496,11 +498,11 @@ class ExternalForceEstimator:
             known_torque_n_m: body-own torques besides gravity, as for :meth:`estimate`.
         """
         c0, c1, c2, c3 = bridge_counts
-        o, k = self._offset, self._scale_inv
-        m0, m1, m2, m3 = t_meas = [
-            (c0 - o[0]) * k[0], (c1 - o[1]) * k[1], (c2 - o[2]) * k[2], (c3 - o[3]) * k[3]
-        ]  # fmt: skip
-        g0, g1, g2, g3 = t_g = self.gravity_torque_list(q_rad)
+        o0, o1, o2, o3 = self._offset
+        s0, s1, s2, s3 = self._scale_inv
+        m0, m1, m2, m3 = t_meas = [(c0 - o0) * s0, (c1 - o1) * s1, (c2 - o2) * s2, (c3 - o3) * s3]
+        q0, q1, q2, q3 = q_rad
+        g0, g1, g2, g3 = t_g = self._g_folded(q0, q1, q2, q3)  # eq. (19): φ·W(q)
         if known_torque_n_m is not None:
             k0, k1, k2, k3 = known_torque_n_m
             g0, g1, g2, g3 = g0 + k0, g1 + k1, g2 + k2, g3 + k3
@@ -515,14 +517,12 @@ class ExternalForceEstimator:
         x = m3 - g3
         e3 = x - w3 if x > w3 else (x + w3 if x < -w3 else 0.0)
         t_ext = [e0, e1, e2, e3]
-        method = self._method
-        if method is not ForceInverse.DAMPED:  # the common case: nothing to drop
-            f = force_if_well_conditioned(
-                jacobian, t_ext, self._sigma_min if method is ForceInverse.SVD else 0.0
-            )
+        sigma = self._fast_sigma
+        if sigma is not None:  # the common case: nothing to drop
+            f = force_if_well_conditioned(jacobian, t_ext, sigma)
             if f is not None:
                 return ExternalForceValues(t_meas, t_g, t_ext, list(f), 0)
-        sol = force_from_torque(jacobian, t_ext, method, self._sigma_min, self._rho)
+        sol = force_from_torque(jacobian, t_ext, self._method, self._sigma_min, self._rho)
         return ExternalForceValues(t_meas, t_g, t_ext, list(sol.force_n), sol.n_dropped)
 
     def estimate(

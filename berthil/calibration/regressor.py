@@ -58,8 +58,9 @@ from __future__ import annotations
 import itertools
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -74,6 +75,9 @@ N_JOINTS = 4
 CONSTANT_TERM = "constant"
 _ONE: Monomial = (0, 0, 0, 0)
 _PRODUCT_RE = re.compile(r"([sc])([1-4])")
+
+FoldedGravity = Callable[[float, float, float, float], list[float]]
+"""φ · W(q) at q0..q3 [rad]: one float per row of φ (:meth:`GravityRegressor.folded_function`)."""
 
 
 def parse_monomial(text: str) -> Monomial:
@@ -232,6 +236,40 @@ class GravityRegressor:
                 for j, row in enumerate(rows):
                     row[i] += float(phi_a[j, t]) * coef
         return rows, phi_a[:, -1].tolist()
+
+    def folded_function(self, phi: npt.ArrayLike) -> FoldedGravity:
+        """φ · W(q) as one straight-line Python function of q0..q3 (the control-loop form).
+
+        The same arithmetic as ``constant + rows · monomials_list(q)`` of :meth:`fold`, in
+        the same order (so bit for bit the same floats): the sines and cosines once, each
+        product of :attr:`monomials` left to right over its joints, each row's sum left to
+        right, the constant added last. Written out as source and compiled once here,
+        because a loop over the products costs ~3x the arithmetic in the interpreter (each
+        coefficient becomes a literal); the source is the function's docstring.
+
+        Args:
+            phi: φ, shape (n, p) (rows: joints; columns: this basis's terms).
+
+        Raises:
+            CalibrationError: φ has not p columns.
+        """
+        rows, constant = self.fold(phi)
+        lines = ["def folded(q0, q1, q2, q3):"]
+        lines += [f"    s{j} = sin(q{j}); c{j} = cos(q{j})" for j in range(N_JOINTS)]
+        for i, mono in enumerate(self._monomials):
+            factors = [f"{'sc'[k - 1]}{j}" for j, k in enumerate(mono) if k]
+            lines.append(f"    m{i} = {' * '.join(factors) or '1.0'}")
+        out = []
+        for row, k in zip(rows, constant, strict=True):
+            terms = " + ".join(f"{c!r} * m{i}" for i, c in enumerate(row)) or "0"
+            out.append(f"{k!r} + (0.0 + {terms})")
+        lines.append(f"    return [{', '.join(out)}]")
+        source = "\n".join(lines) + "\n"
+        namespace: dict[str, Any] = {"sin": math.sin, "cos": math.cos}
+        exec(compile(source, f"<φ·W(q), regressor {self._name}>", "exec"), namespace)
+        fn: FoldedGravity = namespace["folded"]
+        fn.__doc__ = source
+        return fn
 
     def evaluate(self, q: npt.ArrayLike) -> FloatArray:
         """W(q), shape (p,).
