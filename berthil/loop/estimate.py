@@ -134,35 +134,39 @@ class StateEstimator:
             terms.update(q)  # always: a caller may refill one array in place each cycle
         known = None
         if self.compensate_link_dynamics:
-            a0, a1, a2, a3 = self.qdd_rad_s2
+            qdd = self.qdd_rad_s2
+            a0, a1, a2, a3 = qdd
             vl = v.tolist()
             prev = self._v_prev
             if prev is not None:
                 b, t = self._beta, self.period_s
-                a0 += b * ((vl[0] - prev[0]) / t - a0)
-                a1 += b * ((vl[1] - prev[1]) / t - a1)
-                a2 += b * ((vl[2] - prev[2]) / t - a2)
-                a3 += b * ((vl[3] - prev[3]) / t - a3)
-                self.qdd_rad_s2 = [a0, a1, a2, a3]
+                p0, p1, p2, p3 = prev
+                w0, w1, w2, w3 = vl
+                a0 += b * ((w0 - p0) / t - a0)
+                a1 += b * ((w1 - p1) / t - a1)
+                a2 += b * ((w2 - p2) / t - a2)
+                a3 += b * ((w3 - p3) / t - a3)
+                qdd = self.qdd_rad_s2 = [a0, a1, a2, a3]
             self._v_prev = vl
             # (M − I_a) q̈ + V q̇ = rnea(q, q̇, q̈) − G − I_a q̈
-            tau = terms.inverse_dynamics(v, np.array(self.qdd_rad_s2))
-            g, ia = terms.g, self._armature
+            t0, t1, t2, t3 = terms.inverse_dynamics(v, np.array(qdd))
+            g0, g1, g2, g3 = terms.g
+            i0, i1, i2, i3 = self._armature
             known = self.torque_dynamics_n_m = [
-                tau[0] - g[0] - ia[0] * a0, tau[1] - g[1] - ia[1] * a1,
-                tau[2] - g[2] - ia[2] * a2, tau[3] - g[3] - ia[3] * a3,
+                t0 - g0 - i0 * a0, t1 - g1 - i1 * a1, t2 - g2 - i2 * a2, t3 - g3 - i3 * a3,
             ]  # fmt: skip
         jac = terms.jac
-        est = self.force.estimate_list(q.tolist(), fb.bridge_counts.tolist(), jac, known)
-        raw = est.f_ext_n
+        t_meas, t_g, t_ext, raw, _ = self.force.estimate_list(
+            terms.q_list, fb.bridge_counts.tolist(), jac, known
+        )
+        r0, r1, r2 = raw
+        f0, f1, f2 = self.f_ext_n
         a = self._alpha
-        f = self.f_ext_n
-        self.f_ext_n = [f[0] + a * (raw[0] - f[0]), f[1] + a * (raw[1] - f[1]),
-                        f[2] + a * (raw[2] - f[2])]  # fmt: skip
+        self.f_ext_n = [f0 + a * (r0 - f0), f1 + a * (r1 - f1), f2 + a * (r2 - f2)]
         self.q_rad = q
         self.v_rad_s = v
         self.f_ext_raw_n = raw
-        self.torque_measured_n_m = est.torque_measured_n_m
-        self.torque_gravity_n_m = est.torque_gravity_n_m
-        self.torque_external_n_m = est.torque_external_n_m
+        self.torque_measured_n_m = t_meas
+        self.torque_gravity_n_m = t_g
+        self.torque_external_n_m = t_ext
         self._jac = jac

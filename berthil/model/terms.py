@@ -38,6 +38,7 @@ class CycleTerms:
     * ``dg``: ∂G/∂q [N·m/rad], 4 rows of 4 floats (``dg[i][j]`` = ∂G_i/∂q_j);
     * ``mass``: M, joint-space inertia with rotor armature [kg·m²], 4 rows of 4 floats,
       exactly symmetric.
+    * ``q_list``: the configuration itself, 4 floats [rad] (for the callers' scalar math).
 
     Each ``update`` rebinds the attributes to new lists (a caller may keep the old ones).
     Owns one pinocchio ``Data``: one instance per thread.
@@ -54,6 +55,7 @@ class CycleTerms:
         "jac",
         "mass",
         "q",
+        "q_list",
         "x",
     )
 
@@ -74,6 +76,8 @@ class CycleTerms:
         self.mass: list[list[float]] = [[0.0] * 4 for _ in range(4)]
         self.q: FloatArray | None = None
         """The configuration the terms were last evaluated at (the array given)."""
+        self.q_list: list[float] = [0.0] * 4
+        """The same configuration as 4 floats [rad] (``q.tolist()``, once per update)."""
 
     def update(self, q_rad: FloatArray) -> None:
         """Evaluate every term at ``q_rad``: float64 array of shape (4,) [rad], joint order.
@@ -86,6 +90,7 @@ class CycleTerms:
         """
         model, data, fid = self._model, self._data, self._fid
         self.q = q_rad
+        self.q_list = q_rad.tolist()
         self.dg = pin.computeGeneralizedGravityDerivatives(model, data, q_rad).tolist()
         if self._one_pass:
             self.g = data.g.tolist()
