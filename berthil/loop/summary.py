@@ -63,11 +63,14 @@ class RunStatistics:
         self.saturated_cycles = 0
         self.states: list[tuple[float, str, StopReason | None]] = []
         self.late_cycles = 0
-        self.last: Status | None = None
+        # the last cycle's (t, state, error, |F_ext|, c, current fraction): ``last`` is
+        # built from it when read (the status line reads it a few times a second)
+        self._last: tuple[float, LoopState, float, float, float, float] | None = None
 
     def on_cycle(self, loop: ControllerLoop, fb: FeedbackSet, current_ma: Sequence[float]) -> None:
         self.cycles += 1
-        running = loop.state is LoopState.RUNNING
+        t, state = loop.t_run_s, loop.state
+        running = state is LoopState.RUNNING
         ctl = loop.controller
         c = ctl.c
         if running:
@@ -76,7 +79,7 @@ class RunStatistics:
             sq = d0 * d0 + d1 * d1 + d2 * d2
             err = math.sqrt(sq)
             self.running_cycles += 1
-            if loop.t_run_s > RMS_SKIP_S:
+            if t > RMS_SKIP_S:
                 self._sq_error_sum += sq
                 self._sq_error_n += 1
             if err > self.max_error_m:
@@ -98,7 +101,15 @@ class RunStatistics:
             self.max_current_fraction = frac
         if self.cycles % LATE_EVERY_N_CYCLES == 0:
             self._read_late(loop)
-        self.last = Status(loop.t_run_s, loop.state.value, err, f_norm, c, frac, self.late_cycles)
+        self._last = (t, state, err, f_norm, c, frac)
+
+    @property
+    def last(self) -> Status | None:
+        """The live status of the last cycle seen (None before the first)."""
+        if self._last is None:
+            return None
+        t, state, err, f_norm, c, frac = self._last
+        return Status(t, state.value, err, f_norm, c, frac, self.late_cycles)
 
     def on_state(self, loop: ControllerLoop, state: LoopState, reason: StopReason | None) -> None:
         self.states.append((loop.t_run_s, state.value, reason))
