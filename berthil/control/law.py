@@ -255,7 +255,7 @@ class ComplianceController:
             terms.update(q_rad)
         self._observed = None
         (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23) = terms.jac
-        q0, q1, q2, q3 = q_rad.tolist()
+        q0, q1, q2, q3 = terms.q_list  # q_rad, evaluated above or by observe
         v0, v1, v2, v3 = (
             v_rad_per_s.tolist() if isinstance(v_rad_per_s, np.ndarray) else v_rad_per_s
         )

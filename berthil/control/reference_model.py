@@ -163,25 +163,32 @@ class ReferenceModel:
             (X_d [m], Ẋ_d [m/s], Ẍ_d [m/s²]) at this sample, lists of 3 floats.
         """
         (e0, e1, e2), (r0, r1, r2) = self.deviation_m, self.deviation_rate_m_per_s
-        u0, u1, u2 = -f_ext_paper_n[0], -f_ext_paper_n[1], -f_ext_paper_n[2]  # eq. (8)
+        fe0, fe1, fe2 = f_ext_paper_n
+        u0, u1, u2 = -fe0, -fe1, -fe2  # eq. (8)
         ax, ay, az = self._axes
-        x_d = [x_r[0] + e0, x_r[1] + e1, x_r[2] + e2]
-        xd_d = [xd_r[0] + r0, xd_r[1] + r1, xd_r[2] + r2]
+        xp00, xp01, xp10, xp11, xg0, xg1, x_im, x_cm, x_km = ax
+        yp00, yp01, yp10, yp11, yg0, yg1, y_im, y_cm, y_km = ay
+        zp00, zp01, zp10, zp11, zg0, zg1, z_im, z_cm, z_km = az
+        xr0, xr1, xr2 = x_r
+        vr0, vr1, vr2 = xd_r
+        ar0, ar1, ar2 = xdd_r
+        x_d = [xr0 + e0, xr1 + e1, xr2 + e2]
+        xd_d = [vr0 + r0, vr1 + r1, vr2 + r2]
         # Ẍ_d = Ẍ_r + ε̈, M_s ε̈ = −F_ext − C_s ε̇ − K_s ε
         xdd_d = [
-            xdd_r[0] + u0 * ax[6] - ax[7] * r0 - ax[8] * e0,
-            xdd_r[1] + u1 * ay[6] - ay[7] * r1 - ay[8] * e1,
-            xdd_r[2] + u2 * az[6] - az[7] * r2 - az[8] * e2,
+            ar0 + u0 * x_im - x_cm * r0 - x_km * e0,
+            ar1 + u1 * y_im - y_cm * r1 - y_km * e1,
+            ar2 + u2 * z_im - z_cm * r2 - z_km * e2,
         ]
         # (ε, ε̇)⁺ = Φ (ε, ε̇) + Γ u, u held over the period
         self.deviation_m = [
-            ax[0] * e0 + ax[1] * r0 + ax[4] * u0,
-            ay[0] * e1 + ay[1] * r1 + ay[4] * u1,
-            az[0] * e2 + az[1] * r2 + az[4] * u2,
+            xp00 * e0 + xp01 * r0 + xg0 * u0,
+            yp00 * e1 + yp01 * r1 + yg0 * u1,
+            zp00 * e2 + zp01 * r2 + zg0 * u2,
         ]
         self.deviation_rate_m_per_s = [
-            ax[2] * e0 + ax[3] * r0 + ax[5] * u0,
-            ay[2] * e1 + ay[3] * r1 + ay[5] * u1,
-            az[2] * e2 + az[3] * r2 + az[5] * u2,
+            xp10 * e0 + xp11 * r0 + xg1 * u0,
+            yp10 * e1 + yp11 * r1 + yg1 * u1,
+            zp10 * e2 + zp11 * r2 + zg1 * u2,
         ]
         return x_d, xd_d, xdd_d

@@ -224,7 +224,8 @@ class ControllerLoop:
             reason = safety.check_feedback(fb)
             if reason is not None:
                 break
-            estimator.update(fb, ctl.observe(fb.q_rad))
+            q, v = fb.q_rad, fb.v_rad_s
+            estimator.update(fb, ctl.observe(q))
             reason = safety.check_state(fb, estimator.f_ext_n)
             if reason is not None:
                 break
@@ -240,7 +241,7 @@ class ControllerLoop:
             self.x_r_m = x_r
             f_ext = estimator.f_ext_n if use_f_ext else zero
             try:
-                current = ctl.step(fb.q_rad, fb.v_rad_s, x_r, xd_r, xdd_r, f_ext)
+                current = ctl.step(q, v, x_r, xd_r, xdd_r, f_ext)
             except (SingularConfigurationError, NonFiniteControlError) as exc:
                 reason = StopReason(StopCause.CONTROL_LAW, fb.cycle, fb.t_s, str(exc))
                 break

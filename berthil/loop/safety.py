@@ -123,6 +123,14 @@ class SafetyMonitor:
         self._upper = [float(x) - margin for x in upper_rad]
         self._armed = [False] * len(self._lower)
         self._all_armed = False
+        self._speed_limit = config.cartesian_speed_limit_m_per_s
+        self._f_ext_bound = config.f_ext_bound_n
+        self._estimate_bounds = (
+            config.f_hat_bound_n,
+            config.a_hat_bound_kg,
+            config.b_hat_bound_n_s_per_m,
+            config.k_hat_bound_n_s_per_m,
+        )
 
     def reset(self) -> None:
         """A new run: every joint's limit check waits until the joint is inside the margin."""
@@ -175,7 +183,7 @@ class SafetyMonitor:
                 self._all_armed = True
         f0, f1, f2 = f_ext_n
         f = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-        if not f <= self.config.f_ext_bound_n:  # NaN too
+        if not f <= self._f_ext_bound:  # NaN too
             return StopReason(
                 StopCause.ESTIMATE,
                 fb.cycle,
@@ -205,10 +213,10 @@ class SafetyMonitor:
 
     def check_control(self, fb: FeedbackSet, ctl: ComplianceController) -> StopReason | None:
         """Controlled causes seen by the law: Cartesian speed, the adaptive estimates."""
-        c = self.config
         x0, x1, x2 = ctl.xdot_m_per_s
         speed = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-        if not speed <= c.cartesian_speed_limit_m_per_s:
+        c = self.config
+        if not speed <= self._speed_limit:
             return StopReason(
                 StopCause.SPEED,
                 fb.cycle,
@@ -221,13 +229,9 @@ class SafetyMonitor:
         a_hat = _norm3x3(ctl.a_hat)
         b_hat = _norm3x3(ctl.b_hat)
         k_hat = _norm3x3(ctl.k_hat)
-        if (
-            f_hat <= c.f_hat_bound_n
-            and a_hat <= c.a_hat_bound_kg
-            and b_hat <= c.b_hat_bound_n_s_per_m
-            and k_hat <= c.k_hat_bound_n_s_per_m
-        ):  # NaN fails every comparison
-            return None
+        f_bound, a_bound, b_bound, k_bound = self._estimate_bounds
+        if f_hat <= f_bound and a_hat <= a_bound and b_hat <= b_bound and k_hat <= k_bound:
+            return None  # NaN fails every comparison
         for name, value, bound in (
             ("‖f̂‖", f_hat, c.f_hat_bound_n),
             ("‖Â‖", a_hat, c.a_hat_bound_kg),

@@ -146,7 +146,7 @@ class ArmModel:
         self._upper: FloatArray = np.array(model.upperPositionLimit, dtype=np.float64)
         self._neutral: FloatArray = np.deg2rad(np.array(NEUTRAL_POSE_DEG, dtype=np.float64))
         self._link_masses_kg = _link_masses(model)
-        self._full_m = _fills_both_triangles(model)
+        self._full_m = fills_both_triangles(model)
 
     @classmethod
     def from_mjcf(cls, path: str | Path = ARM_MODEL_PATH) -> ArmModel:
@@ -495,7 +495,7 @@ def _symmetric_from_upper(m: FloatArray) -> FloatArray:
     return out
 
 
-def _fills_both_triangles(model: pin.Model) -> bool:
+def fills_both_triangles(model: pin.Model) -> bool:
     """Whether this pinocchio's CRBA and computeAllTerms write the whole of data.M.
 
     Older pinocchio releases only guarantee the upper triangle; pinocchio 4.1 fills both.

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from berthil.model.arm import END_EFFECTOR_FRAME, ArmModel
+from berthil.model.arm import END_EFFECTOR_FRAME, ArmModel, fills_both_triangles
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -48,6 +48,7 @@ class CycleTerms:
         "_armature",
         "_data",
         "_fid",
+        "_full_m",
         "_model",
         "_one_pass",
         "dg",
@@ -64,6 +65,7 @@ class CycleTerms:
         self._data = self._model.createData()
         self._fid = arm.end_effector_frame_id
         self._one_pass = gravity_derivative_pass_fills_kinematics(self._model)
+        self._full_m = fills_both_triangles(self._model)
         armature = [float(x) for x in self._model.armature]
         # I_a that inverse_dynamics adds itself where rnea leaves it out (older pinocchio)
         self._armature: list[float] | None = (
@@ -99,16 +101,16 @@ class CycleTerms:
             self.g = pin.computeGeneralizedGravity(model, data, q_rad).tolist()
         self.x = pin.updateFramePlacement(model, data, fid).translation.tolist()
         self.jac = pin.getFrameJacobian(model, data, fid, _LWA)[:3].tolist()
-        # M is symmetric; older pinocchio releases fill only its upper triangle.
-        (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = pin.crba(
-            model, data, q_rad
-        ).tolist()
-        self.mass = [
-            [m00, m01, m02, m03],
-            [m01, m11, m12, m13],
-            [m02, m12, m22, m23],
-            [m03, m13, m23, m33],
-        ]
+        mass = pin.crba(model, data, q_rad).tolist()
+        if not self._full_m:  # M is symmetric; older pinocchio releases fill its upper triangle
+            (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = mass
+            mass = [
+                [m00, m01, m02, m03],
+                [m01, m11, m12, m13],
+                [m02, m12, m22, m23],
+                [m03, m13, m23, m33],
+            ]
+        self.mass = mass
 
     def inverse_dynamics(self, v_rad_s: FloatArray, a_rad_s2: FloatArray) -> list[float]:
         """M(q) q̈ + V(q, q̇) q̇ + G(q) at the last :meth:`update`'s q [N·m], 4 floats.
