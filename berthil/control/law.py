@@ -137,16 +137,21 @@ class ComplianceController:
             _forgetting(f, t)
             for f in (g.forgetting_f, g.forgetting_a, g.forgetting_b, g.forgetting_k)
         )
+        # (1 + T K_α0, T K_α1, T K_α2) when every estimate and axis has the same: then the
+        # implicit step's twelve divisors are one (the same floats, computed once)
+        triples = {(o, sp, dk) for fg in self._fg for o, sp, dk in zip(*fg, strict=True)}
+        self._fg_uniform = triples.pop() if len(triples) == 1 else None
         aw = config.anti_windup
         self._aw = aw.enabled
         self._k_f = aw.k_f_n
-        self._delta = aw.delta
+        self._kf2_delta = aw.k_f_n * aw.k_f_n * aw.delta  # K_f² δ and K_f δ of eq. (11)
+        self._kf_delta = aw.k_f_n * aw.delta
         self.posture = PostureParams.from_config(
             config.posture, model.lower_limits_rad, model.upper_limits_rad
         )
         p = self.posture
         self._p_on = p.enabled
-        self._p_gain2 = 2.0 * p.effort_gain_rad
+        self._p_neg_gain2 = -(2.0 * p.effort_gain_rad)  # −g_U ∇U_p = −2 g_U (∂G/∂q)ᵀ K_m⁻¹ G
         self._p_inv_km = tuple(1.0 / x for x in p.activation_n_m)
         self._p_d = p.damping_n_m_s_per_rad
         self._p_nsg = p.null_space_gravity
@@ -303,7 +308,7 @@ class ComplianceController:
         if self._aw:
             k_f = self._k_f
             dz = norm_f - k_f if norm_f > k_f else 0.0  # eq. (10)
-            c = k_f * k_f * self._delta / ((k_f + dz) * (k_f * self._delta + dz))  # eq. (11)
+            c = self._kf2_delta / ((k_f + dz) * (self._kf_delta + dz))  # eq. (11)
             fa0, fa1, fa2 = c * f0, c * f1, c * f2  # eq. (17)
             if c < 1.0:
                 norm_r = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
@@ -323,14 +328,14 @@ class ComplianceController:
             (h00, h01, h02, h03), (h10, h11, h12, h13), (h20, h21, h22, h23), (
                 h30, h31, h32, h33
             ) = terms.dg  # fmt: skip
-            gu, dmp, kl = self._p_gain2, self._p_d, self._p_klim
+            ngu, dmp, kl = self._p_neg_gain2, self._p_d, self._p_klim
             lo0, lo1, lo2, lo3 = self._p_lo
             hi0, hi1, hi2, hi3 = self._p_hi
             # −g_U ∇U_p, ∇U_p = 2 (∂G/∂q)ᵀ K_m⁻¹ G; −k_lim ∇B; −D q̇.
-            tp0 = -gu * (h00 * w0 + h10 * w1 + h20 * w2 + h30 * w3) - dmp * v0
-            tp1 = -gu * (h01 * w0 + h11 * w1 + h21 * w2 + h31 * w3) - dmp * v1
-            tp2 = -gu * (h02 * w0 + h12 * w1 + h22 * w2 + h32 * w3) - dmp * v2
-            tp3 = -gu * (h03 * w0 + h13 * w1 + h23 * w2 + h33 * w3) - dmp * v3
+            tp0 = ngu * (h00 * w0 + h10 * w1 + h20 * w2 + h30 * w3) - dmp * v0
+            tp1 = ngu * (h01 * w0 + h11 * w1 + h21 * w2 + h31 * w3) - dmp * v1
+            tp2 = ngu * (h02 * w0 + h12 * w1 + h22 * w2 + h32 * w3) - dmp * v2
+            tp3 = ngu * (h03 * w0 + h13 * w1 + h23 * w2 + h33 * w3) - dmp * v3
             if q0 > hi0:
                 tp0 -= kl * (q0 - hi0)
             elif q0 < lo0:
@@ -426,50 +431,55 @@ class ComplianceController:
         speed = math.sqrt(xd0 * xd0 + xd1 * xd1 + xd2 * xd2)
         dza = dz if self._aw else 0.0
         cr0, cr1, cr2 = c * r0, c * r1, c * r2
-        forget_f, forget_a, forget_b, forget_k = self._fg
+        uniform = self._fg_uniform
+        if uniform is not None:  # one K_α for every estimate and axis (the default)
+            o, sp, dk = uniform
+            df0 = df1 = df2 = o + sp * speed + dk * dza
+            n = 1.0 / df0
+            na0 = na1 = na2 = nb0 = nb1 = nb2 = nk0 = nk1 = nk2 = n
+        else:
+            (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = self._fg[0]
+            df0 = o0 + sp0 * speed + dk0 * dza
+            df1 = o1 + sp1 * speed + dk1 * dza
+            df2 = o2 + sp2 * speed + dk2 * dza
+            (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = self._fg[1]
+            na0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
+            na1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
+            na2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
+            (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = self._fg[2]
+            nb0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
+            nb1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
+            nb2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
+            (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = self._fg[3]
+            nk0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
+            nk1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
+            nk2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         # f̂, eq. (12): K_β1 c r
-        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_f
         p0, p1, p2 = self._tkb_f
-        self.f_hat = [
-            (fh0 + p0 * cr0) / (o0 + sp0 * speed + dk0 * dza),
-            (fh1 + p1 * cr1) / (o1 + sp1 * speed + dk1 * dza),
-            (fh2 + p2 * cr2) / (o2 + sp2 * speed + dk2 * dza),
-        ]
+        self.f_hat = [(fh0 + p0 * cr0) / df0, (fh1 + p1 * cr1) / df1, (fh2 + p2 * cr2) / df2]
         # Â, eq. (13): K_β2 c r (Ẍ*_d)ᵀ
-        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_a
         p0, p1, p2 = self._tkb_a
         w0, w1, w2 = p0 * cr0, p1 * cr1, p2 * cr2
-        n0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
-        n1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
-        n2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         self.a_hat = [
-            [(a00 + w0 * as0) * n0, (a01 + w0 * as1) * n0, (a02 + w0 * as2) * n0],
-            [(a10 + w1 * as0) * n1, (a11 + w1 * as1) * n1, (a12 + w1 * as2) * n1],
-            [(a20 + w2 * as0) * n2, (a21 + w2 * as1) * n2, (a22 + w2 * as2) * n2],
+            [(a00 + w0 * as0) * na0, (a01 + w0 * as1) * na0, (a02 + w0 * as2) * na0],
+            [(a10 + w1 * as0) * na1, (a11 + w1 * as1) * na1, (a12 + w1 * as2) * na1],
+            [(a20 + w2 * as0) * na2, (a21 + w2 * as1) * na2, (a22 + w2 * as2) * na2],
         ]
         # B̂, eq. (14): K_β3 c r (Ẋ*_d)ᵀ
-        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_b
         p0, p1, p2 = self._tkb_b
         w0, w1, w2 = p0 * cr0, p1 * cr1, p2 * cr2
-        n0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
-        n1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
-        n2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         self.b_hat = [
-            [(b00 + w0 * vs0) * n0, (b01 + w0 * vs1) * n0, (b02 + w0 * vs2) * n0],
-            [(b10 + w1 * vs0) * n1, (b11 + w1 * vs1) * n1, (b12 + w1 * vs2) * n1],
-            [(b20 + w2 * vs0) * n2, (b21 + w2 * vs1) * n2, (b22 + w2 * vs2) * n2],
+            [(b00 + w0 * vs0) * nb0, (b01 + w0 * vs1) * nb0, (b02 + w0 * vs2) * nb0],
+            [(b10 + w1 * vs0) * nb1, (b11 + w1 * vs1) * nb1, (b12 + w1 * vs2) * nb1],
+            [(b20 + w2 * vs0) * nb2, (b21 + w2 * vs1) * nb2, (b22 + w2 * vs2) * nb2],
         ]
         # K̂, eq. (15): K_β4 c r rᵀ
-        (o0, o1, o2), (sp0, sp1, sp2), (dk0, dk1, dk2) = forget_k
         p0, p1, p2 = self._tkb_k
         w0, w1, w2 = p0 * cr0, p1 * cr1, p2 * cr2
-        n0 = 1.0 / (o0 + sp0 * speed + dk0 * dza)
-        n1 = 1.0 / (o1 + sp1 * speed + dk1 * dza)
-        n2 = 1.0 / (o2 + sp2 * speed + dk2 * dza)
         self.k_hat = [
-            [(k00 + w0 * r0) * n0, (k01 + w0 * r1) * n0, (k02 + w0 * r2) * n0],
-            [(k10 + w1 * r0) * n1, (k11 + w1 * r1) * n1, (k12 + w1 * r2) * n1],
-            [(k20 + w2 * r0) * n2, (k21 + w2 * r1) * n2, (k22 + w2 * r2) * n2],
+            [(k00 + w0 * r0) * nk0, (k01 + w0 * r1) * nk0, (k02 + w0 * r2) * nk0],
+            [(k10 + w1 * r0) * nk1, (k11 + w1 * r1) * nk1, (k12 + w1 * r2) * nk1],
+            [(k20 + w2 * r0) * nk2, (k21 + w2 * r1) * nk2, (k22 + w2 * r2) * nk2],
         ]
 
         self.x_m = x
