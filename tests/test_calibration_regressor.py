@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from calibration_helpers import perturbed_model
@@ -128,6 +130,10 @@ def test_phi_folded_onto_the_products_equals_phi_times_w(q: list[float], seed: i
                 acc += r * m
             expected.append(k + acc)
         assert regressor.folded_function(phi)(*q) == expected
+    phi = np.zeros((4, AXIAL.n_terms))
+    phi[1, 0], phi[2, -1] = math.nan, -math.inf  # a broken φ file: the same non-finite values
+    g = AXIAL.folded_function(phi)(*q)
+    assert math.isnan(g[1]) and g[2] == -math.inf and g[0] == g[3] == 0.0
     with pytest.raises(CalibrationError, match="7 columns"):
         AXIAL.fold(np.zeros((4, 6)))
 

@@ -265,7 +265,13 @@ class GravityRegressor:
             out.append(f"{k!r} + (0.0 + {terms})")
         lines.append(f"    return [{', '.join(out)}]")
         source = "\n".join(lines) + "\n"
-        namespace: dict[str, Any] = {"sin": math.sin, "cos": math.cos}
+        # (a φ read from a file may hold nan or inf: their reprs are names here)
+        namespace: dict[str, Any] = {
+            "sin": math.sin,
+            "cos": math.cos,
+            "nan": math.nan,
+            "inf": math.inf,
+        }
         exec(compile(source, f"<φ·W(q), regressor {self._name}>", "exec"), namespace)
         fn: FoldedGravity = namespace["folded"]
         fn.__doc__ = source
