@@ -309,8 +309,10 @@ class ComplianceController:
             k_f = self._k_f
             dz = norm_f - k_f if norm_f > k_f else 0.0  # eq. (10)
             c = self._kf2_delta / ((k_f + dz) * (self._kf_delta + dz))  # eq. (11)
-            fa0, fa1, fa2 = c * f0, c * f1, c * f2  # eq. (17)
-            if c < 1.0:
+            if c == 1.0:  # ‖F‖ within K_f (most cycles): F̂ = F
+                fa0, fa1, fa2 = f0, f1, f2
+            else:
+                fa0, fa1, fa2 = c * f0, c * f1, c * f2  # eq. (17)
                 norm_r = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
                 if norm_r > 0.0:
                     s = (1.0 - c) * k_f / norm_r
@@ -430,7 +432,10 @@ class ComplianceController:
         # K_α = K_α0 + K_α1 ‖Ẋ‖ + K_α2 DZ per axis (row) and per estimate.
         speed = math.sqrt(xd0 * xd0 + xd1 * xd1 + xd2 * xd2)
         dza = dz if self._aw else 0.0
-        cr0, cr1, cr2 = c * r0, c * r1, c * r2
+        if c == 1.0:  # c r = r
+            cr0, cr1, cr2 = r0, r1, r2
+        else:
+            cr0, cr1, cr2 = c * r0, c * r1, c * r2
         uniform = self._fg_uniform
         if uniform is not None:  # one K_α for every estimate and axis (the default)
             o, sp, dk = uniform
