@@ -49,8 +49,9 @@ Two checks of this derivation against independent routes (``tests/test_calibrati
 
 Bases are data: a term is a sum of ``coefficient × product``, a product names, per
 joint, 1, sin or cos. :meth:`GravityRegressor.evaluate_list` evaluates W in scalar
-Python (no numpy call: a few µs, for the control loop); :meth:`GravityRegressor.evaluate_many`
-evaluates it on many poses with numpy.
+Python (no numpy call: a few µs); :meth:`GravityRegressor.folded_function` compiles a
+given φ · W(q) into one straight-line function (the control loop's T_G, ~1 µs);
+:meth:`GravityRegressor.evaluate_many` evaluates W on many poses with numpy.
 """
 
 from __future__ import annotations
