@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from berthil.model.arm import END_EFFECTOR_FRAME, ArmModel
+from berthil.model.arm import END_EFFECTOR_FRAME, ArmModel, fills_both_triangles
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -38,6 +38,7 @@ class CycleTerms:
     * ``dg``: ∂G/∂q [N·m/rad], 4 rows of 4 floats (``dg[i][j]`` = ∂G_i/∂q_j);
     * ``mass``: M, joint-space inertia with rotor armature [kg·m²], 4 rows of 4 floats,
       exactly symmetric.
+    * ``q_list``: the configuration itself, 4 floats [rad] (for the callers' scalar math).
 
     Each ``update`` rebinds the attributes to new lists (a caller may keep the old ones).
     Owns one pinocchio ``Data``: one instance per thread.
@@ -47,6 +48,7 @@ class CycleTerms:
         "_armature",
         "_data",
         "_fid",
+        "_full_m",
         "_model",
         "_one_pass",
         "dg",
@@ -54,6 +56,7 @@ class CycleTerms:
         "jac",
         "mass",
         "q",
+        "q_list",
         "x",
     )
 
@@ -62,6 +65,7 @@ class CycleTerms:
         self._data = self._model.createData()
         self._fid = arm.end_effector_frame_id
         self._one_pass = gravity_derivative_pass_fills_kinematics(self._model)
+        self._full_m = fills_both_triangles(self._model)
         armature = [float(x) for x in self._model.armature]
         # I_a that inverse_dynamics adds itself where rnea leaves it out (older pinocchio)
         self._armature: list[float] | None = (
@@ -74,6 +78,8 @@ class CycleTerms:
         self.mass: list[list[float]] = [[0.0] * 4 for _ in range(4)]
         self.q: FloatArray | None = None
         """The configuration the terms were last evaluated at (the array given)."""
+        self.q_list: list[float] = [0.0] * 4
+        """The same configuration as 4 floats [rad] (``q.tolist()``, once per update)."""
 
     def update(self, q_rad: FloatArray) -> None:
         """Evaluate every term at ``q_rad``: float64 array of shape (4,) [rad], joint order.
@@ -86,6 +92,7 @@ class CycleTerms:
         """
         model, data, fid = self._model, self._data, self._fid
         self.q = q_rad
+        self.q_list = q_rad.tolist()
         self.dg = pin.computeGeneralizedGravityDerivatives(model, data, q_rad).tolist()
         if self._one_pass:
             self.g = data.g.tolist()
@@ -94,16 +101,16 @@ class CycleTerms:
             self.g = pin.computeGeneralizedGravity(model, data, q_rad).tolist()
         self.x = pin.updateFramePlacement(model, data, fid).translation.tolist()
         self.jac = pin.getFrameJacobian(model, data, fid, _LWA)[:3].tolist()
-        # M is symmetric; older pinocchio releases fill only its upper triangle.
-        (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = pin.crba(
-            model, data, q_rad
-        ).tolist()
-        self.mass = [
-            [m00, m01, m02, m03],
-            [m01, m11, m12, m13],
-            [m02, m12, m22, m23],
-            [m03, m13, m23, m33],
-        ]
+        mass = pin.crba(model, data, q_rad).tolist()
+        if not self._full_m:  # M is symmetric; older pinocchio releases fill its upper triangle
+            (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = mass
+            mass = [
+                [m00, m01, m02, m03],
+                [m01, m11, m12, m13],
+                [m02, m12, m22, m23],
+                [m03, m13, m23, m33],
+            ]
+        self.mass = mass
 
     def inverse_dynamics(self, v_rad_s: FloatArray, a_rad_s2: FloatArray) -> list[float]:
         """M(q) q̈ + V(q, q̇) q̇ + G(q) at the last :meth:`update`'s q [N·m], 4 floats.
