@@ -31,10 +31,10 @@ from mcap.writer import CompressionType, Writer
 from berthil.telemetry.keys import KeySpace
 from berthil.telemetry.schemas import (
     SCHEMA_NAMES,
-    CanFrame,
     FoxgloveJointState,
     FoxgloveJointStates,
     FoxgloveTime,
+    can_frame_payload,
     encode,
     json_schema_bytes,
 )
@@ -185,16 +185,7 @@ class SessionWriter:
 
     def frame_payload(self, t_s: float, arbitration_id: int, data: bytes, is_rx: bool) -> bytes:
         """The ``berthil.CanFrame`` bytes of one frame (also the elements of a CanFrameBatch)."""
-        return encode(
-            CanFrame(
-                t_s=t_s,
-                id=arbitration_id,
-                dlc=len(data),
-                data=list(data),
-                direction="rx" if is_rx else "tx",
-                channel=self.channel,
-            )
-        )
+        return can_frame_payload(t_s, arbitration_id, data, is_rx, self.channel)
 
     def write_frame_payload(self, t_s: float, payload: bytes) -> None:
         self.write(self.keys.can, t_s, payload)
@@ -209,16 +200,7 @@ class SessionWriter:
         channel, epoch_ns, t0_s = self.channel, self.epoch_ns, self.t0_s
         out = []
         for t, fid, data, rx in frames:
-            payload = encode(
-                CanFrame(
-                    t_s=t,
-                    id=fid,
-                    dlc=len(data),
-                    data=list(data),
-                    direction="rx" if rx else "tx",
-                    channel=channel,
-                )
-            )
+            payload = can_frame_payload(t, fid, data, rx, channel)
             log_time = max(0, epoch_ns + round((t - t0_s) * 1e9))  # as log_time_ns
             add(channel_id=channel_id, log_time=log_time, data=payload, publish_time=log_time)
             out.append(payload)

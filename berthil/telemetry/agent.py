@@ -39,7 +39,13 @@ import zenoh
 from berthil.config.telemetry_schema import LogConfig, ZenohConfig
 from berthil.log.writer import SessionWriter
 from berthil.telemetry.keys import KeySpace
-from berthil.telemetry.schemas import SCHEMA_NAMES, CanFrame, ControlSample, Event, encode
+from berthil.telemetry.schemas import (
+    SCHEMA_NAMES,
+    ControlSample,
+    Event,
+    can_frame_payload,
+    encode,
+)
 from berthil.telemetry.wire import MAX_DLC, ControlCodec, Kind, RecordReader, unpack_frames
 from berthil.telemetry.zsession import controller_config, open_session
 
@@ -234,7 +240,7 @@ class Agent:
             parts = self.writer.write_frames(frames)
         else:
             channel = self.start.channel
-            parts = [_frame_json(t, fid, data, rx, channel) for t, fid, data, rx in frames]
+            parts = [can_frame_payload(t, fid, data, rx, channel) for t, fid, data, rx in frames]
         if parts:
             self._publish(self._can_key, b'{"frames":[' + b",".join(parts) + b"]}")
 
@@ -286,19 +292,6 @@ class Agent:
             if self.session is not None:
                 self.session.close()
         return stats
-
-
-def _frame_json(t: float, fid: int, data: bytes, rx: bool, channel: str) -> bytes:
-    return encode(
-        CanFrame(
-            t_s=t,
-            id=fid,
-            dlc=len(data),
-            data=list(data),
-            direction="rx" if rx else "tx",
-            channel=channel,
-        )
-    )
 
 
 def _attachment_bytes(att: Attachment) -> bytes:

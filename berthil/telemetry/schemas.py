@@ -218,6 +218,24 @@ SCHEMA_NAMES: dict[type[msgspec.Struct], str] = {
 
 _encoder = msgspec.json.Encoder()
 encode = _encoder.encode
+
+
+def can_frame_payload(
+    t_s: float, arbitration_id: int, data: bytes, is_rx: bool, channel: str
+) -> bytes:
+    """The ``berthil.CanFrame`` bytes of one frame (the MCAP message and the Zenoh sample)."""
+    return encode(
+        CanFrame(
+            t_s=t_s,
+            id=arbitration_id,
+            dlc=len(data),
+            data=list(data),
+            direction="rx" if is_rx else "tx",
+            channel=channel,
+        )
+    )
+
+
 """Encode a message to its JSON bytes (deterministic: field order, shortest floats)."""
 
 
@@ -266,6 +284,7 @@ __all__ = [
     "FoxgloveJointStates",
     "FoxgloveTime",
     "TruthSample",
+    "can_frame_payload",
     "decoder",
     "encode",
     "json_schema",
