@@ -117,9 +117,18 @@ def wait_sigterm_caught(proc: subprocess.Popen[str], timeout_s: float = 20.0) ->
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_during_start_up_is_one_line_not_a_traceback(sig: signal.Signals) -> None:
-    proc = berthil("run", "--duration-s", "60", "--no-status")
-    wait_sigterm_caught(proc)
+def test_a_signal_during_start_up_is_one_line_not_a_traceback(
+    sig: signal.Signals, tmp_path: Path
+) -> None:
+    # no results: start-up is the calibration (seconds), whatever the repository holds;
+    # the log in tmp_path, not in the repository's sessions/ (other tests run in parallel)
+    proc = berthil(
+        "run", "--duration-s", "60", "--no-status",
+        "--set", f"calibration.results_dir={tmp_path / 'results'}",
+        "--set", f"log.folder={tmp_path / 'sessions'}",
+        "--set", "telemetry.zenoh.enabled=false",  # port 7447 may be another test's
+    )  # fmt: skip
+    wait_sigterm_caught(proc, timeout_s=60.0)  # imports alone took >10 s on a loaded machine
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
     assert err.strip() == f"berthil: interrupted ({sig.name})", err

@@ -86,6 +86,12 @@ def test_run_refuses_a_path_outside_the_margin_before_enabling(
     write_truth_results(load_config(), results)
     centred_on_neutral = "controller.trajectory.center_in_base_m=[0.275, 0.3885, -0.3636]"
     args = ["run", "--set", f"calibration.results_dir={results}", "--set", centred_on_neutral]
+    args += [
+        "--set",
+        f"log.folder={tmp_path / 'sessions'}",
+        "--set",
+        "telemetry.zenoh.enabled=false",
+    ]
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "elbow_flexion at t = " in err
@@ -101,6 +107,7 @@ def test_run_warns_of_a_scripted_push_that_would_drive_a_joint_into_its_limit(
     hold = "controller.trajectory.kind=hold"
     args = ["run", "--set", f"calibration.results_dir={results}", "--set", hold, "--set", push]
     args += ["--set", f"log.folder={tmp_path / 'sessions'}", "--no-status", "--duration-s", "4"]
+    args += ["--set", "telemetry.zenoh.enabled=false"]
     code = main(args)
     out, err = capsys.readouterr()
     assert "warning: the scripted pushes (predicted)" in err and "X_d" in err

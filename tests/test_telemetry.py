@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from berthil.clock import ManualClock
-from berthil.telemetry.facade import Telemetry
+from berthil.telemetry.facade import Telemetry, claim_session_path
 from berthil.telemetry.keys import KeySpace
 from berthil.telemetry.schemas import SCHEMA_NAMES, ControlSample, encode, json_schema
 from berthil.telemetry.wire import CONTROL_FIELDS
@@ -351,3 +352,21 @@ def test_every_logged_control_value_is_the_one_of_its_own_cycle(tmp_path: Path) 
             k: v for k, v in want.items() if k not in norms
         }
         assert [got[k] for k in norms] == pytest.approx([want[k] for k in norms], rel=1e-12)
+
+
+def test_runs_started_in_the_same_second_get_their_own_session_files(tmp_path: Path) -> None:
+    when = datetime(2026, 12, 16, 12, 0, 0, tzinfo=timezone.utc)
+    folder = tmp_path / "sessions"
+    paths = [claim_session_path(folder, "bert2", when) for _ in range(3)]
+    assert [p.name for p in paths] == [
+        "20261216T120000Z_bert2.mcap",
+        "20261216T120000Z_bert2_2.mcap",
+        "20261216T120000Z_bert2_3.mcap",
+    ]
+    assert all(p.exists() for p in paths)  # claimed: another process cannot take them
+    record = claim_session_path(folder, "bert2", when, "_record")
+    assert record.name == "20261216T120000Z_bert2_record.mcap"
+    blocked = tmp_path / "a_file"
+    blocked.write_text("")
+    with pytest.raises(TelemetryError, match="a_file"):
+        claim_session_path(blocked / "sessions", "bert2", when)

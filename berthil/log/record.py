@@ -167,10 +167,9 @@ class ZenohRecorder:
 
 def default_record_path(cfg: BerthilConfig, robot: str) -> Path:
     from berthil.paths import resolve
-    from berthil.telemetry.facade import session_file_name
+    from berthil.telemetry.facade import claim_session_path
 
-    name = session_file_name(robot, datetime.now(timezone.utc)).replace(".mcap", "_record.mcap")
-    return resolve(cfg.log.folder) / name
+    return claim_session_path(resolve(cfg.log.folder), robot, datetime.now(timezone.utc), "_record")
 
 
 def no_controller_message(keys: KeySpace, endpoints: list[str]) -> str:

@@ -138,9 +138,33 @@ class TelemetryStats:
     """The telemetry process's own figures at close (published, messages, frames, path)."""
 
 
-def session_file_name(robot: str, when: datetime) -> str:
-    """``<UTC time>_<robot>.mcap``, e.g. ``20261213T124200Z_bert2.mcap``."""
-    return f"{when.strftime('%Y%m%dT%H%M%S')}Z_{robot}.mcap"
+def session_file_name(robot: str, when: datetime, kind: str = "") -> str:
+    """``<UTC time>_<robot><kind>.mcap``, e.g. ``20261213T124200Z_bert2.mcap``."""
+    return f"{when.strftime('%Y%m%dT%H%M%S')}Z_{robot}{kind}.mcap"
+
+
+def claim_session_path(folder: Path, robot: str, when: datetime, kind: str = "") -> Path:
+    """A new session file in ``folder``, created empty so that no other run takes it.
+
+    Two runs started in the same second (in parallel, or from two processes) would
+    otherwise write one file: the second gets ``…_2.mcap``, then ``…_3.mcap``, ...
+
+    Raises:
+        TelemetryError: ``folder`` cannot be created or written, naming it.
+    """
+    name = session_file_name(robot, when, kind)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        for n in range(1, 10_000):
+            path = folder / (name if n == 1 else name.replace(".mcap", f"_{n}.mcap"))
+            try:
+                path.open("xb").close()
+            except FileExistsError:
+                continue
+            return path
+    except OSError as exc:
+        raise TelemetryError(f"session log folder {folder}: {exc}") from exc
+    raise TelemetryError(f"session log folder {folder}: no free name for {name}")
 
 
 def git_revision() -> str:
@@ -255,7 +279,7 @@ class Telemetry:
             self.path = (
                 Path(log_path)
                 if log_path is not None
-                else resolve(lcfg.folder) / session_file_name(self.robot, start_wall)
+                else claim_session_path(resolve(lcfg.folder), self.robot, start_wall)
             )
         if not self.active:
             return
@@ -305,7 +329,13 @@ class Telemetry:
             "attachments": self._attachments(cfg, plain_cfg, calibration, attachments),
             "session": self._session_info,
         }
-        self._start(msgspec.json.encode(info), tcfg.start_timeout_s)
+        try:
+            self._start(msgspec.json.encode(info), tcfg.start_timeout_s)
+        except BaseException:
+            claimed = self.path if log_path is None else None
+            if claimed is not None and claimed.exists() and not claimed.stat().st_size:
+                claimed.unlink()  # the name claimed for a log that never started
+            raise
         if self.zenoh_on and tcfg.zenoh.wait_for_subscriber_s > 0.0:
             self.wait_for_subscriber(tcfg.zenoh.wait_for_subscriber_s)
 
