@@ -246,7 +246,17 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
             ),
         ]
     else:
-        variants = [Variant(f"external emulator ({base.bus.interface}:{base.bus.channel})", (), [])]
+        prio = base.session.realtime_priority
+        fifo = f"SCHED_FIFO {prio}" if prio is not None else "default scheduler"
+        variants = [
+            Variant(
+                f"a thread that only sleeps to the deadlines, {fifo} (the machine's floor)",
+                (),
+                [],
+                sleeper=True,
+            ),
+            Variant(f"external emulator ({base.bus.interface}:{base.bus.channel})", (), []),
+        ]
     total_s = len(variants) * repeats * iterations / rate + 60.0
     with spawned_emulator(args, total_s):
         if args.spawn_emulator:
