@@ -419,7 +419,7 @@ class World:
 
         Only :class:`ForceEvent` s: what a script applies whatever the arm does (clamps and
         obstacles depend on the hand's motion, payloads are mass). Changes nothing, so a
-        run can be predicted before it starts (the controller's path check).
+        run can be predicted before it starts (``berthil.control.path.check_pushes``).
         """
         fx = fy = fz = 0.0
         for ev in self._force_events:
