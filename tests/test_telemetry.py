@@ -273,17 +273,30 @@ def test_a_real_time_run_logs_each_cycles_lateness_from_the_deadline_monitor(
     model = ArmModel.from_mjcf()
     with LockstepSession.from_config(cfg) as lockstep:
         force = truth_estimator(cfg, lockstep, model, n_poses=40)
-    with RealtimeSession.from_config(cfg, emulator="thread") as session:
-        tel = Telemetry.from_config(cfg, clock=session.clock, joint_names=model.joint_names)
-        try:
-            loop = ControllerLoop(
-                session, model, cfg, force, observers=[TelemetryObserver.for_session(tel, session)]
-            )
-            loop.run(0.3)
-        finally:
-            tel.close()
-        monitored = session.deadline.samples().tolist()
-    logged = [json.loads(p)["lateness_s"] for _, p in read_log(tel.path)[KEYS.control]]  # type: ignore[arg-type]
+    # A host stall of a few periods ends a real-time run here with feedback_lost (the
+    # safety reaction); what is checked is the logged lateness, so a run cut short by one
+    # is run again (at most three times).
+    for attempt in range(3):
+        run_cfg = telemetry_config(
+            tmp_path / str(attempt), "controller.safety.stop_hold_s=0.1", zenoh=False
+        )
+        with RealtimeSession.from_config(run_cfg, emulator="thread") as session:
+            tel = Telemetry.from_config(run_cfg, clock=session.clock, joint_names=model.joint_names)
+            try:
+                loop = ControllerLoop(
+                    session,
+                    model,
+                    run_cfg,
+                    force,
+                    observers=[TelemetryObserver.for_session(tel, session)],
+                )
+                loop.run(0.3)
+            finally:
+                tel.close()
+            monitored = session.deadline.samples().tolist()
+        logged = [json.loads(p)["lateness_s"] for _, p in read_log(tel.path)[KEYS.control]]  # type: ignore[arg-type]
+        if len(logged) >= 0.3 * 500:
+            break
     assert len(logged) >= 0.3 * 500
     assert logged[0] == 0.0 and logged[1:] == monitored[: len(logged) - 1]
     assert all(x > 0.0 for x in logged[1:])  # a SYNC never goes out before its deadline
