@@ -383,3 +383,15 @@ def test_runs_started_in_the_same_second_get_their_own_session_files(tmp_path: P
     blocked.write_text("")
     with pytest.raises(TelemetryError, match="a_file"):
         claim_session_path(blocked / "sessions", "bert2", when)
+
+
+def test_the_monitor_reports_no_rate_until_it_has_measured_one() -> None:
+    from berthil.telemetry.monitor import MonitorState
+
+    state = MonitorState()
+    assert state.snapshot()["rate_hz"] is None  # not 0 Hz: nothing measured yet
+    state.update_rate(now_s=10.0)
+    assert state.snapshot()["rate_hz"] is None
+    state.controls = 250  # as 250 samples would have counted
+    state.update_rate(now_s=10.5)
+    assert state.snapshot()["rate_hz"] == 500.0

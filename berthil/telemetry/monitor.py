@@ -58,7 +58,8 @@ class MonitorState:
         self.saturated_cycles = 0
         self.first_cycle: int | None = None
         self._rate_mark: tuple[float, int] | None = None
-        self.rate_hz = 0.0
+        self.rate_hz: float | None = None
+        """Control samples per second of real time; None until two updates measured it."""
         self.controller_left = False
 
     def on_control(self, payload: bytes) -> None:
@@ -103,7 +104,7 @@ class MonitorState:
             c, d, t = self.control, self.drives, self.truth
             out: dict[str, Any] = {
                 "controls": self.controls,
-                "rate_hz": round(self.rate_hz, 1),
+                "rate_hz": None if self.rate_hz is None else round(self.rate_hz, 1),
                 "late_cycles": self.late_cycles,
                 "max_lateness_s": self.max_lateness_s,
                 "saturated_cycles": self.saturated_cycles,
@@ -135,7 +136,8 @@ def render(state: MonitorState, robot: str) -> Any:
     else:
         head.append(
             f"cycle {c['cycle']}  t {c['t_s']:.3f} s  state {c['state']}  "
-            f"{snap['rate_hz']:.0f} Hz  late cycles {snap['late_cycles']}"
+            + ("rate n/a" if snap["rate_hz"] is None else f"{snap['rate_hz']:.0f} Hz")
+            + f"  late cycles {snap['late_cycles']}"
             f" (max {snap['max_lateness_s'] * 1e3:.2f} ms)"
         )
     parts.append(head)
