@@ -86,35 +86,14 @@ class SensorReadings:
 
     def __init__(
         self,
-        position_counts: Sequence[int],
-        velocity_mrad_s: Sequence[int],
-        bridge_counts: Sequence[int],
-        current_ma: Sequence[int],
-        current_limit_active: Sequence[bool],
-        bridge_saturated: Sequence[bool],
-    ) -> None:
-        self.lists: tuple[list[int], list[int], list[int], list[int], list[bool]] = (
-            [int(v) for v in position_counts],
-            [int(v) for v in velocity_mrad_s],
-            [int(v) for v in bridge_counts],
-            [int(v) for v in current_ma],
-            [bool(v) for v in bridge_saturated],
-        )
-        self._limit = [bool(v) for v in current_limit_active]
-        self._arrays: _Arrays | None = None
-
-    @classmethod
-    def _from_lists(
-        cls,
         lists: tuple[list[int], list[int], list[int], list[int], list[bool]],
         current_limit_active: list[bool],
-    ) -> SensorReadings:
-        """From lists of Python ints and bools that the caller hands over (no copies)."""
-        self = cls.__new__(cls)
+    ) -> None:
+        """From lists of Python ints and bools that the caller hands over (not copied):
+        ``lists`` as the attribute, ``current_limit_active`` joint order."""
         self.lists = lists
         self._limit = current_limit_active
-        self._arrays = None
-        return self
+        self._arrays: _Arrays | None = None
 
     def _make_arrays(self) -> _Arrays:
         position, velocity, bridge, current, saturated = self.lists
@@ -411,6 +390,6 @@ class DriveSensors:
         self._last_bridge = bridge
         # round half to even, as np.rint
         current = [round(c) for c in current_ma.tolist()]
-        return SensorReadings._from_lists(
+        return SensorReadings(
             (position, velocity, bridge, current, saturated), current_limit_active.tolist()
         )
