@@ -11,6 +11,11 @@ For each control rate (1 kHz and the default 500 Hz), side by side in one run:
   into a ``FeedbackSet``.
 * ``+ stand-in controller (50 us)``: the same with a controller that spins 50 us
   per cycle before returning its commands.
+* ``+ stand-in scaled to this machine``: the same with a controller that costs what
+  50 us cost where the targets were set: 50 us x this machine's plant-alone time / the
+  plant alone's time there (24,770 cycles/s). Not a target of the issue, which fixed
+  50 us; beside it because the plant alone now runs 2-2.5x faster, so a fixed 50 us
+  weighs 2-2.5x more in the ratio than it did.
 
 Every variant runs the same precomputed commands (gravity compensation at the start
 pose plus slow sinusoids of a few hundred mA), ``repeats`` times ``iterations``
@@ -46,6 +51,9 @@ from berthil.session import LockstepSession
 
 RATES_HZ = (1000.0, 500.0)
 CONTROLLER_COST_S = 50e-6
+# The plant alone ran 24,770 cycles/s on the machine the issue's targets were set on; a
+# controller that costs 50 us there costs 50 us x (plant here / plant there) here.
+REFERENCE_PLANT_S = 1.0 / 24_770
 LONG_CYCLES = 100_000
 LONG_RATE_HZ = 500.0
 FloatArray = npt.NDArray[np.float64]
@@ -120,16 +128,35 @@ class PlantAlone(Variant):
 
 
 class Cycle(Variant):
-    def __init__(self, rate_hz: float, commands: list[FloatArray], controller_s: float) -> None:
+    def __init__(
+        self,
+        rate_hz: float,
+        commands: list[FloatArray],
+        controller_s: float,
+        *,
+        scaled: bool = False,
+    ) -> None:
         super().__init__(rate_hz, commands)
         self.controller_s = controller_s
-        self.name = (
-            f"+ stand-in controller ({controller_s * 1e6:.0f} us)"
-            if controller_s
-            else "lock-step cycle"
-        )
+        self.scaled = scaled
+        self.name = self._name()
         self.session = LockstepSession.from_config(make_config(rate_hz))
         self.session.start()
+
+    def _name(self) -> str:
+        if not self.controller_s:
+            return "lock-step cycle"
+        if self.scaled:
+            return (
+                f"+ stand-in scaled to this machine ({self.controller_s * 1e6:.1f} us"
+                f" = {CONTROLLER_COST_S * 1e6:.0f} us x plant here / plant then)"
+            )
+        return f"+ stand-in controller ({self.controller_s * 1e6:.0f} us)"
+
+    def scale_to(self, plant_s: float) -> None:
+        """Set the stand-in's cost from this machine's plant-alone time ``plant_s``."""
+        self.controller_s = CONTROLLER_COST_S * plant_s / REFERENCE_PLANT_S
+        self.name = self._name()
 
     def run(self) -> float:
         step = self.session.step
@@ -174,10 +201,16 @@ def run(iterations: int, repeats: int, long_cycles: int = LONG_CYCLES) -> str:
             PlantAlone(rate, commands),
             Cycle(rate, commands, 0.0),
             Cycle(rate, commands, CONTROLLER_COST_S),
+            Cycle(rate, commands, CONTROLLER_COST_S, scaled=True),
         ]
     samples: dict[int, list[float]] = {id(v): [] for v in variants}
     try:
-        for v in variants:  # warm up
+        plant_s = 0.0
+        for v in variants:  # warm up; the scaled stand-in takes the plant's time from it
+            if isinstance(v, PlantAlone):
+                plant_s = statistics.median(v.run() for _ in range(3))
+            elif isinstance(v, Cycle) and v.scaled:
+                v.scale_to(plant_s)
             v.run()
         for _ in range(repeats):
             for v in variants:
@@ -191,10 +224,14 @@ def run(iterations: int, repeats: int, long_cycles: int = LONG_CYCLES) -> str:
         "(4 RPDO1 + SYNC on a python-can `virtual` channel, the emulated drives and the "
         "physics step, 4 TPDO1 (+ TPDO2 every 50th) back, checked and collected by the "
         "master into a `FeedbackSet`, all in one thread); *+ stand-in controller* = the same "
-        f"with {CONTROLLER_COST_S * 1e6:.0f} us of busy CPU per cycle. {repeats} repeats x "
+        f"with {CONTROLLER_COST_S * 1e6:.0f} us of busy CPU per cycle; *scaled to this machine*: "
+        f"the same with 50 us x this machine's plant-alone time (warm-up) / "
+        f"{REFERENCE_PLANT_S * 1e6:.1f} us, the plant alone's time where the targets were set "
+        "(24,770 cycles/s): a controller costing 50 us there. "
+        f"{repeats} repeats x "
         f"{iterations} cycles per variant, interleaved; median and min-max over the repeats; "
         "ratio = median / the plant alone's median at the same rate (targets: >= 0.2 without, "
-        ">= 0.14 with the stand-in controller).",
+        ">= 0.14 with the stand-in controller; the scaled one is not in the issue).",
         "",
         "| rate | variant | median [cycles/s] | min-max [cycles/s] | median [us/cycle] "
         "| ratio to plant alone |",
