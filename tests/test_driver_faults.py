@@ -6,6 +6,7 @@ import math
 import struct
 import threading
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -427,6 +428,8 @@ class FlakyBus:
         self.fail_send_id: int | None = None
         self.fail_all_sends = False
         self.fail_recv = False
+        self.fail_recv_when: Callable[[], bool] | None = None
+        """Fail the first drain of what is queued for which this holds."""
         self.recv_failed = threading.Event()
 
     def open(self, cfg: BerthilConfig) -> can.BusABC:
@@ -447,8 +450,9 @@ class FlakyBus:
             return recv_frame(timeout)
 
         def flaky_recv_frames() -> Any:
-            if self.fail_recv:
+            if self.fail_recv or (self.fail_recv_when is not None and self.fail_recv_when()):
                 self.fail_recv = False
+                self.fail_recv_when = None
                 self.recv_failed.set()
                 raise can.CanOperationError("Error receiving: bus-off (simulated)")
             return recv_frames()
@@ -539,3 +543,74 @@ def test_receive_failure_while_collecting_is_a_bus_error_and_stops_the_arm() -> 
         fb, report = rig.cycle(np.full(4, 300.0))  # latched until reenable
         assert fb.state is DriverState.FAULT and fb.faults == (info.value,)
         assert not report.applied
+
+
+def test_receive_failure_after_the_cycles_feedback_is_in_is_a_bus_error_too() -> None:
+    flaky = FlakyBus()
+    with make_rig(client_bus=flaky.open) as rig:
+        rig.cycle()
+        rig.manual_clock.advance(rig.client.cycle_period_s)
+        rig.client.sync()
+        flaky.fail_recv_when = rig.client._rx.cycle_complete  # the read after the wait
+        with pytest.raises(BusError) as info:
+            rig.client.collect()
+        assert flaky.recv_failed.is_set()
+        assert info.value.operation == "receive"
+        assert rig.client.state is DriverState.FAULT
+
+
+# ------------------------------------------------------------------ the healthy-cycle shortcut
+
+
+def _faulty_run(shortcut: bool) -> tuple[list[object], set[FaultReason]]:
+    """A lock-step run through every fault judge_cycle knows, reenabling after each;
+    every cycle's feedback, the health counters and every frame."""
+    from berthil.config import load_config
+    from berthil.session import LockstepSession
+
+    cfg = load_config(overrides=["bus.channel=shortcut" + str(shortcut), "emulator.seed=2"])
+    out: list[object] = []
+    reasons: set[FaultReason] = set()
+    with LockstepSession.from_config(cfg) as session:
+        session.add_frame_tap(lambda t, cob_id, data, rx: out.append((t, cob_id, data, rx)))
+        session.client._judge_shortcut = shortcut
+        fb = session.start()
+        faults, t0 = session.arm.faults, session.time_s
+        faults.drop(["tpdo1"], node_ids=[3], start_s=t0 + 0.1, duration_s=0.012)  # lost
+        emcy = struct.pack("<HB5x", EmcyCode.CAN_OVERRUN, 0x11)  # an EMCY, nothing else
+        faults.babble(0x082, duration_s=0.01, max_frames=1, start_s=t0 + 0.4, data=emcy)
+        faults.drop(["tpdo2"], start_s=t0 + 0.6, duration_s=0.4)  # slow feedback lost
+        faults.heartbeat_loss(2, start_s=t0 + 1.2, duration_s=0.5)  # heartbeat lost
+        # bits flipped under a valid CRC: a fault bit, an "operation enabled" off, alone
+        faults.corrupt(["tpdo1"], node_ids=[1], start_s=t0 + 2.0, duration_s=0.7, keep_crc=True)
+        faults.drive_fault(4, start_s=t0 + 3.0)  # EMCY and fault bit
+        faults.power_cycle(3, start_s=t0 + 3.6)  # NMT state
+        for k in range(1900):
+            fb = session.step(300.0 * np.sin(0.01 * k + np.arange(4)))
+            reasons |= {f.reason for f in fb.faults if isinstance(f, DriveFault)}
+            out.append((repr(fb), fb.fresh.tolist(), fb.age_s.tolist(), fb.q_rad.tolist()))
+            if fb.state is DriverState.FAULT and k % 50 == 0:
+                try:
+                    fb = session.reenable()
+                except DriveFault as exc:  # a fault again in the enable sequence
+                    reasons.add(exc.reason)
+                    out.append(repr(exc))
+                else:
+                    out.append(repr(fb))
+        out.append(repr(session.health()))
+    return out, reasons
+
+
+def test_the_healthy_cycle_shortcut_gives_what_judging_every_cycle_gives() -> None:
+    with_shortcut, reasons = _faulty_run(True)
+    judged, _ = _faulty_run(False)
+    assert reasons >= {
+        FaultReason.FEEDBACK_LOST,
+        FaultReason.SLOW_FEEDBACK_LOST,
+        FaultReason.HEARTBEAT_LOST,
+        FaultReason.DRIVE_FAULT,
+        FaultReason.EMERGENCY,
+        FaultReason.DISABLED,
+        FaultReason.NMT_STATE,
+    }
+    assert with_shortcut == judged

@@ -153,6 +153,7 @@ from berthil.protocol.codec import (
     CURRENT_MA_VALID,
     ControlBit,
     NmtCommand,
+    StatusBit,
     encode_command,
     encode_command_values,
     encode_nmt,
@@ -302,6 +303,14 @@ class DriveClient:
         self._no_clamp = np.zeros(n, dtype=bool)
         self._no_clamp.setflags(write=False)
         self._last_report = CommandReport(0, self._zero_ma, 0, self._no_clamp, applied=False)
+        self._consumer_s = bus_cfg.heartbeat_consumer_time_ms / 1000.0
+        """The heartbeat consumer time [s], as :func:`judge_cycle` computes it."""
+        self._judge_shortcut = driver_cfg.max_missed_cycles >= 0
+        """Take the healthy-cycle shortcut in :meth:`collect` (a test turns it off to
+        compare both paths; with a negative ``max_missed_cycles`` every cycle is judged)."""
+        self._all_fresh = [True] * n
+        self._none_fresh = [False] * n
+        """The fresh / slow_fresh lists of a healthy cycle, shared read-only by its sets."""
 
     # ------------------------------------------------------------------ construction
 
@@ -692,6 +701,30 @@ class DriveClient:
         now = self._clock.now_s()
         rx.collecting = False
         cycle = rx.cycle
+        # The healthy cycle, the one nearly every collect ends with: every drive's TPDO1
+        # fresh, no TPDO2 due or arrived, no event, no receive error, every heartbeat
+        # younger than the consumer time and, while enabled, every status bit set saying
+        # enabled without fault. judge_cycle finds nothing in such a cycle (each of its
+        # checks is one of these conditions; test_driver_faults runs every fault both ways
+        # and compares), so it is skipped, and so are the lists it would be handed. Anything
+        # else takes the full path below.
+        if (
+            rx_failure is None
+            and not rx.events
+            and rx.fast_cycle.count(cycle) == self._n
+            and cycle not in rx.slow_cycle
+            and cycle not in rx.slow_due
+            and now - rx.oldest_heartbeat_s <= self._consumer_s
+            and (
+                self._state is not DriverState.ENABLED
+                or all(map(_HEALTHY_STATUS.__contains__, rx.status))
+            )
+            and self._judge_shortcut
+        ):
+            for h in self._health.drives:
+                h.missed_streak = 0
+            self._health.bus.cycles += 1
+            return self._feedback_set(cycle, now, self._all_fresh, self._none_fresh, False)
         fresh: list[bool] = []
         slow_fresh: list[bool] = []
         streaks: list[int] = []
@@ -1034,6 +1067,11 @@ class DriveClient:
 
 _CYCLING = (DriverState.ENABLED, *sorted(CYCLING_STATES - {DriverState.ENABLED}, key=str))
 """CYCLING_STATES as a tuple for the per-cycle checks (identity tests, no enum hashing)."""
+
+_HEALTHY_STATUS = frozenset(
+    bits for bits in range(16) if bits & StatusBit.OPERATION_ENABLED and not bits & StatusBit.FAULT
+)
+"""TPDO1 status values :func:`judge_cycle` finds nothing in while enabled (4 bits)."""
 
 _REAL_DTYPE_KINDS = frozenset("fiu")
 """numpy dtype kinds of a current command: floating, signed and unsigned integer."""

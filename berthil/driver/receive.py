@@ -213,6 +213,10 @@ class Receiver:
         self._hb_operational = [False] * n
         self.events: list[DriveFault] = []
         """Faults seen in frames (EMCY, NMT state) since the last collect."""
+        self.oldest_heartbeat_s = math.nan
+        """The oldest of the drives' last heartbeat times [s] (``health.drives[i].
+        last_heartbeat_s``); NaN while a drive has sent none. Kept on every heartbeat so
+        the client's healthy-cycle check reads one number instead of n."""
 
     @property
     def bus(self) -> can.BusABC | None:
@@ -505,6 +509,8 @@ class Receiver:
             return
         h.heartbeats += 1
         h.last_heartbeat_s = t
+        beats = [d.last_heartbeat_s for d in self.health.drives]
+        self.oldest_heartbeat_s = math.nan if any(map(math.isnan, beats)) else min(beats)
         h.last_valid_rx_s = t
         h.heartbeat_state = state
         if state == NmtState.BOOT_UP:

@@ -47,7 +47,8 @@ CYCLING_STATES = frozenset(
 class RawFeedback(NamedTuple):
     """One cycle's feedback as the receiver decoded it: Python values in joint order.
 
-    The lists are this cycle's own (copies): nothing changes them afterwards.
+    The lists are this cycle's own copies, or lists the client shares read-only between
+    cycles (``fresh`` of a healthy cycle): nothing changes them afterwards.
     """
 
     position_counts: list[int]
