@@ -6,6 +6,7 @@ controller and the calibration see of the drives, once per cycle.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import FrozenInstanceError
 from enum import Enum
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -99,7 +100,6 @@ _ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
 _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
-_set = object.__setattr__
 
 
 class FeedbackSet:
@@ -188,14 +188,14 @@ class FeedbackSet:
         arrays: list[npt.NDArray[Any] | None],
         raw: RawFeedback | None,
     ) -> None:
-        _set(self, "cycle", cycle)
-        _set(self, "t_sync_s", t_sync_s)
-        _set(self, "t_s", t_s)
-        _set(self, "state", state)
-        _set(self, "degraded", degraded)
-        _set(self, "faults", faults)
-        _set(self, "_arrays", arrays)
-        _set(self, "_raw", raw)
+        _fb_cycle(self, cycle)
+        _fb_t_sync_s(self, t_sync_s)
+        _fb_t_s(self, t_s)
+        _fb_state(self, state)
+        _fb_degraded(self, degraded)
+        _fb_faults(self, faults)
+        _fb_arrays(self, arrays)
+        _fb_raw(self, raw)
 
     @classmethod
     def from_raw(
@@ -209,8 +209,15 @@ class FeedbackSet:
         faults: tuple[DriveFault | BusError, ...],
     ) -> FeedbackSet:
         """The set of one cycle's decoded values (arrays made on first access)."""
-        fb = cls.__new__(cls)
-        fb._init(cycle, t_sync_s, t_s, state, degraded, faults, [None] * _N_ARRAYS, raw)
+        fb = cls.__new__(cls)  # once per cycle: _init's sets inline
+        _fb_cycle(fb, cycle)
+        _fb_t_sync_s(fb, t_sync_s)
+        _fb_t_s(fb, t_s)
+        _fb_state(fb, state)
+        _fb_degraded(fb, degraded)
+        _fb_faults(fb, faults)
+        _fb_arrays(fb, [None] * _N_ARRAYS)
+        _fb_raw(fb, raw)
         return fb
 
     def replace(self, **changes: Any) -> FeedbackSet:
@@ -419,20 +426,25 @@ class CommandReport:
         clamped: BoolArray,
         applied: bool,
     ) -> None:
-        _set(self, "cycle", cycle)
-        _set(self, "_current_ma", current_ma)
-        _set(self, "_sent", sent)
-        _set(self, "control", control)
-        _set(self, "clamped", clamped)
-        _set(self, "applied", applied)
+        _cr_cycle(self, cycle)
+        _cr_current_ma(self, current_ma)
+        _cr_sent(self, sent)
+        _cr_control(self, control)
+        _cr_clamped(self, clamped)
+        _cr_applied(self, applied)
 
     @classmethod
     def from_sent(
         cls, cycle: int, sent_ma: list[int], control: int, clamped: BoolArray, applied: bool
     ) -> CommandReport:
         """The report of the setpoints ``sent_ma`` [mA] (the list is the report's own)."""
-        report = cls.__new__(cls)
-        report._init(cycle, None, sent_ma, control, clamped, applied)
+        report = cls.__new__(cls)  # once per cycle: _init's sets inline
+        _cr_cycle(report, cycle)
+        _cr_current_ma(report, None)
+        _cr_sent(report, sent_ma)
+        _cr_control(report, control)
+        _cr_clamped(report, clamped)
+        _cr_applied(report, applied)
         return report
 
     @property
@@ -441,7 +453,7 @@ class CommandReport:
         a = self._current_ma
         if a is None:
             a = np.array(self._sent, dtype=np.int64)
-            _set(self, "_current_ma", a)
+            _cr_current_ma(self, a)
         return a
 
     def __setattr__(self, name: str, value: object) -> None:
@@ -462,5 +474,30 @@ class CommandReport:
             f" control={self.control!r}, clamped={self.clamped!r}, applied={self.applied!r})"
         )
 
+
+def _slot_setters(cls: type, names: str) -> tuple[Callable[[Any, Any], None], ...]:
+    """The setters of ``cls``'s slots ``names`` (the classes refuse assignment; a slot's
+    own setter is what ``object.__setattr__`` finds after looking the name up)."""
+    return tuple(cls.__dict__[name].__set__ for name in names.split())
+
+
+(
+    _fb_cycle,
+    _fb_t_sync_s,
+    _fb_t_s,
+    _fb_state,
+    _fb_degraded,
+    _fb_faults,
+    _fb_arrays,
+    _fb_raw,
+) = _slot_setters(FeedbackSet, "cycle t_sync_s t_s state degraded faults _arrays _raw")
+(
+    _cr_cycle,
+    _cr_current_ma,
+    _cr_sent,
+    _cr_control,
+    _cr_clamped,
+    _cr_applied,
+) = _slot_setters(CommandReport, "cycle _current_ma _sent control clamped applied")
 
 __all__ = ["CYCLING_STATES", "CommandReport", "DriverState", "FeedbackSet", "RawFeedback"]
