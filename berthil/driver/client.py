@@ -664,7 +664,16 @@ class DriveClient:
         self._t_sync_s = self._clock.now_s()
         rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
-        self._send(COB_ID_SYNC, _SYNC)
+        tx = self._tx
+        if tx is None or rx.taps:
+            self._send(COB_ID_SYNC, _SYNC)
+            return
+        try:  # _send without its two calls (every cycle)
+            tx(COB_ID_SYNC, _SYNC)
+        except can.CanError as exc:
+            err = self._send_error(COB_ID_SYNC, exc)
+            self._on_bus_error(err)
+            raise err from exc
 
     def collect(self, timeout_s: float | None = None) -> FeedbackSet:
         """Read this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.
@@ -810,18 +819,21 @@ class DriveClient:
             latched = tuple(n in nodes for n in self.node_ids)
         # The cycle's own copies of the receiver's buffers (they change next cycle); the
         # arrays are made when the caller first reads them.
-        raw = RawFeedback(
-            rx.pos[:],
-            rx.vel[:],
-            rx.bridge[:],
-            rx.status[:],
-            rx.slow_current[:],
-            rx.statusword[:],
-            fresh,
-            slow_fresh,
-            rx.fast_rx_s[:],
-            self._rad_per_count,
-            latched,
+        raw = _new_raw(  # RawFeedback(...) without its Python __new__
+            RawFeedback,
+            (
+                rx.pos[:],
+                rx.vel[:],
+                rx.bridge[:],
+                rx.status[:],
+                rx.slow_current[:],
+                rx.statusword[:],
+                fresh,
+                slow_fresh,
+                rx.fast_rx_s[:],
+                self._rad_per_count,
+                latched,
+            ),
         )
         return FeedbackSet.from_raw(
             cycle, self._t_sync_s, now, self._state, raw, degraded, tuple(self._faults)
@@ -1064,6 +1076,8 @@ class DriveClient:
         if self._state not in allowed:
             raise StateError(op, self._state.name, hint)
 
+
+_new_raw = tuple.__new__
 
 _CYCLING = (DriverState.ENABLED, *sorted(CYCLING_STATES - {DriverState.ENABLED}, key=str))
 """CYCLING_STATES as a tuple for the per-cycle checks (identity tests, no enum hashing)."""

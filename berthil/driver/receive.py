@@ -98,13 +98,9 @@ DLC_SDO = 8
 IDLE_CALL_LIMIT = 100_000
 """Most productive idle-hook calls in one wait: a device side that never goes quiet."""
 
+_COUNTER_OK = CounterStatus.OK
 _RESYNC = CounterStatus.RESYNC
 _SOME_LOST = CounterStatus.OK_SOME_LOST
-_KIND_FAST = 0
-_KIND_SLOW = 1
-_KIND_EMCY = 2
-_KIND_HEARTBEAT = 3
-_KIND_SDO = 4
 
 
 class DeviceNeverQuiet(DriverError):
@@ -154,16 +150,18 @@ class Receiver:
         """Lock-step: the in-process device side, run whenever the bus is empty."""
         self.taps: list[FrameTap] = []
         self._tpdo2_n = tpdo2_every_n_syncs
-        self._lookup: dict[int, tuple[int, int]] = {}
+        self._lookup: dict[int, tuple[Callable[[int, bytes, float], None], int]] = {}
+        """COB-ID -> (the method that takes the frame in, drive index)."""
         for i, node_id in enumerate(self.node_ids):
-            self._lookup[COB_ID_TPDO1_BASE + node_id] = (_KIND_FAST, i)
-            self._lookup[COB_ID_TPDO2_BASE + node_id] = (_KIND_SLOW, i)
-            self._lookup[COB_ID_EMCY_BASE + node_id] = (_KIND_EMCY, i)
-            self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (_KIND_HEARTBEAT, i)
-            self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (_KIND_SDO, i)
+            self._lookup[COB_ID_TPDO1_BASE + node_id] = (self._rx_fast, i)
+            self._lookup[COB_ID_TPDO2_BASE + node_id] = (self._rx_slow, i)
+            self._lookup[COB_ID_EMCY_BASE + node_id] = (self._rx_emcy, i)
+            self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (self._rx_heartbeat, i)
+            self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (self._rx_sdo, i)
         # The master's view of each drive: the last accepted values, decoded by the
         # protocol's cycle codec straight into its buffers (lists in joint order).
         self.codec = CycleCodec(self.node_ids)
+        self._decode_fast = self.codec.decode_feedback_fast_into
         self.codec.set_position_plausibility(
             [round(math.pi / r) for r in rad_per_count],
             [position_jump_margin_rad / r for r in rad_per_count],
@@ -285,12 +283,13 @@ class Receiver:
         Raises:
             BusError: receiving failed (operation ``"receive"``).
         """
-        take = self._bus_take()
-        dispatch = self._dispatch
+        take = self._take
+        if take is None:
+            raise self._not_connected()
         count = 0
         try:
             while frames := take():
-                dispatch(frames, self.clock.now_s())
+                self._dispatch(frames, self.clock.now_s())
                 count += len(frames)
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
@@ -311,8 +310,9 @@ class Receiver:
         """
         if done():
             return True
-        take = self._bus_take()
-        recv = self._bus_recv()
+        take, recv = self._take, self._read
+        if take is None or recv is None:
+            raise self._not_connected()
         dispatch = self._dispatch
         idle = self.idle
         idle_calls = 0
@@ -346,17 +346,8 @@ class Receiver:
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
 
-    def _bus_take(self) -> FrameDrain:
-        take = self._take
-        if take is None:
-            raise BusError(self.interface, self.channel, "receive", "not connected")
-        return take
-
-    def _bus_recv(self) -> FrameReader:
-        read = self._read
-        if read is None:
-            raise BusError(self.interface, self.channel, "receive", "not connected")
-        return read
+    def _not_connected(self) -> BusError:
+        return BusError(self.interface, self.channel, "receive", "not connected")
 
     def _receive_error(self, exc: BaseException) -> BusError:
         self.health.bus.bus_errors += 1
@@ -387,19 +378,14 @@ class Receiver:
             if entry is None:
                 self.health.bus.unknown_id += 1
                 continue
-            kind, i = entry
-            if kind == _KIND_FAST:
-                self._rx_fast(i, data, t)
-            elif kind == _KIND_SLOW:
-                self._rx_slow(i, data, t)
-            elif kind == _KIND_HEARTBEAT:
-                self._rx_heartbeat(i, data, t)
-            elif kind == _KIND_EMCY:
-                self._rx_emcy(i, data, t)
-            elif len(data) == DLC_SDO:
-                self.sdo_notify(cob_id, bytearray(data), t)
-            else:  # canopen's SDO client would fail on it, or take it as an answer later
-                self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
+            take, i = entry
+            take(i, data, t)
+
+    def _rx_sdo(self, i: int, data: bytes, t: float) -> None:
+        if len(data) == DLC_SDO:
+            self.sdo_notify(COB_ID_SDO_RESPONSE_BASE + self.node_ids[i], bytearray(data), t)
+        else:  # canopen's SDO client would fail on it, or take it as an answer later
+            self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
 
     def _rx_fast(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
@@ -412,7 +398,7 @@ class Receiver:
             return
         lost = self.lost_budget[i]
         try:
-            verdict = self.codec.decode_feedback_fast_into(
+            verdict = self._decode_fast(
                 i,
                 data,
                 lost,
@@ -421,14 +407,17 @@ class Receiver:
         except ProtocolError as exc:
             h.reject(exc.reason or RejectReason.MALFORMED)
             return
-        if not verdict.accepted:
-            h.reject(verdict.reject or RejectReason.MALFORMED)
-            return
-        if verdict.reason is _SOME_LOST:
-            h.accepted_after_loss += 1
-        elif verdict.reason is _RESYNC:
-            h.resyncs += 1
-        self.lost_budget[i] = 0
+        reason = verdict.reason
+        if reason is not _COUNTER_OK:  # (OK: the counter expected, accepted)
+            if not verdict.accepted:
+                h.reject(verdict.reject or RejectReason.MALFORMED)
+                return
+            if reason is _SOME_LOST:
+                h.accepted_after_loss += 1
+            elif reason is _RESYNC:
+                h.resyncs += 1
+        if lost:
+            self.lost_budget[i] = 0
         self.fast_rx_s[i] = t
         self.fast_sync_s[i] = self.t_sync_s
         h.accepted_fast += 1

@@ -460,7 +460,8 @@ class NmtFrame(NamedTuple):
 
 _S_COMMAND = Struct("<hBB")  # current, control | alive << 4, crc
 _S_FAST_HEAD = Struct("<IhB")  # position | velocity << 18, bridge, status | alive << 4
-_S_FAST = Struct("<IhBB")
+_S_FAST_LOW = Struct("<Ih")
+"""The first 6 bytes of TPDO1: position and velocity (one uint32), bridge."""
 _S_SLOW_HEAD = Struct("<hHB")  # current, statusword, alive
 _S_EMCY = Struct("<HB5s")
 _S_NMT = Struct("<BB")
@@ -668,13 +669,14 @@ def _pack_feedback_fast(
 def _unpack_feedback_fast(
     cob_id: int, node_id: int, data: bytes | bytearray | memoryview
 ) -> tuple[int, int, int, int, int]:
-    if len(data) != DLC_FEEDBACK_FAST:
-        raise _length_error("TPDO1 feedback", data, DLC_FEEDBACK_FAST, cob_id, node_id)
+    try:  # the length check: only 8 bytes unpack into 8 names
+        b0, b1, b2, b3, b4, b5, b6, b7 = data
+    except ValueError:
+        raise _length_error("TPDO1 feedback", data, DLC_FEEDBACK_FAST, cob_id, node_id) from None
     t = _T
-    b0, b1, b2, b3, b4, b5, b6, b7 = data
     if t[t[t[t[t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] ^ b4] ^ b5] ^ b6] ^ b7] != _RESIDUE:
         raise _crc_error("TPDO1 feedback", data, cob_id, node_id)
-    low, bridge_counts, _, _ = _S_FAST.unpack(data)
+    low, bridge_counts = _S_FAST_LOW.unpack_from(data)
     return (
         ((low & 0x3FFFF) ^ 0x20000) - 0x20000,
         ((low >> 18) ^ 0x2000) - 0x2000,
