@@ -172,6 +172,15 @@ def test_out_of_range_commands_are_clamped_to_each_drive_limit_and_flagged(
             [(-3000, ENABLE)],
         ]
         assert rig.client.health().clamped_commands == 2
+        # within the other drives' limits, over this one's: clamped here only
+        _, report = rig.cycle(np.array([2000.0, 1600.0, -2000.0, 100.0]))
+        np.testing.assert_array_equal(report.current_ma, [2000, 1500, -2000, 100])
+        assert report.clamped.tolist() == [False, True, False, False]
+        # within every limit: rounded half to even, nothing flagged
+        _, report = rig.cycle(np.array([0.5, 1499.5, -2.5, -1.5]))
+        np.testing.assert_array_equal(report.current_ma, [0, 1500, -2, -2])
+        assert not report.clamped.any()
+        assert rig.client.health().clamped_commands == 3
         every_current = [c.current_ma for n in ALL for c in rig.fake.commands(n)]
         assert max(abs(c) for c in every_current) <= 3000
 

@@ -286,6 +286,8 @@ class DriveClient:
         self._cob_ids_command = tuple(COB_ID_RPDO1_BASE + node_id for node_id in self.node_ids)
         self._tx_alive = [0] * n
         """Next RPDO1 alive counter per drive; advanced only when the frame was sent."""
+        self._command_ids = tuple(zip(range(n), self._cob_ids_command, self.node_ids, strict=True))
+        """(index, RPDO1 COB-ID, node id) per drive, joint order."""
         self._t_sync_s = math.nan
         self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
@@ -298,6 +300,8 @@ class DriveClient:
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
         self._limit_list: list[float] = self._limit_ma.tolist()
+        self._min_limit: float = min(self._limit_list)
+        """The smallest current limit [mA]: a command within it is clamped nowhere."""
         self._rad_per_count: tuple[float, ...] = tuple(drives.rad_per_count.tolist())
         """The TPDO1 position unit [rad/count], joint order."""
         self._no_clamp = np.zeros(n, dtype=bool)
@@ -881,6 +885,10 @@ class DriveClient:
             )
         if not enabled:
             return self._send_all(self._zero_list, 0, applied=False)
+        if -self._min_limit <= min(currents) and max(currents) <= self._min_limit:
+            # Within every drive's limit (the common case): nothing to clamp, the loop below
+            # would round each value and flag none.
+            return self._send_all(list(map(round, currents)), control)
         sent: list[int] = []
         clamped: list[bool] = []
         for value, limit in zip(currents, self._limit_list, strict=True):
@@ -967,16 +975,14 @@ class DriveClient:
         else:
             report = CommandReport.from_sent(cycle, current_ma, control, flags, applied)
         self._last_report = report
-        node_ids = self.node_ids
-        cob_ids = self._cob_ids_command
         alive = self._tx_alive
         tx = self._tx
         taps = self._rx.taps
         if tx is None:
             raise StateError("send", self._state.name, "connect() first")
-        for i, current in enumerate(current_ma):
-            cob_id = cob_ids[i]
-            data = encode_command_values(cob_id, node_ids[i], current, control, alive[i])
+        for (i, cob_id, node_id), current in zip(self._command_ids, current_ma, strict=True):
+            counter = alive[i]
+            data = encode_command_values(cob_id, node_id, current, control, counter)
             if taps:
                 self._tap_tx(cob_id, data)
             try:
@@ -987,7 +993,7 @@ class DriveClient:
                 raise err from exc
             # The alive counter advances only once the frame is out: a failed send must
             # not make the drive see a skipped counter on the stop command that follows.
-            alive[i] = (alive[i] + 1) & 0xF
+            alive[i] = (counter + 1) & 0xF
         return report
 
     def _send(self, cob_id: int, data: bytes) -> None:
