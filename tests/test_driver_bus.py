@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import socket
+from collections import deque
 from pathlib import Path
 
 import can
@@ -310,3 +311,30 @@ def test_the_raw_lane_between_fast_ends_gives_messages_to_recv_and_frames_to_fra
         read_all = frame_reader(by_recv)
         got = [read_all(0.0), read_all(0.0)]
         assert [(f[1], f[3]) for f in got if f] == [(0x181, FLAG_EXTENDED), (0x701, FLAG_REMOTE)]
+
+
+def test_send_frame_reaches_the_receivers_on_the_channel_at_each_send() -> None:
+    """Receivers that join or leave between sends get exactly the frames sent meanwhile
+    (send_frame keeps its route to the other ends until the channel changes)."""
+    from berthil.bus import frame_drain
+
+    channel = unique_channel()
+    cfg = rig_config(channel=channel)
+    with open_bus(cfg.bus, filters=False) as sender, open_bus(cfg.bus, filters=False) as first:
+        take_first = frame_drain(first)
+        sender.send_frame(0x181, b"\x01")
+        second = open_bus(cfg.bus, filters=False)  # a fast end joins
+        take_second = frame_drain(second)
+        sender.send_frame(0x182, b"\x02")
+        with can.Bus(interface="virtual", channel=channel) as plain:  # python-can's own
+            sender.send_frame(0x183, b"\x03")
+            heard = plain.recv(0.0)
+            assert heard is not None and heard.arbitration_id == 0x183
+            assert plain.recv(0.0) is None
+        second.shutdown()  # leaves
+        sender.send_frame(0x184, b"\x04")
+        assert [f[1] for f in take_first()] == [0x181, 0x182, 0x183, 0x184]
+        assert [f[1] for f in second.queue._items] == [0x182, 0x183]
+        with pytest.raises(can.CanOperationError):
+            take_second()
+        assert sender.queue._items == deque()  # no receive_own_messages

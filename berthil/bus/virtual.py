@@ -142,6 +142,10 @@ class FrameQueue:
         return len(self._items)
 
 
+_Peers = tuple[tuple[deque["can.Message | Frame"], FrameQueue], ...]
+"""The receivers a send appends to: each one's deque and its queue."""
+
+
 class FastVirtualBus(VirtualBus):
     """A :class:`~can.interfaces.virtual.VirtualBus` with a cheap ``send``, a lock-light
     receive queue and an exact ``recv``."""
@@ -292,8 +296,18 @@ class FastVirtualBus(VirtualBus):
         if type(data) is not bytes:
             data = bytes(data)
         frame = (timestamp, cob_id, data, 0)
+        channel = self.channel
+        routed, peers = self._routes
+        if channel != routed:  # receivers joined or left the channel since the last send
+            routed, peers = self._routes = self._route(channel)
+        if peers is not None:  # the common case (see _route): append to each deque
+            for items, peer in peers:
+                items.append(frame)
+                if peer._waiting:
+                    peer.wake()
+            return
         own = self.queue
-        for bus_queue in self.channel:
+        for bus_queue in channel:
             if bus_queue is own:
                 if not self.receive_own_messages:
                     continue
@@ -304,6 +318,21 @@ class FastVirtualBus(VirtualBus):
                     bus_queue.wake()
             else:
                 bus_queue.put(self._message(frame, is_rx=True))
+
+    _routes: tuple[list[Any] | None, _Peers | None] = (None, None)
+    """What :meth:`_route` made of the channel's receive queues at the last send that saw
+    them change: a copy of the queue list, and the peers (or None). One attribute, so a
+    send in another thread reads both of one route."""
+
+    def _route(self, channel: list[Any]) -> tuple[list[Any], _Peers | None]:
+        """The receivers of ``channel`` as a send reaches them when every one but this bus
+        is a :class:`FrameQueue` and this bus does not receive its own frames: each one's
+        deque and queue, in channel order (a send appends to each); None otherwise."""
+        own = self.queue
+        peers = [q for q in channel if q is not own]
+        if self.receive_own_messages or any(type(q) is not FrameQueue for q in peers):
+            return list(channel), None
+        return list(channel), tuple((q._items, q) for q in peers)
 
     def _message(self, frame: Frame, *, is_rx: bool) -> can.Message:
         """A message of the raw-lane ``frame`` sent here (for a receiver that wants one)."""
