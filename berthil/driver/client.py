@@ -823,18 +823,19 @@ class DriveClient:
             latched = tuple(n in nodes for n in self.node_ids)
         # The cycle's own copies of the receiver's buffers (they change next cycle); the
         # arrays are made when the caller first reads them.
+        fast, slow = rx.end_cycle()
         raw = _new_raw(  # RawFeedback(...) without its Python __new__
             RawFeedback,
             (
-                rx.pos[:],
-                rx.vel[:],
-                rx.bridge[:],
-                rx.status[:],
-                rx.slow_current[:],
-                rx.statusword[:],
+                fast[0],
+                fast[1],
+                fast[2],
+                fast[3],
+                slow[0],
+                slow[1],
                 fresh,
                 slow_fresh,
-                rx.fast_rx_s[:],
+                fast[4],
                 self._rad_per_count,
                 latched,
             ),

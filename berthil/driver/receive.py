@@ -98,6 +98,9 @@ DLC_SDO = 8
 IDLE_CALL_LIMIT = 100_000
 """Most productive idle-hook calls in one wait: a device side that never goes quiet."""
 
+Values = tuple[list[int], list[int], list[int], list[int], list[float]]
+"""Each drive's TPDO1 values: position, velocity, bridge, status, receive time [s]."""
+
 _COUNTER_OK = CounterStatus.OK
 _RESYNC = CounterStatus.RESYNC
 _SOME_LOST = CounterStatus.OK_SOME_LOST
@@ -181,10 +184,19 @@ class Receiver:
         """SYNC time of the cycle each drive's last accepted TPDO1 was read in [s]."""
         self._fast_data: list[bytes | bytearray] = [b""] * n
         """Each drive's TPDO1 accepted in this cycle (to tell a duplicate from a conflict)."""
-        self._held: tuple[list[int], ...] = ([0] * n, [0] * n, [0] * n, [0] * n, [0] * n)
-        """The TPDO1 values before this cycle (position, velocity, bridge, status, alive)."""
-        self._held_rx_s = [math.nan] * n
+        self._held: Values = self._copy_values()
+        """The TPDO1 values before this cycle (position, velocity, bridge, status, receive
+        time), to go back to on a conflict; read only (see :meth:`end_cycle`)."""
+        self._held_alive = [0] * n
         self._held_sync_s = [math.nan] * n
+        self._begun = 0
+        """Cycles begun (never reset)."""
+        self._copied_at = -1
+        """``_begun`` when :meth:`end_cycle` last copied the values."""
+        self._slow_taken = 0
+        """TPDO2s decoded into the slow buffers so far."""
+        self._slow_copied = 0
+        self._slow_copies = (self.slow_current[:], self.statusword[:])
         # Cycle bookkeeping.
         self.cycle = 0
         self.t_sync_s = math.nan
@@ -256,17 +268,43 @@ class Receiver:
         self.t_sync_s = t_sync_s
         self._horizon_s = t_sync_s + self._period_s
         self.collecting = True
-        held, fast = self._held, self.codec.feedback_fast
-        held[0][:] = fast.position_counts
-        held[1][:] = fast.velocity_mrad_s
-        held[2][:] = fast.bridge_counts
-        held[3][:] = fast.status
-        held[4][:] = fast.alive
-        self._held_rx_s[:] = self.fast_rx_s
+        # The copies end_cycle made are the values now if it ran after the last cycle
+        # began: TPDO1 values are written only while collecting, which only this sets.
+        if self._copied_at != self._begun:
+            self._held = self._copy_values()
+        self._begun += 1
+        self._held_alive[:] = self.codec.feedback_fast.alive
         self._held_sync_s[:] = self.fast_sync_s
         self.pending_fast = len(self.node_ids)
         self.pending_slow = self.slow_due.count(cycle)
         return cycle
+
+    def _copy_values(self) -> Values:
+        fast = self.codec.feedback_fast
+        return (
+            fast.position_counts[:],
+            fast.velocity_mrad_s[:],
+            fast.bridge_counts[:],
+            fast.status[:],
+            self.fast_rx_s[:],
+        )
+
+    def end_cycle(self) -> tuple[Values, tuple[list[int], list[int]]]:
+        """The values the cycle's collect ended with (``collecting`` is false), copied.
+
+        Returns:
+            The TPDO1 values (position, velocity, bridge, status, receive time) and the
+            TPDO2 values (applied current, statusword), lists in joint order that nothing
+            changes afterwards: the cycle's FeedbackSet's. The TPDO1 copies are also what
+            the next cycle goes back to on a conflict; the TPDO2 copies are shared by the
+            cycles until the next TPDO2 is taken.
+        """
+        values = self._held = self._copy_values()
+        self._copied_at = self._begun
+        if self._slow_copied != self._slow_taken:
+            self._slow_copies = (self.slow_current[:], self.statusword[:])
+            self._slow_copied = self._slow_taken
+        return values, self._slow_copies
 
     def cycle_complete(self) -> bool:
         """Every drive's TPDO1 and every TPDO2 due are in."""
@@ -461,8 +499,8 @@ class Receiver:
         fast.velocity_mrad_s[i] = held[1][i]
         fast.bridge_counts[i] = held[2][i]
         fast.status[i] = held[3][i]
-        fast.alive[i] = held[4][i]
-        self.fast_rx_s[i] = self._held_rx_s[i]
+        fast.alive[i] = self._held_alive[i]
+        self.fast_rx_s[i] = held[4][i]
         self.fast_sync_s[i] = self._held_sync_s[i]
 
     def _rx_slow(self, i: int, data: bytes, t: float) -> None:
@@ -478,6 +516,7 @@ class Receiver:
         if not verdict.accepted:
             h.reject(verdict.reject or RejectReason.MALFORMED)
             return
+        self._slow_taken += 1
         h.accepted_slow += 1
         h.missed_slow_streak = 0
         h.last_valid_rx_s = t
