@@ -1408,19 +1408,23 @@ class CycleCodec:
                 return verdict
         buffer = self.feedback_fast
         if jump_counts_per_mrad_s >= 0.0 and expected >= 0:
-            previous = buffer.velocity_mrad_s[index]
-            speed = velocity if velocity >= 0 else -velocity
-            if previous > speed or -previous > speed:
-                speed = previous if previous >= 0 else -previous
-            bound = self._jump_margin_counts[index] + jump_counts_per_mrad_s * speed
             jump = position - buffer.position_counts[index]
-            if jump > bound or -jump > bound:
-                raise _implausible(
-                    f"position jumped {jump} counts, more than the {bound:.0f} counts its"
-                    f" velocities (<= {speed} mrad/s) and the margin allow",
-                    self.cob_ids_feedback_fast[index],
-                    self.node_ids[index],
-                )
+            margin = self._jump_margin_counts[index]
+            # Within the margin the bound (margin + a product >= 0) holds whatever the
+            # velocities: only a larger jump needs them.
+            if jump > margin or -jump > margin:
+                previous = buffer.velocity_mrad_s[index]
+                speed = velocity if velocity >= 0 else -velocity
+                if previous > speed or -previous > speed:
+                    speed = previous if previous >= 0 else -previous
+                bound = margin + jump_counts_per_mrad_s * speed
+                if jump > bound or -jump > bound:
+                    raise _implausible(
+                        f"position jumped {jump} counts, more than the {bound:.0f} counts"
+                        f" its velocities (<= {speed} mrad/s) and the margin allow",
+                        self.cob_ids_feedback_fast[index],
+                        self.node_ids[index],
+                    )
         rx[index] = (alive + 1) & 0xF
         self._cand_fast[index] = -1
         buffer.position_counts[index] = position
