@@ -67,7 +67,9 @@ At the end of each collect, :func:`~berthil.driver.judge.judge_cycle` (pure)
 turns the cycle's numbers into faults (feedback or TPDO2 lost, heartbeat lost,
 EMCY, fault bit, "operation enabled" off while enabled, an applied current outside
 the range commanded); a new fault is latched, 0 mA with enable off (shutdown) goes
-to every drive for that cycle at once, and the state is FAULT.
+to every drive for that cycle at once, and the state is FAULT. A healthy cycle (every
+TPDO1 fresh with good status bits, no TPDO2 due, no event, young heartbeats), in which it
+would find nothing, skips it.
 
 Enabling (:meth:`DriveClient.enable`) is a transition: shutdown, switch on, enable
 operation, one command per cycle (:data:`ENABLE_SEQUENCE`); a drive that reset
