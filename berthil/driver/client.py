@@ -67,7 +67,9 @@ At the end of each collect, :func:`~berthil.driver.judge.judge_cycle` (pure)
 turns the cycle's numbers into faults (feedback or TPDO2 lost, heartbeat lost,
 EMCY, fault bit, "operation enabled" off while enabled, an applied current outside
 the range commanded); a new fault is latched, 0 mA with enable off (shutdown) goes
-to every drive for that cycle at once, and the state is FAULT.
+to every drive for that cycle at once, and the state is FAULT. A healthy cycle (every
+TPDO1 fresh with good status bits, no TPDO2 due, no event, young heartbeats), in which it
+would find nothing, skips it.
 
 Enabling (:meth:`DriveClient.enable`) is a transition: shutdown, switch on, enable
 operation, one command per cycle (:data:`ENABLE_SEQUENCE`); a drive that reset
@@ -153,6 +155,7 @@ from berthil.protocol.codec import (
     CURRENT_MA_VALID,
     ControlBit,
     NmtCommand,
+    StatusBit,
     encode_command,
     encode_command_values,
     encode_nmt,
@@ -285,6 +288,8 @@ class DriveClient:
         self._cob_ids_command = tuple(COB_ID_RPDO1_BASE + node_id for node_id in self.node_ids)
         self._tx_alive = [0] * n
         """Next RPDO1 alive counter per drive; advanced only when the frame was sent."""
+        self._command_ids = tuple(zip(range(n), self._cob_ids_command, self.node_ids, strict=True))
+        """(index, RPDO1 COB-ID, node id) per drive, joint order."""
         self._t_sync_s = math.nan
         self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
@@ -297,11 +302,21 @@ class DriveClient:
         self._zero_ma = np.zeros(n, dtype=np.int64)
         self._zero_ma.setflags(write=False)  # shared by every zero CommandReport
         self._limit_list: list[float] = self._limit_ma.tolist()
+        self._min_limit: float = min(self._limit_list)
+        """The smallest current limit [mA]: a command within it is clamped nowhere."""
         self._rad_per_count: tuple[float, ...] = tuple(drives.rad_per_count.tolist())
         """The TPDO1 position unit [rad/count], joint order."""
         self._no_clamp = np.zeros(n, dtype=bool)
         self._no_clamp.setflags(write=False)
         self._last_report = CommandReport(0, self._zero_ma, 0, self._no_clamp, applied=False)
+        self._consumer_s = bus_cfg.heartbeat_consumer_time_ms / 1000.0
+        """The heartbeat consumer time [s], as :func:`judge_cycle` computes it."""
+        self._judge_shortcut = driver_cfg.max_missed_cycles >= 0
+        """Take the healthy-cycle shortcut in :meth:`collect` (a test turns it off to
+        compare both paths; with a negative ``max_missed_cycles`` every cycle is judged)."""
+        self._all_fresh = [True] * n
+        self._none_fresh = [False] * n
+        """The fresh / slow_fresh lists of a healthy cycle, shared read-only by its sets."""
 
     # ------------------------------------------------------------------ construction
 
@@ -655,7 +670,16 @@ class DriveClient:
         self._t_sync_s = self._clock.now_s()
         rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
-        self._send(COB_ID_SYNC, _SYNC)
+        tx = self._tx
+        if tx is None or rx.taps:
+            self._send(COB_ID_SYNC, _SYNC)
+            return
+        try:  # _send without its two calls (every cycle)
+            tx(COB_ID_SYNC, _SYNC)
+        except can.CanError as exc:
+            err = self._send_error(COB_ID_SYNC, exc)
+            self._on_bus_error(err)
+            raise err from exc
 
     def collect(self, timeout_s: float | None = None) -> FeedbackSet:
         """Read this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.
@@ -692,6 +716,30 @@ class DriveClient:
         now = self._clock.now_s()
         rx.collecting = False
         cycle = rx.cycle
+        # The healthy cycle, the one nearly every collect ends with: every drive's TPDO1
+        # fresh, no TPDO2 due or arrived, no event, no receive error, every heartbeat
+        # younger than the consumer time and, while enabled, every status bit set saying
+        # enabled without fault. judge_cycle finds nothing in such a cycle (each of its
+        # checks is one of these conditions; test_driver_faults runs every fault both ways
+        # and compares), so it is skipped, and so are the lists it would be handed. Anything
+        # else takes the full path below.
+        if (
+            rx_failure is None
+            and not rx.events
+            and rx.fast_cycle.count(cycle) == self._n
+            and cycle not in rx.slow_cycle
+            and cycle not in rx.slow_due
+            and now - rx.oldest_heartbeat_s <= self._consumer_s
+            and (
+                self._state is not DriverState.ENABLED
+                or all(map(_HEALTHY_STATUS.__contains__, rx.status))
+            )
+            and self._judge_shortcut
+        ):
+            for h in self._health.drives:
+                h.missed_streak = 0
+            self._health.bus.cycles += 1
+            return self._feedback_set(cycle, now, self._all_fresh, self._none_fresh, False)
         fresh: list[bool] = []
         slow_fresh: list[bool] = []
         streaks: list[int] = []
@@ -777,18 +825,22 @@ class DriveClient:
             latched = tuple(n in nodes for n in self.node_ids)
         # The cycle's own copies of the receiver's buffers (they change next cycle); the
         # arrays are made when the caller first reads them.
-        raw = RawFeedback(
-            rx.pos[:],
-            rx.vel[:],
-            rx.bridge[:],
-            rx.status[:],
-            rx.slow_current[:],
-            rx.statusword[:],
-            fresh,
-            slow_fresh,
-            rx.fast_rx_s[:],
-            self._rad_per_count,
-            latched,
+        fast, slow = rx.end_cycle()
+        raw = _new_raw(  # RawFeedback(...) without its Python __new__
+            RawFeedback,
+            (
+                fast[0],
+                fast[1],
+                fast[2],
+                fast[3],
+                slow[0],
+                slow[1],
+                fresh,
+                slow_fresh,
+                fast[4],
+                self._rad_per_count,
+                latched,
+            ),
         )
         return FeedbackSet.from_raw(
             cycle, self._t_sync_s, now, self._state, raw, degraded, tuple(self._faults)
@@ -836,6 +888,10 @@ class DriveClient:
             )
         if not enabled:
             return self._send_all(self._zero_list, 0, applied=False)
+        if -self._min_limit <= min(currents) and max(currents) <= self._min_limit:
+            # Within every drive's limit (the common case): nothing to clamp, the loop below
+            # would round each value and flag none.
+            return self._send_all(list(map(round, currents)), control)
         sent: list[int] = []
         clamped: list[bool] = []
         for value, limit in zip(currents, self._limit_list, strict=True):
@@ -922,16 +978,14 @@ class DriveClient:
         else:
             report = CommandReport.from_sent(cycle, current_ma, control, flags, applied)
         self._last_report = report
-        node_ids = self.node_ids
-        cob_ids = self._cob_ids_command
         alive = self._tx_alive
         tx = self._tx
         taps = self._rx.taps
         if tx is None:
             raise StateError("send", self._state.name, "connect() first")
-        for i, current in enumerate(current_ma):
-            cob_id = cob_ids[i]
-            data = encode_command_values(cob_id, node_ids[i], current, control, alive[i])
+        for (i, cob_id, node_id), current in zip(self._command_ids, current_ma, strict=True):
+            counter = alive[i]
+            data = encode_command_values(cob_id, node_id, current, control, counter)
             if taps:
                 self._tap_tx(cob_id, data)
             try:
@@ -942,7 +996,7 @@ class DriveClient:
                 raise err from exc
             # The alive counter advances only once the frame is out: a failed send must
             # not make the drive see a skipped counter on the stop command that follows.
-            alive[i] = (alive[i] + 1) & 0xF
+            alive[i] = (counter + 1) & 0xF
         return report
 
     def _send(self, cob_id: int, data: bytes) -> None:
@@ -1032,8 +1086,15 @@ class DriveClient:
             raise StateError(op, self._state.name, hint)
 
 
+_new_raw = tuple.__new__
+
 _CYCLING = (DriverState.ENABLED, *sorted(CYCLING_STATES - {DriverState.ENABLED}, key=str))
 """CYCLING_STATES as a tuple for the per-cycle checks (identity tests, no enum hashing)."""
+
+_HEALTHY_STATUS = frozenset(
+    bits for bits in range(16) if bits & StatusBit.OPERATION_ENABLED and not bits & StatusBit.FAULT
+)
+"""TPDO1 status values :func:`judge_cycle` finds nothing in while enabled (4 bits)."""
 
 _REAL_DTYPE_KINDS = frozenset("fiu")
 """numpy dtype kinds of a current command: floating, signed and unsigned integer."""

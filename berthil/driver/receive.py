@@ -98,13 +98,12 @@ DLC_SDO = 8
 IDLE_CALL_LIMIT = 100_000
 """Most productive idle-hook calls in one wait: a device side that never goes quiet."""
 
+Values = tuple[list[int], list[int], list[int], list[int], list[float]]
+"""Each drive's TPDO1 values: position, velocity, bridge, status, receive time [s]."""
+
+_COUNTER_OK = CounterStatus.OK
 _RESYNC = CounterStatus.RESYNC
 _SOME_LOST = CounterStatus.OK_SOME_LOST
-_KIND_FAST = 0
-_KIND_SLOW = 1
-_KIND_EMCY = 2
-_KIND_HEARTBEAT = 3
-_KIND_SDO = 4
 
 
 class DeviceNeverQuiet(DriverError):
@@ -154,16 +153,18 @@ class Receiver:
         """Lock-step: the in-process device side, run whenever the bus is empty."""
         self.taps: list[FrameTap] = []
         self._tpdo2_n = tpdo2_every_n_syncs
-        self._lookup: dict[int, tuple[int, int]] = {}
+        self._lookup: dict[int, tuple[Callable[[int, bytes, float], None], int]] = {}
+        """COB-ID -> (the method that takes the frame in, drive index)."""
         for i, node_id in enumerate(self.node_ids):
-            self._lookup[COB_ID_TPDO1_BASE + node_id] = (_KIND_FAST, i)
-            self._lookup[COB_ID_TPDO2_BASE + node_id] = (_KIND_SLOW, i)
-            self._lookup[COB_ID_EMCY_BASE + node_id] = (_KIND_EMCY, i)
-            self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (_KIND_HEARTBEAT, i)
-            self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (_KIND_SDO, i)
+            self._lookup[COB_ID_TPDO1_BASE + node_id] = (self._rx_fast, i)
+            self._lookup[COB_ID_TPDO2_BASE + node_id] = (self._rx_slow, i)
+            self._lookup[COB_ID_EMCY_BASE + node_id] = (self._rx_emcy, i)
+            self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (self._rx_heartbeat, i)
+            self._lookup[COB_ID_SDO_RESPONSE_BASE + node_id] = (self._rx_sdo, i)
         # The master's view of each drive: the last accepted values, decoded by the
         # protocol's cycle codec straight into its buffers (lists in joint order).
         self.codec = CycleCodec(self.node_ids)
+        self._decode_fast = self.codec.decode_feedback_fast_into
         self.codec.set_position_plausibility(
             [round(math.pi / r) for r in rad_per_count],
             [position_jump_margin_rad / r for r in rad_per_count],
@@ -183,10 +184,19 @@ class Receiver:
         """SYNC time of the cycle each drive's last accepted TPDO1 was read in [s]."""
         self._fast_data: list[bytes | bytearray] = [b""] * n
         """Each drive's TPDO1 accepted in this cycle (to tell a duplicate from a conflict)."""
-        self._held: tuple[list[int], ...] = ([0] * n, [0] * n, [0] * n, [0] * n, [0] * n)
-        """The TPDO1 values before this cycle (position, velocity, bridge, status, alive)."""
-        self._held_rx_s = [math.nan] * n
+        self._held: Values = self._copy_values()
+        """The TPDO1 values before this cycle (position, velocity, bridge, status, receive
+        time), to go back to on a conflict; read only (see :meth:`end_cycle`)."""
+        self._held_alive = [0] * n
         self._held_sync_s = [math.nan] * n
+        self._begun = 0
+        """Cycles begun (never reset)."""
+        self._copied_at = -1
+        """``_begun`` when :meth:`end_cycle` last copied the values."""
+        self._slow_taken = 0
+        """TPDO2s decoded into the slow buffers so far."""
+        self._slow_copied = 0
+        self._slow_copies = (self.slow_current[:], self.statusword[:])
         # Cycle bookkeeping.
         self.cycle = 0
         self.t_sync_s = math.nan
@@ -213,6 +223,10 @@ class Receiver:
         self._hb_operational = [False] * n
         self.events: list[DriveFault] = []
         """Faults seen in frames (EMCY, NMT state) since the last collect."""
+        self.oldest_heartbeat_s = math.nan
+        """The oldest of the drives' last heartbeat times [s] (``health.drives[i].
+        last_heartbeat_s``); NaN while a drive has sent none. Kept on every heartbeat so
+        the client's healthy-cycle check reads one number instead of n."""
 
     @property
     def bus(self) -> can.BusABC | None:
@@ -254,17 +268,43 @@ class Receiver:
         self.t_sync_s = t_sync_s
         self._horizon_s = t_sync_s + self._period_s
         self.collecting = True
-        held, fast = self._held, self.codec.feedback_fast
-        held[0][:] = fast.position_counts
-        held[1][:] = fast.velocity_mrad_s
-        held[2][:] = fast.bridge_counts
-        held[3][:] = fast.status
-        held[4][:] = fast.alive
-        self._held_rx_s[:] = self.fast_rx_s
+        # The copies end_cycle made are the values now if it ran after the last cycle
+        # began: TPDO1 values are written only while collecting, which only this sets.
+        if self._copied_at != self._begun:
+            self._held = self._copy_values()
+        self._begun += 1
+        self._held_alive[:] = self.codec.feedback_fast.alive
         self._held_sync_s[:] = self.fast_sync_s
         self.pending_fast = len(self.node_ids)
         self.pending_slow = self.slow_due.count(cycle)
         return cycle
+
+    def _copy_values(self) -> Values:
+        fast = self.codec.feedback_fast
+        return (
+            fast.position_counts[:],
+            fast.velocity_mrad_s[:],
+            fast.bridge_counts[:],
+            fast.status[:],
+            self.fast_rx_s[:],
+        )
+
+    def end_cycle(self) -> tuple[Values, tuple[list[int], list[int]]]:
+        """The values the cycle's collect ended with (``collecting`` is false), copied.
+
+        Returns:
+            The TPDO1 values (position, velocity, bridge, status, receive time) and the
+            TPDO2 values (applied current, statusword), lists in joint order that nothing
+            changes afterwards: the cycle's FeedbackSet's. The TPDO1 copies are also what
+            the next cycle goes back to on a conflict; the TPDO2 copies are shared by the
+            cycles until the next TPDO2 is taken.
+        """
+        values = self._held = self._copy_values()
+        self._copied_at = self._begun
+        if self._slow_copied != self._slow_taken:
+            self._slow_copies = (self.slow_current[:], self.statusword[:])
+            self._slow_copied = self._slow_taken
+        return values, self._slow_copies
 
     def cycle_complete(self) -> bool:
         """Every drive's TPDO1 and every TPDO2 due are in."""
@@ -281,12 +321,13 @@ class Receiver:
         Raises:
             BusError: receiving failed (operation ``"receive"``).
         """
-        take = self._bus_take()
-        dispatch = self._dispatch
+        take = self._take
+        if take is None:
+            raise self._not_connected()
         count = 0
         try:
             while frames := take():
-                dispatch(frames, self.clock.now_s())
+                self._dispatch(frames, self.clock.now_s())
                 count += len(frames)
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
@@ -307,8 +348,9 @@ class Receiver:
         """
         if done():
             return True
-        take = self._bus_take()
-        recv = self._bus_recv()
+        take, recv = self._take, self._read
+        if take is None or recv is None:
+            raise self._not_connected()
         dispatch = self._dispatch
         idle = self.idle
         idle_calls = 0
@@ -342,17 +384,8 @@ class Receiver:
         except (can.CanError, OSError, ValueError) as exc:
             raise self._receive_error(exc) from exc
 
-    def _bus_take(self) -> FrameDrain:
-        take = self._take
-        if take is None:
-            raise BusError(self.interface, self.channel, "receive", "not connected")
-        return take
-
-    def _bus_recv(self) -> FrameReader:
-        read = self._read
-        if read is None:
-            raise BusError(self.interface, self.channel, "receive", "not connected")
-        return read
+    def _not_connected(self) -> BusError:
+        return BusError(self.interface, self.channel, "receive", "not connected")
 
     def _receive_error(self, exc: BaseException) -> BusError:
         self.health.bus.bus_errors += 1
@@ -383,19 +416,14 @@ class Receiver:
             if entry is None:
                 self.health.bus.unknown_id += 1
                 continue
-            kind, i = entry
-            if kind == _KIND_FAST:
-                self._rx_fast(i, data, t)
-            elif kind == _KIND_SLOW:
-                self._rx_slow(i, data, t)
-            elif kind == _KIND_HEARTBEAT:
-                self._rx_heartbeat(i, data, t)
-            elif kind == _KIND_EMCY:
-                self._rx_emcy(i, data, t)
-            elif len(data) == DLC_SDO:
-                self.sdo_notify(cob_id, bytearray(data), t)
-            else:  # canopen's SDO client would fail on it, or take it as an answer later
-                self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
+            take, i = entry
+            take(i, data, t)
+
+    def _rx_sdo(self, i: int, data: bytes, t: float) -> None:
+        if len(data) == DLC_SDO:
+            self.sdo_notify(COB_ID_SDO_RESPONSE_BASE + self.node_ids[i], bytearray(data), t)
+        else:  # canopen's SDO client would fail on it, or take it as an answer later
+            self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
 
     def _rx_fast(self, i: int, data: bytes, t: float) -> None:
         h = self.health.drives[i]
@@ -408,7 +436,7 @@ class Receiver:
             return
         lost = self.lost_budget[i]
         try:
-            verdict = self.codec.decode_feedback_fast_into(
+            verdict = self._decode_fast(
                 i,
                 data,
                 lost,
@@ -417,14 +445,17 @@ class Receiver:
         except ProtocolError as exc:
             h.reject(exc.reason or RejectReason.MALFORMED)
             return
-        if not verdict.accepted:
-            h.reject(verdict.reject or RejectReason.MALFORMED)
-            return
-        if verdict.reason is _SOME_LOST:
-            h.accepted_after_loss += 1
-        elif verdict.reason is _RESYNC:
-            h.resyncs += 1
-        self.lost_budget[i] = 0
+        reason = verdict.reason
+        if reason is not _COUNTER_OK:  # (OK: the counter expected, accepted)
+            if not verdict.accepted:
+                h.reject(verdict.reject or RejectReason.MALFORMED)
+                return
+            if reason is _SOME_LOST:
+                h.accepted_after_loss += 1
+            elif reason is _RESYNC:
+                h.resyncs += 1
+        if lost:
+            self.lost_budget[i] = 0
         self.fast_rx_s[i] = t
         self.fast_sync_s[i] = self.t_sync_s
         h.accepted_fast += 1
@@ -468,8 +499,8 @@ class Receiver:
         fast.velocity_mrad_s[i] = held[1][i]
         fast.bridge_counts[i] = held[2][i]
         fast.status[i] = held[3][i]
-        fast.alive[i] = held[4][i]
-        self.fast_rx_s[i] = self._held_rx_s[i]
+        fast.alive[i] = self._held_alive[i]
+        self.fast_rx_s[i] = held[4][i]
         self.fast_sync_s[i] = self._held_sync_s[i]
 
     def _rx_slow(self, i: int, data: bytes, t: float) -> None:
@@ -485,6 +516,7 @@ class Receiver:
         if not verdict.accepted:
             h.reject(verdict.reject or RejectReason.MALFORMED)
             return
+        self._slow_taken += 1
         h.accepted_slow += 1
         h.missed_slow_streak = 0
         h.last_valid_rx_s = t
@@ -505,6 +537,8 @@ class Receiver:
             return
         h.heartbeats += 1
         h.last_heartbeat_s = t
+        beats = [d.last_heartbeat_s for d in self.health.drives]
+        self.oldest_heartbeat_s = math.nan if any(map(math.isnan, beats)) else min(beats)
         h.last_valid_rx_s = t
         h.heartbeat_state = state
         if state == NmtState.BOOT_UP:
