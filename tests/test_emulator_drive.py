@@ -464,6 +464,120 @@ def test_power_only_when_operational_enabled_and_faultless_within_the_limit(
         assert bool(drive.statusword & Statusword.FAULT) == drive.fault
 
 
+TIMER_EVENTS = st.lists(
+    st.one_of(
+        st.tuples(st.just("cmd"), st.integers(-5000, 5000), CONTROLS),
+        st.tuples(st.just("lost"), st.just(0), st.just(0)),  # a command that never arrives
+        st.tuples(st.just("nmt"), st.sampled_from(list(NmtCommand)), st.just(0)),
+        st.tuples(st.just("wait"), st.integers(1, 60), st.just(0)),
+        st.tuples(st.just("watchdog"), st.integers(1, 100), st.just(0)),
+        st.tuples(st.just("heartbeat"), st.integers(0, 300), st.just(0)),
+        st.tuples(st.just("consume"), st.sampled_from([0, 9]), st.integers(0, 30)),
+        st.tuples(st.just("produced"), st.sampled_from([8, 9]), st.just(0)),
+        st.tuples(st.just("mute"), st.integers(0, 1), st.just(0)),
+        st.tuples(st.just("fault"), st.just(0x5000), st.just(0)),
+    ),
+    max_size=50,
+)
+
+
+def tick_both(events: list[tuple[str, int, int]]) -> int:
+    """Run ``events`` on a drive ticked every period and on one ticked only from its
+    ``timers_due_s`` on (as the node does); assert they send the same frames and end in
+    the same state. Returns how many periods the second one was ticked."""
+    every, skipping = EmulatedDrive(NODE, defaults()), EmulatedDrive(NODE, defaults())
+    master_every, master_skipping = Master(), Master()
+    now = 0.0
+    ticked = 0
+    for drive in (every, skipping):
+        drive.power_on(now)
+        drive.on_nmt(NmtCommand.START, now)
+    for kind, a, b in events:
+        for drive, master in ((every, master_every), (skipping, master_skipping)):
+            if kind == "cmd":
+                drive.on_command(master.cmd(a, b), now)
+            elif kind == "lost":
+                master.cmd(0, 0)
+            elif kind == "nmt":
+                drive.on_nmt(a, now)
+            elif kind == "watchdog":
+                drive.set_command_watchdog_time_ms(a, now)
+            elif kind == "heartbeat":
+                drive.set_heartbeat_producer_time_ms(a, now)
+            elif kind == "consume":
+                drive.set_consumer_heartbeat((a << 16) | b if a else 0)
+            elif kind == "produced":
+                drive.on_heartbeat(a, now)
+            elif kind == "mute":
+                drive.heartbeat_muted = bool(a)
+            elif kind == "fault":
+                drive.inject_fault(a)
+        for _ in range(a if kind == "wait" else 1):
+            now += PERIOD_S
+            due = now >= skipping.timers_due_s
+            ticked += due
+            assert every.tick(now) == (skipping.tick(now) if due else [])
+        assert (every.statusword, every.status, every.power(), every.errors) == (
+            skipping.statusword,
+            skipping.status,
+            skipping.power(),
+            skipping.errors,
+        )
+        assert every.stats == skipping.stats
+    return ticked
+
+
+@settings(max_examples=200, deadline=None)
+@given(TIMER_EVENTS)
+def test_tick_skipped_before_timers_due_changes_nothing(events: list[tuple[str, int, int]]) -> None:
+    tick_both(events)
+
+
+@pytest.mark.parametrize(
+    "events",
+    [
+        # a reset brings the heartbeat (back to its default 100 ms) forward
+        [
+            ("heartbeat", 300, 0),
+            ("wait", 5, 0),
+            ("nmt", NmtCommand.RESET_COMMUNICATION, 0),
+            ("wait", 150, 0),
+        ],
+        # a fault reset after a watchdog trip runs the watchdog (20 ms) again
+        [("cmd", 0, ENABLE), ("wait", 30, 0), ("cmd", 0, RESET), ("wait", 30, 0)],
+        # the first heartbeat consumed arms the consumer (30 ms)
+        [("consume", 9, 30), ("wait", 3, 0), ("produced", 9, 0), ("wait", 50, 0)],
+        # a shorter watchdog time written while it runs
+        [
+            ("watchdog", 100, 0),
+            ("cmd", 0, ENABLE),
+            ("wait", 5, 0),
+            ("watchdog", 5, 0),
+            ("wait", 20, 0),
+        ],
+        # a shorter heartbeat period written
+        [("heartbeat", 5, 0), ("wait", 20, 0)],
+    ],
+    ids=[
+        "reset-heartbeat",
+        "fault-reset-watchdog",
+        "consumer-armed",
+        "watchdog-shortened",
+        "heartbeat-shortened",
+    ],
+)
+def test_tick_skipped_before_timers_due_in_deadline_changes(
+    events: list[tuple[str, int, int]],
+) -> None:
+    tick_both(events)
+
+
+def test_timers_due_skips_most_ticks_of_a_commanded_drive() -> None:
+    # a command every period: the watchdog (20 ms) and heartbeat (100 ms) are the only
+    # deadlines, so the node ticks about once per 20 ms
+    assert tick_both([("cmd", 100, ENABLE)] * 200) <= 200 // 15
+
+
 # --------------------------------------------------------------------------- purity
 
 

@@ -110,7 +110,7 @@ def test_a_dead_emulator_thread_raises_at_the_next_call_on_the_arm() -> None:
     cfg = config()
     with can.Bus(interface="virtual", channel=cfg.bus.channel) as master:
         arm = EmulatedArm(cfg, mode="realtime").start()
-        arm.node.handle = _crash  # type: ignore[method-assign]
+        arm.node.handle_frames = _crash  # type: ignore[method-assign]
         send(master, 0x080, b"")
         wait_dead(arm)
         for call in (arm.readings, arm.truth_now, lambda: arm.status(1), arm.pump, arm.start):
@@ -126,7 +126,7 @@ def test_a_dead_plugin_emulator_raises_at_the_next_send_and_recv() -> None:
     try:
         assert bus.arm is not None
         arm = bus.arm
-        arm.node.handle = _crash  # type: ignore[method-assign]
+        arm.node.handle_frames = _crash  # type: ignore[method-assign]
         send(bus, 0x080, b"")
         wait_dead(arm)
         with pytest.raises(can.CanOperationError, match="emulated arm stopped"):
@@ -141,7 +141,7 @@ def test_a_dead_plugin_emulator_raises_at_the_next_send_and_recv() -> None:
 def test_a_dead_lockstep_emulator_raises_at_the_next_step() -> None:
     with LockstepSession.from_config(config()) as session:
         session.start()
-        session.arm.node.handle = _crash  # type: ignore[method-assign]
+        session.arm.node.handle_frames = _crash  # type: ignore[method-assign]
         with pytest.raises(EmulatorDeadError, match="emulator bug"):
             session.step(np.zeros(4))
         with pytest.raises(EmulatorDeadError):

@@ -205,7 +205,7 @@ def test_a_feedback_set_kept_across_cycles_keeps_its_own_cycles_values() -> None
     "kill",
     [
         pytest.param(lambda s: s.arm.close(), id="closed"),
-        pytest.param(lambda s: setattr(s.arm.node, "handle", _raise), id="crashed"),
+        pytest.param(lambda s: setattr(s.arm.node, "handle_frames", _raise), id="crashed"),
     ],
 )
 def test_a_dead_emulator_is_a_typed_error_at_once(kill: Callable[[LockstepSession], None]) -> None:

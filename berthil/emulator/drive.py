@@ -45,13 +45,13 @@ at most one period after its deadline.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
     EMCY_ERROR_REGISTER,
-    AliveCounter,
     AliveCounterCheck,
     ControlBit,
     EmcyCode,
@@ -103,6 +103,9 @@ _PDO_LENGTH_ERROR = int(EmcyCode.PDO_LENGTH_ERROR)
 
 TIME_EPS_S = 1e-9
 """Tolerance of the drive's time comparisons [s]: simulated times are sums of periods."""
+_TIMER_MARGIN_S = 1e-6
+"""How far :attr:`EmulatedDrive.timers_due_s` lies before the earliest timer deadline [s]:
+far more than the rounding of the deadline comparisons (and than ``TIME_EPS_S``)."""
 TPDO2_TRANSMISSION_TYPE_MIN = 1
 """Smallest TPDO2 transmission type accepted: synchronous, every SYNC."""
 TPDO2_TRANSMISSION_TYPE_MAX = 240
@@ -227,11 +230,18 @@ class EmulatedDrive:
         self._next_heartbeat_s = 0.0
         self._sync_count = 0
         self._command_check = AliveCounterCheck()
-        self._tx_fast = AliveCounter()
-        self._tx_slow = AliveCounter()
+        # the alive counters of TPDO1 and TPDO2 (0, 1, ..., 15, 0, ...), plain ints: one
+        # attribute each instead of an AliveCounter object and a method call per frame
+        self._alive_fast = 0
+        self._alive_slow = 0
         self._bridge_warning = False
         self._consumer_armed = False
         self._consumed_s = 0.0
+        self.timers_due_s = -math.inf
+        """Before this time [s] :meth:`tick` has nothing to do (no timer can fire), so the
+        node skips it: a lower bound of the watchdog, heartbeat-consumer and heartbeat
+        deadlines, recomputed by every tick and by everything that can bring a deadline
+        forward (arming, SDO writes, boot, a heartbeat consumed)."""
 
     # ------------------------------------------------------------------ state
 
@@ -354,8 +364,8 @@ class EmulatedDrive:
             self._errors.clear()
             self._fault = False
             self._watchdog_expired = False
-        self._tx_fast = AliveCounter()
-        self._tx_slow = AliveCounter()
+        self._alive_fast = 0
+        self._alive_slow = 0
         self._prev_fault_reset = False
         out: list[Frame] = [(self.cob_id_heartbeat, encode_heartbeat(self.node_id, 0))]
         self.stats.heartbeats_sent += 1
@@ -363,6 +373,7 @@ class EmulatedDrive:
         self._next_heartbeat_s = now_s + self.params.heartbeat_producer_time_ms * 1e-3
         if self.auto_operational:
             self._enter_operational(now_s)
+        self._reschedule()
         return out
 
     def _enter_operational(self, now_s: float) -> None:
@@ -402,8 +413,10 @@ class EmulatedDrive:
             stats.commands_rejected[verdict.reject or RejectReason.MALFORMED] += 1
             return []
         stats.commands_valid += 1
-        self._last_valid_s = now_s
-        self._watchdog_armed = True
+        self._last_valid_s = now_s  # the watchdog's deadline moves on (timers_due_s stays below)
+        if not self._watchdog_armed:  # the first valid command arms it: a new deadline
+            self._watchdog_armed = True
+            self._reschedule()
         out: list[Frame] = []
         if self._errors and _PDO_LENGTH_ERROR in self._errors:
             out = self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
@@ -413,7 +426,8 @@ class EmulatedDrive:
         power = self._power
         if reset_edge:
             stats.fault_resets += 1
-            self._watchdog_expired = False
+            self._watchdog_expired = False  # the watchdog runs again
+            self._reschedule()
             self._fault = False
             out += self._clear_errors(tuple(self._errors))
             power = _SOD  # CiA 402: fault reset -> switch on disabled
@@ -471,13 +485,28 @@ class EmulatedDrive:
                     self._next_heartbeat_s = now_s + period_s
                 out.append((self.cob_id_heartbeat, encode_heartbeat(self.node_id, self.nmt_state)))
                 self.stats.heartbeats_sent += 1
+        self._reschedule()
         return out
+
+    def _reschedule(self) -> None:
+        """:attr:`timers_due_s` from the deadlines of :meth:`tick` as they stand now.
+
+        The heartbeat producer counts whether muted or not (muted, its deadline stays
+        in the past until unmuted, so tick() runs every time, as it must to notice).
+        """
+        due = self._next_heartbeat_s
+        if self._watchdog_armed and not self._watchdog_expired and self.nmt_state is _OPERATIONAL:
+            due = min(due, self._last_valid_s + self.params.command_watchdog_time_ms * 1e-3)
+        if self._consumer_armed:
+            due = min(due, self._consumed_s + self.params.consumer_time_ms * 1e-3)
+        self.timers_due_s = due - _TIMER_MARGIN_S
 
     def on_heartbeat(self, producer_node_id: int, now_s: float) -> None:
         """A heartbeat of ``producer_node_id`` arrived (consumer heartbeat, 0x1016)."""
         if producer_node_id == self.params.consumed_node_id and self.params.consumer_time_ms:
             self._consumer_armed = True
             self._consumed_s = now_s
+            self._reschedule()
 
     def _trip_watchdog(self) -> list[Frame]:
         self.stats.watchdog_trips += 1
@@ -507,30 +536,38 @@ class EmulatedDrive:
         self._bridge_warning = bridge_saturated
         self.stats.syncs += 1
         count = self._sync_count = self._sync_count + 1
-        node_id = self.node_id
+        alive = self._alive_fast
+        self._alive_fast = (alive + 1) & 0xF
+        # :attr:`status` inlined (every drive, every SYNC); OPERATIONAL is given here
+        enabled = self._power is _OPERATION_ENABLED
+        status = (_ST_ENABLED | _ST_LIMIT if self._limit_active else _ST_ENABLED) if enabled else 0
+        if self._fault:
+            status |= _ST_FAULT
+        if self._watchdog_expired:
+            status |= _ST_WATCHDOG
         cob_id = self.cob_id_tpdo1
         data = encode_feedback_fast_values(
             cob_id,
-            node_id,
+            self.node_id,
             position_counts,
             velocity_mrad_s,
             bridge_counts,
-            self.status,
-            self._tx_fast.next(),
+            status,
+            alive,
             True,  # saturate the readings to their fields, as the drive does
         )
-        out = [(cob_id, data)]
-        if count % self.params.tpdo2_transmission_type == 0:
-            current = applied_current_ma if self.operation_enabled else 0
-            out.append(
-                (
-                    self.cob_id_tpdo2,
-                    encode_feedback_slow(
-                        node_id, current, self.statusword, self._tx_slow.next(), saturate=True
-                    ),
-                )
-            )
-        return out
+        if count % self.params.tpdo2_transmission_type:
+            return [(cob_id, data)]
+        alive = self._alive_slow
+        self._alive_slow = (alive + 1) & 0xF
+        slow = encode_feedback_slow(
+            self.node_id,
+            applied_current_ma if enabled else 0,
+            self.statusword,
+            alive,
+            saturate=True,
+        )
+        return [(cob_id, data), (self.cob_id_tpdo2, slow)]
 
     # ------------------------------------------------------------------ errors
 
@@ -575,6 +612,7 @@ class EmulatedDrive:
         """Object 0x1017 written: the next heartbeat is due one new period from now."""
         self.params.heartbeat_producer_time_ms = value_ms
         self._next_heartbeat_s = now_s + value_ms * 1e-3
+        self._reschedule()
 
     def set_tpdo2_transmission_type(self, value: int) -> None:
         """Object 0x1801:02 written [1..240]."""
@@ -591,6 +629,7 @@ class EmulatedDrive:
         self.params.command_watchdog_time_ms = value_ms
         if self._watchdog_armed:
             self._last_valid_s = max(self._last_valid_s, now_s)
+        self._reschedule()
 
     def set_current_limit_ma(self, value_ma: int) -> None:
         """Object 0x2202 written; the setpoint being applied is clipped to it at once."""

@@ -257,6 +257,10 @@ class FaultInjector:
         self.stats = FaultStats()
         self.frame_faults_active = False
         """Fast-path flag for the runner: any frame rule or delayed frame exists."""
+        self.timed_pending = False
+        """Fast-path flag for the runner's timers: a timed event, a delayed frame or a
+        babbler exists (:attr:`events_pending`, :attr:`pending_delayed`, :attr:`babbling`):
+        one attribute read per SYNC instead of three property calls."""
 
     @classmethod
     def from_config(
@@ -451,6 +455,7 @@ class FaultInjector:
             self._events.clear()
             self._babblers.clear()
             self.frame_faults_active = bool(self._delayed)
+            self._update_timed()
 
     @property
     def rules(self) -> tuple[FrameFaultRule, ...]:
@@ -464,6 +469,7 @@ class FaultInjector:
             self._order += 1
             self._events.append((due_s, self._order, action))
             self._events.sort(key=lambda e: (e[0], e[1]))
+            self.timed_pending = True
 
     def bridge_fault(
         self,
@@ -539,6 +545,7 @@ class FaultInjector:
         )
         with self._lock:
             self._babblers.append(babbler)
+            self.timed_pending = True
         return babbler
 
     # ------------------------------------------------------------------ runner side
@@ -553,6 +560,7 @@ class FaultInjector:
                 return []
             self._events = self._events[len(due) :]
             self.stats.events += len(due)
+            self._update_timed()
         return [action for _, _, action in due]
 
     def babble_frames(self, now_s: float) -> list[RawFrame]:
@@ -567,6 +575,7 @@ class FaultInjector:
                 b.sent += n
             self._babblers = [b for b in self._babblers if not b.finished and now_s < b.end_s]
             self.stats.babbled += len(out)
+            self._update_timed()
         return out
 
     def filter(
@@ -618,6 +627,7 @@ class FaultInjector:
                     data,
                 )
             )
+            self.timed_pending = True
             return []
         stats.corrupted += 1
         bad = corrupt_frame(kind, cob_id, data, rule.flip_bits, rule.keep_crc, self._rng)
@@ -640,7 +650,12 @@ class FaultInjector:
             self._delayed = keep
             self.stats.released += len(due)
             self.frame_faults_active = bool(self._rules or self._delayed)
+            self._update_timed()
         return due
+
+    def _update_timed(self) -> None:
+        """:attr:`timed_pending` after something was taken out (under the lock)."""
+        self.timed_pending = bool(self._events or self._delayed or self._babblers)
 
     @property
     def pending_delayed(self) -> int:

@@ -34,7 +34,7 @@ is refused with abort 0x08000022 (the emulated hardware cannot change it).
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +67,8 @@ from berthil.bus.od import (
     OD_VELOCITY_MRAD_S,
     RPDO1_OBJECTS,
 )
+from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
+from berthil.bus.virtual import Frame as BusFrame
 from berthil.emulator.drive import (
     TPDO2_TRANSMISSION_TYPE_MAX,
     TPDO2_TRANSMISSION_TYPE_MIN,
@@ -300,7 +302,6 @@ class BusNode:
         self._current_ma = [0] * n
         self._enabled = [False] * n
         self._readings = simulation.last_readings.lists
-        self._sync_fast: list[Frame] = []
         self._sync_slow: list[Frame] = []
         simulation.set_current_limit_ma([float(d.params.current_limit_ma) for d in self.drives])
 
@@ -363,12 +364,48 @@ class BusNode:
         elif self.injector.frame_faults_active:
             for c, d in self.injector.filter("rx", cob_id, bytes(data), self.time_s(), self.cycle):
                 self._handle(c, d)
-        elif (drive := self._commanded.get(cob_id)) is not None:  # _handle's first case
-            frames = drive.on_command(data, self.time_s())
-            if frames:
-                self._send_all(frames)
         else:
             self._handle(cob_id, data)
+
+    def handle_frames(self, frames: Iterable[BusFrame]) -> int:
+        """Every frame of ``frames`` in order, as the bus hands them over (``(timestamp,
+        cob_id, data, flags)``, :data:`berthil.bus.virtual.Frame`); returns how many.
+
+        The same as :meth:`handle` (and :meth:`handle_flagged` for a frame with flags)
+        frame by frame. A lock-step cycle's RPDO1s and SYNC come as one batch, so the
+        dispatch of those two frames is inlined here: one Python call less per frame.
+        """
+        inj = self.injector
+        commanded = self._commanded
+        time_s = self.time_s
+        count = 0
+        for _, cob_id, data, flags in frames:
+            count += 1
+            if flags:
+                self.handle_flagged(cob_id, data, flags)
+                continue
+            self.frames_received += 1
+            if inj.frame_faults_active:
+                for c, d in inj.filter("rx", cob_id, bytes(data), time_s(), self.cycle):
+                    self._handle(c, d)
+            elif (drive := commanded.get(cob_id)) is not None:  # _handle's first case
+                out = drive.on_command(data, time_s())
+                if out:
+                    self._send_all(out)
+            elif cob_id == COB_ID_SYNC and not data:  # _handle's SYNC case
+                self._on_sync()
+            else:
+                self._handle(cob_id, data)
+        return count
+
+    def handle_flagged(self, cob_id: int, data: bytes | bytearray, flags: int) -> None:
+        """A frame that is not a classic 11-bit data frame (``flags`` as
+        :data:`berthil.bus.virtual.Frame`): error and remote frames are unknown to the
+        drives, an extended id is handed on (and counted there)."""
+        if flags & (FLAG_ERROR | FLAG_REMOTE):
+            self.unknown_frames += 1
+        else:
+            self.handle(cob_id, data, bool(flags & FLAG_EXTENDED))
 
     def _handle(self, cob_id: int, data: bytes | bytearray) -> None:
         drive = self._commanded.get(cob_id)
@@ -421,27 +458,35 @@ class BusNode:
         self._answer_sync()
 
     def _answer_sync(self) -> None:
-        """Every OPERATIONAL drive's TPDO1, then the TPDO2s due (bus order of a real SYNC)."""
-        pos, vel, bridge, current, saturated = self._readings
-        fast = self._sync_fast
+        """Every OPERATIONAL drive's TPDO1, then the TPDO2s due (bus order of a real SYNC).
+
+        Each TPDO1 goes out as its drive answers (the bus order is the same as sending
+        them all after the last drive: nothing else is sent in between); the TPDO2s wait
+        in ``_sync_slow``.
+        """
+        if self.injector.frame_faults_active:
+            send: SendFn = self.send  # counts what it sends
+            raw = False
+        else:
+            send = self._raw_send
+            raw = True
         slow = self._sync_slow
-        for i, drive in enumerate(self.drives):
-            frames = drive.on_sync(pos[i], vel[i], bridge[i], current[i], saturated[i])
+        sent = 0
+        per_drive = zip(self.drives, *self._readings, strict=True)
+        for drive, pos, vel, bridge, current, saturated in per_drive:
+            frames = drive.on_sync(pos, vel, bridge, current, saturated)
             if frames:
-                fast.append(frames[0])
+                send(*frames[0])
+                sent += 1
                 if len(frames) > 1:
                     slow.append(frames[1])
         if slow:
-            fast += slow
+            for cob_id, data in slow:
+                send(cob_id, data)
+            sent += len(slow)
             slow.clear()
-        if self.injector.frame_faults_active:
-            self._send_all(fast)
-        else:
-            raw_send = self._raw_send
-            for cob_id, data in fast:
-                raw_send(cob_id, data)
-            self.frames_sent += len(fast)
-        fast.clear()
+        if raw:
+            self.frames_sent += sent
 
     # ------------------------------------------------------------------ time
 
@@ -454,21 +499,24 @@ class BusNode:
         """Everything due at ``now_s`` except physics: fault events, delayed frames, the
         drives' timers (watchdog, heartbeat), the babbler."""
         inj = self.injector
-        if inj.events_pending:
-            for action in inj.poll(now_s):
-                self._apply(action, now_s)
-        if inj.pending_delayed:
-            for direction, cob_id, data in inj.release(now_s, self.cycle):
-                if direction == "tx":
-                    self._raw_send(cob_id, data)
-                    self.frames_sent += 1
-                else:
-                    self._handle(cob_id, data)
+        if inj.timed_pending:  # fast path: no event, delayed frame or babbler at all
+            if inj.events_pending:
+                for action in inj.poll(now_s):
+                    self._apply(action, now_s)
+            if inj.pending_delayed:
+                for direction, cob_id, data in inj.release(now_s, self.cycle):
+                    if direction == "tx":
+                        self._raw_send(cob_id, data)
+                        self.frames_sent += 1
+                    else:
+                        self._handle(cob_id, data)
         for drive in self.drives:
-            frames = drive.tick(now_s)
-            if frames:
-                self._send_all(frames)
-        if inj.babbling:
+            # fast path: tick() has nothing to do before timers_due_s (a lower bound)
+            if now_s >= drive.timers_due_s:
+                frames = drive.tick(now_s)
+                if frames:
+                    self._send_all(frames)
+        if inj.timed_pending and inj.babbling:
             for cob_id, data in inj.babble_frames(now_s):
                 self._raw_send(cob_id, data)
                 self.frames_sent += 1

@@ -54,7 +54,6 @@ from berthil.bus.factory import (
     open_bus,
 )
 from berthil.bus.filters import master_to_drive_filters
-from berthil.bus.virtual import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
 from berthil.clock import Clock, MonotonicClock
 from berthil.emulator.drive import DriveSdoParams, DriveStats
 from berthil.emulator.errors import EmulatorError, EmulatorStoppedError
@@ -357,7 +356,7 @@ class EmulatedArm:
         take = self._take
         if bus is None or take is None:
             raise EmulatorError("the emulated arm has no bus: open() it first")
-        handle = self.node.handle
+        handle_frames = self.node.handle_frames
         lockstep = self._lockstep
         handled = 0
         with self._lock:
@@ -369,13 +368,11 @@ class EmulatedArm:
                     first = self._reader()(timeout_s)
                     frames = [] if first is None else [first]
                 while frames:
-                    for _, cob_id, data, flags in frames:
-                        handled += 1
-                        if not flags:
-                            handle(cob_id, data)
-                        else:
-                            self._on_flagged(cob_id, data, flags)
-                        if not lockstep:
+                    if lockstep:  # the whole batch in one call (a cycle's RPDO1s and SYNC)
+                        handled += handle_frames(frames)
+                    else:  # real time: the clock's periods are stepped between frames
+                        for frame in frames:
+                            handled += handle_frames((frame,))
                             self._tick_due()
                     frames = take()  # what came in meanwhile (real time)
             except can.CanError as exc:
@@ -383,14 +380,6 @@ class EmulatedArm:
                     "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
                 ) from exc
         return handled
-
-    def _on_flagged(self, cob_id: int, data: bytes, flags: int) -> None:
-        """A frame that is not a classic 11-bit data frame: error and remote frames are
-        unknown to the drives, an extended id is handed on (and counted there)."""
-        if flags & (FLAG_ERROR | FLAG_REMOTE):
-            self.node.unknown_frames += 1
-        else:
-            self.node.handle(cob_id, data, bool(flags & FLAG_EXTENDED))
 
     def _reader(self) -> FrameReader:
         if self._rx is None:
@@ -412,12 +401,8 @@ class EmulatedArm:
                 "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
             ) from exc
         if frame is not None:
-            _, cob_id, data, flags = frame
             with self._lock:
-                if not flags:
-                    self.node.handle(cob_id, data)
-                else:
-                    self._on_flagged(cob_id, data, flags)
+                self.node.handle_frames((frame,))
 
     def _tick_due(self) -> float:
         """Real time: step every period due by the clock; returns the next tick time."""
