@@ -129,6 +129,26 @@ _SWITCHED_ON = PowerState.SWITCHED_ON
 _OPERATION_ENABLED = PowerState.OPERATION_ENABLED
 
 
+def _power_after(power: PowerState, control: int) -> PowerState:
+    """Where a valid command with ``control`` bits takes a drive in ``power`` when no fault
+    is latched and no fault reset begins (CiA 402; see the module docstring)."""
+    if control & _QUICK_STOP:
+        return _SOD
+    if not control & _SWITCH_ON:  # shutdown
+        return _READY
+    if not control & _ENABLE:  # switch on (or disable operation)
+        return power if power is _SOD else _SWITCHED_ON
+    if power is _SWITCHED_ON:  # enable operation
+        return _OPERATION_ENABLED
+    return power  # a command that does not fit the state changes nothing
+
+
+_POWER_AFTER: tuple[tuple[PowerState, ...], ...] = tuple(
+    tuple(_power_after(power, control) for control in range(16)) for power in PowerState
+)
+""":func:`_power_after` as a table ``[power][control]``: one lookup per command."""
+
+
 @dataclass(slots=True)
 class DriveSdoParams:
     """The parameters a master can write over SDO; defaults come from the EDS.
@@ -194,6 +214,43 @@ class EmulatedDrive:
 
     Not thread-safe: the runner serialises every call.
     """
+
+    # Slots: a drive has more attributes than CPython's instance-dict fast path takes (30),
+    # and its per-frame methods read and write them all the time.
+    __slots__ = (
+        "_alive_fast",
+        "_alive_slow",
+        "_applied_setpoint_ma",
+        "_bridge_warning",
+        "_command_check",
+        "_consumed_s",
+        "_consumer_armed",
+        "_errors",
+        "_fault",
+        "_last_valid_s",
+        "_limit_active",
+        "_next_heartbeat_s",
+        "_power",
+        "_prev_fault_reset",
+        "_setpoint_ma",
+        "_sync_count",
+        "_watchdog_armed",
+        "_watchdog_expired",
+        "auto_operational",
+        "cob_id_emcy",
+        "cob_id_heartbeat",
+        "cob_id_rpdo1",
+        "cob_id_tpdo1",
+        "cob_id_tpdo2",
+        "command_max_lost_frames",
+        "defaults",
+        "heartbeat_muted",
+        "nmt_state",
+        "node_id",
+        "params",
+        "stats",
+        "timers_due_s",
+    )
 
     def __init__(
         self,
@@ -433,15 +490,8 @@ class EmulatedDrive:
             power = _SOD  # CiA 402: fault reset -> switch on disabled
         elif self._fault:
             power = _SOD  # a latched fault ignores every command but the reset
-        elif control & _QUICK_STOP:
-            power = _SOD
-        elif not control & _SWITCH_ON:  # shutdown
-            power = _READY
-        elif not control & _ENABLE:  # switch on (or disable operation)
-            if power is not _SOD:
-                power = _SWITCHED_ON
-        elif power is _SWITCHED_ON:  # enable operation
-            power = _OPERATION_ENABLED
+        else:
+            power = _POWER_AFTER[power][control]  # _power_after, looked up
         self._power = power
         self._setpoint_ma = setpoint
         # operation enabled (OPERATIONAL is given here): the limited setpoint applies
