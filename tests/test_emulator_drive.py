@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from berthil.emulator.drive import DriveSdoParams, EmulatedDrive
+from berthil.emulator.drive import DriveSdoParams, EmulatedDrive, powers_into
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
     CONTROL_ENABLE_OPERATION,
@@ -452,6 +452,9 @@ def test_power_only_when_operational_enabled_and_faultless_within_the_limit(
         else:
             drive.inject_fault(a)
         current, on = drive.power()
+        into_ma, into_on = [7], [None]
+        powers_into([drive], into_ma, into_on)  # type: ignore[list-item]
+        assert (into_ma[0], into_on[0]) == (current, on)
         if on:
             assert drive.nmt_state is NmtState.OPERATIONAL
             assert not drive.fault and not drive.watchdog_expired

@@ -46,6 +46,7 @@ at most one period after its deadline.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -702,6 +703,21 @@ class EmulatedDrive:
         self._consumer_armed = False
 
 
+def powers_into(
+    drives: Sequence[EmulatedDrive], current_ma: list[int], enabled: list[bool]
+) -> None:
+    """:meth:`EmulatedDrive.power` of every drive into ``current_ma[i]`` and ``enabled[i]``:
+    one call per period for all drives instead of one per drive.
+
+    Reads the state power() reads: a drive is only OPERATION ENABLED in OPERATIONAL (leaving
+    it switches the power stage off), and its applied setpoint is 0 whenever it is not
+    OPERATION ENABLED (every transition out of it sets 0).
+    """
+    for i, drive in enumerate(drives):
+        enabled[i] = drive._power is _OPERATION_ENABLED
+        current_ma[i] = drive._applied_setpoint_ma
+
+
 def _register_of(code: int) -> int:
     register = EMCY_ERROR_REGISTER.get(code)  # type: ignore[call-overload]
     if register is None:
@@ -716,4 +732,5 @@ __all__ = [
     "EmulatedDrive",
     "Frame",
     "PowerState",
+    "powers_into",
 ]

@@ -75,6 +75,7 @@ from berthil.emulator.drive import (
     DriveSdoParams,
     EmulatedDrive,
     Frame,
+    powers_into,
 )
 from berthil.emulator.errors import EmulatorError
 from berthil.emulator.faults import (
@@ -524,12 +525,13 @@ class BusNode:
     def _step(self) -> None:
         current = self._current_ma
         enabled = self._enabled
-        for i, drive in enumerate(self.drives):
-            current[i], enabled[i] = drive.power()
+        powers_into(self.drives, current, enabled)
         em = self.simulation
         readings = em.step_period(current, enabled)
         self._readings = readings.lists
-        self.truth.after_period(em.time_s, em.truth)
+        truth = self.truth
+        if truth.has_sinks:  # fast path: no subscriber, no snapshot to consider
+            truth.after_period(em.time_s, em.truth)
 
     def _apply(self, action: FaultAction, now_s: float) -> None:
         if isinstance(action, BridgeFaultAction):

@@ -92,6 +92,8 @@ class TruthPublisher:
             raise EmulatorError(f"truth rate_hz must be > 0, got {rate_hz!r}")
         self.period_s = 1.0 / rate_hz
         self._sinks: list[TruthSink] = []
+        self.has_sinks = False
+        """A sink is subscribed (a plain attribute: the runner reads it every period)."""
         self._lock = threading.Lock()
         self._next_s = -math.inf
         self.published = 0
@@ -103,16 +105,14 @@ class TruthPublisher:
         s: TruthSink = sink if hasattr(sink, "publish") else _CallbackSink(sink)
         with self._lock:
             self._sinks.append(s)
+            self.has_sinks = True
         return s
 
     def unsubscribe(self, sink: TruthSink) -> None:
         with self._lock:
             if sink in self._sinks:
                 self._sinks.remove(sink)
-
-    @property
-    def has_sinks(self) -> bool:
-        return bool(self._sinks)
+            self.has_sinks = bool(self._sinks)
 
     def due(self, time_s: float) -> bool:
         """A snapshot at ``time_s`` would be published (a sink exists, rate allows)."""
