@@ -34,7 +34,7 @@ is refused with abort 0x08000022 (the emulated hardware cannot change it).
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -368,7 +368,7 @@ class BusNode:
         else:
             self._handle(cob_id, data)
 
-    def handle_frames(self, frames: Iterable[BusFrame]) -> int:
+    def handle_frames(self, frames: Sequence[BusFrame]) -> int:
         """Every frame of ``frames`` in order, as the bus hands them over (``(timestamp,
         cob_id, data, flags)``, :data:`berthil.bus.virtual.Frame`); returns how many.
 
@@ -379,9 +379,7 @@ class BusNode:
         inj = self.injector
         commanded = self._commanded
         time_s = self.time_s
-        count = 0
         for _, cob_id, data, flags in frames:
-            count += 1
             if flags:
                 self.handle_flagged(cob_id, data, flags)
                 continue
@@ -397,7 +395,7 @@ class BusNode:
                 self._on_sync()
             else:
                 self._handle(cob_id, data)
-        return count
+        return len(frames)
 
     def handle_flagged(self, cob_id: int, data: bytes | bytearray, flags: int) -> None:
         """A frame that is not a classic 11-bit data frame (``flags`` as
@@ -477,7 +475,8 @@ class BusNode:
         for drive, pos, vel, bridge, current, saturated in per_drive:
             frames = drive.on_sync(pos, vel, bridge, current, saturated)
             if frames:
-                send(*frames[0])
+                cob_id, data = frames[0]
+                send(cob_id, data)
                 sent += 1
                 if len(frames) > 1:
                     slow.append(frames[1])
