@@ -39,8 +39,9 @@ Behaviour (``drivers/README.md``, CiA 301 / CiA 402 where they apply):
   injected code (latched).
 
 Timer resolution: the watchdog and the heartbeat are checked whenever :meth:`tick`
-runs (every SYNC in lock-step, every control period in real time), so a watchdog trips
-at most one period after its deadline.
+runs (every SYNC in lock-step, every control period in real time; the node leaves it out
+while :attr:`EmulatedDrive.timers_due_s`, a lower bound of every deadline, lies ahead),
+so a watchdog trips at most one period after its deadline.
 """
 
 from __future__ import annotations
