@@ -113,8 +113,13 @@ def test_feedback_set_converts_units_in_joint_order_and_stamps_clock_times() -> 
         counts = np.array([-60, -20, 20, 60])
         np.testing.assert_allclose(fb.q_rad, counts * 2 * math.pi / 131072)
         np.testing.assert_allclose(fb.v_rad_s, [0.0, -0.25, -0.5, -0.75])
+        assert fb.bridge_counts_list == [-642, -321, 0, 321]  # before the array is made
         np.testing.assert_array_equal(fb.bridge_counts, [-642, -321, 0, 321])
         assert fb.bridge_counts.dtype == np.int64
+        # a set built from (or given) arrays gives its array's values as the list
+        changed = fb.replace(bridge_counts=np.array([1, 2, 3, 4]))
+        assert changed.bridge_counts_list == [1, 2, 3, 4]
+        assert fb.bridge_counts_list == [-642, -321, 0, 321]
         np.testing.assert_array_equal(slow.applied_current_ma, [400] * 4)
         assert np.all(slow.statusword & Statusword.OPERATION_ENABLED)
         assert np.all(fb.status & StatusBit.OPERATION_ENABLED)

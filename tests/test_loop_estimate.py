@@ -97,7 +97,11 @@ def _states(arm: ArmModel, phi: FloatArray, n: int) -> list[SimpleNamespace]:
         tau = phi @ AXIAL.evaluate(q) - arm.jacobian_position(q).T @ push
         tau += rng.normal(0.0, 0.004, 4)
         counts = np.rint(np.array(OFFSET) + np.array(SCALE) * tau).astype(np.int64)
-        out.append(SimpleNamespace(q_rad=q, v_rad_s=v, bridge_counts=counts))
+        out.append(
+            SimpleNamespace(
+                q_rad=q, v_rad_s=v, bridge_counts=counts, bridge_counts_list=counts.tolist()
+            )
+        )
     return out
 
 

@@ -322,6 +322,14 @@ class FeedbackSet:
         return self._array(2) if a is None else a
 
     @property
+    def bridge_counts_list(self) -> list[int]:
+        """:attr:`bridge_counts` as a new list of ints, for scalar math (no array made)."""
+        raw = self._raw
+        if raw is None or self._arrays[2] is not None:
+            return self.bridge_counts.tolist()  # type: ignore[no-any-return]
+        return list(raw.bridge_counts)
+
+    @property
     def applied_current_ma(self) -> IntArray:
         """Current applied by each drive, from its last TPDO2 [mA]."""
         a = self._arrays[3]

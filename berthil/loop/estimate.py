@@ -157,7 +157,7 @@ class StateEstimator:
             ]  # fmt: skip
         jac = terms.jac
         t_meas, t_g, t_ext, raw, _ = self.force.estimate_list(
-            terms.q_list, fb.bridge_counts.tolist(), jac, known
+            terms.q_list, fb.bridge_counts_list, jac, known
         )
         r0, r1, r2 = raw
         f0, f1, f2 = self.f_ext_n
