@@ -153,10 +153,11 @@ class Receiver:
         """Lock-step: the in-process device side, run whenever the bus is empty."""
         self.taps: list[FrameTap] = []
         self._tpdo2_n = tpdo2_every_n_syncs
-        self._lookup: dict[int, tuple[Callable[[int, bytes, float], None], int]] = {}
-        """COB-ID -> (the method that takes the frame in, drive index)."""
+        self._lookup: dict[int, tuple[Callable[[int, bytes, float], None] | None, int]] = {}
+        """COB-ID -> (the method that takes the frame in, drive index); ``None``: a TPDO1,
+        taken in by :meth:`_dispatch` itself (the cycle's frames, no call each)."""
         for i, node_id in enumerate(self.node_ids):
-            self._lookup[COB_ID_TPDO1_BASE + node_id] = (self._rx_fast, i)
+            self._lookup[COB_ID_TPDO1_BASE + node_id] = (None, i)
             self._lookup[COB_ID_TPDO2_BASE + node_id] = (self._rx_slow, i)
             self._lookup[COB_ID_EMCY_BASE + node_id] = (self._rx_emcy, i)
             self._lookup[COB_ID_HEARTBEAT_BASE + node_id] = (self._rx_heartbeat, i)
@@ -417,52 +418,53 @@ class Receiver:
                 self.health.bus.unknown_id += 1
                 continue
             take, i = entry
-            take(i, data, t)
+            if take is not None:
+                take(i, data, t)
+                continue
+            # A TPDO1 (what every cycle brings n of): taken in here.
+            if not self.collecting:
+                self._rx_late(i, data, fast=True)
+                continue
+            cycle = self.cycle
+            if self.taken_cycle[i] == cycle:
+                self._rx_fast_again(i, data)
+                continue
+            h = self.health.drives[i]
+            lost = self.lost_budget[i]
+            try:
+                verdict = self._decode_fast(
+                    i,
+                    data,
+                    lost,
+                    (self._horizon_s - self.fast_sync_s[i]) * self._jump_per_mrad_s_s[i],
+                )
+            except ProtocolError as exc:
+                h.reject(exc.reason or RejectReason.MALFORMED)
+                continue
+            reason = verdict.reason
+            if reason is not _COUNTER_OK:  # (OK: the counter expected, accepted)
+                if not verdict.accepted:
+                    h.reject(verdict.reject or RejectReason.MALFORMED)
+                    continue
+                if reason is _SOME_LOST:
+                    h.accepted_after_loss += 1
+                elif reason is _RESYNC:
+                    h.resyncs += 1
+            if lost:
+                self.lost_budget[i] = 0
+            self.fast_rx_s[i] = t
+            self.fast_sync_s[i] = self.t_sync_s
+            h.accepted_fast += 1
+            h.last_valid_rx_s = t
+            self.fast_cycle[i] = self.taken_cycle[i] = cycle
+            self._fast_data[i] = data
+            self.pending_fast -= 1
 
     def _rx_sdo(self, i: int, data: bytes, t: float) -> None:
         if len(data) == DLC_SDO:
             self.sdo_notify(COB_ID_SDO_RESPONSE_BASE + self.node_ids[i], bytearray(data), t)
         else:  # canopen's SDO client would fail on it, or take it as an answer later
             self.health.drives[i].reject(RejectReason.WRONG_LENGTH)
-
-    def _rx_fast(self, i: int, data: bytes, t: float) -> None:
-        h = self.health.drives[i]
-        cycle = self.cycle
-        if not self.collecting:
-            self._rx_late(i, data, fast=True)
-            return
-        if self.taken_cycle[i] == cycle:
-            self._rx_fast_again(i, data)
-            return
-        lost = self.lost_budget[i]
-        try:
-            verdict = self._decode_fast(
-                i,
-                data,
-                lost,
-                (self._horizon_s - self.fast_sync_s[i]) * self._jump_per_mrad_s_s[i],
-            )
-        except ProtocolError as exc:
-            h.reject(exc.reason or RejectReason.MALFORMED)
-            return
-        reason = verdict.reason
-        if reason is not _COUNTER_OK:  # (OK: the counter expected, accepted)
-            if not verdict.accepted:
-                h.reject(verdict.reject or RejectReason.MALFORMED)
-                return
-            if reason is _SOME_LOST:
-                h.accepted_after_loss += 1
-            elif reason is _RESYNC:
-                h.resyncs += 1
-        if lost:
-            self.lost_budget[i] = 0
-        self.fast_rx_s[i] = t
-        self.fast_sync_s[i] = self.t_sync_s
-        h.accepted_fast += 1
-        h.last_valid_rx_s = t
-        self.fast_cycle[i] = self.taken_cycle[i] = cycle
-        self._fast_data[i] = data
-        self.pending_fast -= 1
 
     def _rx_late(self, i: int, data: bytes, *, fast: bool) -> None:
         """A TPDO1 / TPDO2 read outside any collect: checked and counted, not taken."""
