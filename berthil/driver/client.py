@@ -1120,6 +1120,8 @@ def _real_values(current_ma: object, n: int) -> list[float] | str:
         )
     if len(current_ma) != n:
         return f"expected shape ({n},), got a {type(current_ma).__name__} of {len(current_ma)}"
+    if [*map(type, current_ma)].count(float) == n:  # all Python floats (a controller's):
+        return [*current_ma]  # what the loop below returns for them
     out: list[float] = []
     for k, value in enumerate(current_ma):
         kind = type(value)
