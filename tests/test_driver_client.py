@@ -157,6 +157,7 @@ def test_held_feedback_ages_by_the_injected_clock() -> None:
         fb3, _ = rig.cycle()
         assert fb3.fresh.all() and fb3.age_s[1] == 0.0
         assert rig.client.health().degraded_cycles == 2
+        assert rig.client.health().drives[1].missed_streak == 0  # the healthy cycle ends it
 
 
 def test_other_services_are_dispatched_while_cycling_and_sdo_works_between_cycles() -> None:

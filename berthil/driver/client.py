@@ -314,6 +314,9 @@ class DriveClient:
         self._judge_shortcut = driver_cfg.max_missed_cycles >= 0
         """Take the healthy-cycle shortcut in :meth:`collect` (a test turns it off to
         compare both paths; with a negative ``max_missed_cycles`` every cycle is judged)."""
+        self._streaks_zero = False
+        """Every drive's ``missed_streak`` is 0 (only collect makes one grow): a healthy
+        cycle need not reset them."""
         self._all_fresh = [True] * n
         self._none_fresh = [False] * n
         """The fresh / slow_fresh lists of a healthy cycle, shared read-only by its sets."""
@@ -736,8 +739,10 @@ class DriveClient:
             )
             and self._judge_shortcut
         ):
-            for h in self._health.drives:
-                h.missed_streak = 0
+            if not self._streaks_zero:
+                for h in self._health.drives:
+                    h.missed_streak = 0
+                self._streaks_zero = True
             self._health.bus.cycles += 1
             return self._feedback_set(cycle, now, self._all_fresh, self._none_fresh, False)
         fresh: list[bool] = []
@@ -766,6 +771,7 @@ class DriveClient:
                 h.missed_slow_streak += 1
                 slow_due[i] = cycle + self._bus_cfg.tpdo2_every_n_syncs
                 slow_missed = True
+        self._streaks_zero = not degraded
         bus_health = self._health.bus
         bus_health.cycles += 1
         if degraded:
