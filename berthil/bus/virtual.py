@@ -297,9 +297,14 @@ class FastVirtualBus(VirtualBus):
             data = bytes(data)
         frame = (timestamp, cob_id, data, 0)
         channel = self.channel
-        routed, peers = self._routes
+        routed, peers, single = self._routes
         if channel != routed:  # receivers joined or left the channel since the last send
-            routed, peers = self._routes = self._route(channel)
+            routed, peers, single = self._routes = self._route(channel)
+        if single is not None:  # one other end (a lock-step pair): append to its deque
+            single._items.append(frame)
+            if single._waiting:
+                single.wake()
+            return
         if peers is not None:  # the common case (see _route): append to each deque
             for items, peer in peers:
                 items.append(frame)
@@ -319,20 +324,22 @@ class FastVirtualBus(VirtualBus):
             else:
                 bus_queue.put(self._message(frame, is_rx=True))
 
-    _routes: tuple[list[Any] | None, _Peers | None] = (None, None)
+    _routes: tuple[list[Any] | None, _Peers | None, FrameQueue | None] = (None, None, None)
     """What :meth:`_route` made of the channel's receive queues at the last send that saw
-    them change: a copy of the queue list, and the peers (or None). One attribute, so a
-    send in another thread reads both of one route."""
+    them change: a copy of the queue list, the peers (or None) and the only peer (or
+    None). One attribute, so a send in another thread reads all of one route."""
 
-    def _route(self, channel: list[Any]) -> tuple[list[Any], _Peers | None]:
+    def _route(self, channel: list[Any]) -> tuple[list[Any], _Peers | None, FrameQueue | None]:
         """The receivers of ``channel`` as a send reaches them when every one but this bus
         is a :class:`FrameQueue` and this bus does not receive its own frames: each one's
-        deque and queue, in channel order (a send appends to each); None otherwise."""
+        deque and queue, in channel order (a send appends to each), and that queue if it is
+        the only one; None otherwise."""
         own = self.queue
         peers = [q for q in channel if q is not own]
         if self.receive_own_messages or any(type(q) is not FrameQueue for q in peers):
-            return list(channel), None
-        return list(channel), tuple((q._items, q) for q in peers)
+            return list(channel), None, None
+        single = peers[0] if len(peers) == 1 else None
+        return list(channel), tuple((q._items, q) for q in peers), single
 
     def _message(self, frame: Frame, *, is_rx: bool) -> can.Message:
         """A message of the raw-lane ``frame`` sent here (for a receiver that wants one)."""
