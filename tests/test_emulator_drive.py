@@ -398,6 +398,20 @@ def test_injected_fault_latches_with_its_emcy_until_fault_reset() -> None:
         drive.inject_fault(0)
 
 
+def test_a_latched_fault_ignores_commands_after_its_error_code_cleared() -> None:
+    drive, master = enabled()
+    drive.inject_fault(EmcyCode.PDO_LENGTH_ERROR)  # latched, with the code a valid RPDO1 clears
+    out = drive.on_command(master.cmd(500, SHUTDOWN), 0.0)
+    assert emcy_codes(out) == [EmcyCode.NO_ERROR] and drive.errors == ()
+    for control in (SHUTDOWN, SWITCH_ON, ENABLE):  # the whole enable sequence, error-free
+        drive.on_command(master.cmd(500, control), 0.0)
+    assert drive.fault and drive.power() == (0, False)  # still latched: only a reset clears it
+    drive.on_command(master.cmd(0, RESET), 0.0)
+    for control in (SHUTDOWN, SWITCH_ON, ENABLE):
+        drive.on_command(master.cmd(500, control), 0.0)
+    assert not drive.fault and drive.power() == (500, True)
+
+
 def test_heartbeat_consumer_times_out_with_emcy_8130() -> None:
     drive, _ = started()  # no command: the command watchdog is not armed
     drive.set_consumer_heartbeat((9 << 16) | 50)  # consume node 9, 50 ms

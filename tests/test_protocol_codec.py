@@ -457,6 +457,16 @@ def test_alive_counter_verdicts() -> None:
 
 
 @given(st.lists(alive, min_size=1, max_size=60), st.integers(0, 3))
+def test_alive_counter_accept_refuses_what_check_refuses(
+    counters: list[int], max_lost: int
+) -> None:
+    by_check, by_accept = AliveCounterCheck(), AliveCounterCheck()
+    for counter in counters:
+        assert by_accept.accept(counter, max_lost) == by_check.check(counter, max_lost).reject
+        assert by_accept.expected == by_check.expected
+
+
+@given(st.lists(alive, min_size=1, max_size=60), st.integers(0, 3))
 def test_alive_counter_moves_only_on_accepted_frames_and_two_in_a_row(
     counters: list[int], max_lost: int
 ) -> None:

@@ -47,7 +47,7 @@ so a watchdog trips at most one period after its deadline.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -455,45 +455,31 @@ class EmulatedDrive:
 
     def on_command(self, data: bytes | bytearray, now_s: float) -> list[Frame]:
         """Handle an RPDO1 (raw data bytes as received)."""
-        stats = self.stats
         if self.nmt_state is not _OPERATIONAL:
-            stats.commands_rejected[RejectReason.NOT_OPERATIONAL] += 1
+            self.stats.commands_rejected[RejectReason.NOT_OPERATIONAL] += 1
             return []
         try:
             setpoint, control, alive = decode_command_values(self.cob_id_rpdo1, self.node_id, data)
         except ProtocolError as exc:
             reason = exc.reason or RejectReason.MALFORMED
-            stats.commands_rejected[reason] += 1
+            self.stats.commands_rejected[reason] += 1
             if reason is RejectReason.WRONG_LENGTH:
                 return self._raise_error(EmcyCode.PDO_LENGTH_ERROR, latch=False)
             return []
-        verdict = self._command_check.check(alive, self.command_max_lost_frames)
-        if not verdict.accepted:
-            stats.commands_rejected[verdict.reject or RejectReason.MALFORMED] += 1
+        reject = self._command_check.accept(alive, self.command_max_lost_frames)
+        if reject is not None:
+            self.stats.commands_rejected[reject] += 1
             return []
-        stats.commands_valid += 1
+        self.stats.commands_valid += 1
         self._last_valid_s = now_s  # the watchdog's deadline moves on (timers_due_s stays below)
         if not self._watchdog_armed:  # the first valid command arms it: a new deadline
             self._watchdog_armed = True
             self._reschedule()
-        out: list[Frame] = []
-        if self._errors and _PDO_LENGTH_ERROR in self._errors:
-            out = self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
-        fault_reset = (control & _FAULT_RESET) != 0
-        reset_edge = fault_reset and not self._prev_fault_reset
-        self._prev_fault_reset = fault_reset
-        power = self._power
-        if reset_edge:
-            stats.fault_resets += 1
-            self._watchdog_expired = False  # the watchdog runs again
-            self._reschedule()
-            self._fault = False
-            out += self._clear_errors(tuple(self._errors))
-            power = _SOD  # CiA 402: fault reset -> switch on disabled
-        elif self._fault:
-            power = _SOD  # a latched fault ignores every command but the reset
-        else:
-            power = _POWER_AFTER[power][control]  # _power_after, looked up
+        if self._errors or control & _FAULT_RESET or self._prev_fault_reset or self._fault:
+            out, power = self._command_events(control)
+        else:  # no error, no fault, no fault reset: the power state machine alone
+            out = []
+            power = _POWER_AFTER[self._power][control]  # _power_after, looked up
         self._power = power
         self._setpoint_ma = setpoint
         # operation enabled (OPERATIONAL is given here): the limited setpoint applies
@@ -508,6 +494,26 @@ class EmulatedDrive:
         else:
             self._applied_setpoint_ma, self._limit_active = 0, False
         return out
+
+    def _command_events(self, control: int) -> tuple[list[Frame], PowerState]:
+        """A valid command while an error is active, a fault is latched or the fault-reset
+        bit is (or was) set: the EMCYs it causes and the power state it leads to."""
+        out: list[Frame] = []
+        if self._errors and _PDO_LENGTH_ERROR in self._errors:
+            out = self._clear_errors((EmcyCode.PDO_LENGTH_ERROR,))
+        fault_reset = (control & _FAULT_RESET) != 0
+        reset_edge = fault_reset and not self._prev_fault_reset
+        self._prev_fault_reset = fault_reset
+        if reset_edge:
+            self.stats.fault_resets += 1
+            self._watchdog_expired = False  # the watchdog runs again
+            self._reschedule()
+            self._fault = False
+            out += self._clear_errors(tuple(self._errors))
+            return out, _SOD  # CiA 402: fault reset -> switch on disabled
+        if self._fault:
+            return out, _SOD  # a latched fault ignores every command but the reset
+        return out, _POWER_AFTER[self._power][control]
 
     # ------------------------------------------------------------------ time
 
@@ -582,34 +588,21 @@ class EmulatedDrive:
         """Answer a SYNC with the sampled readings: TPDO1, and TPDO2 every N-th SYNC.
 
         Nothing is sent outside OPERATIONAL. Readings are saturated to their fields.
+        (:func:`answer_sync_into` for this drive alone.)
         """
-        if self.nmt_state is not _OPERATIONAL:
-            return []
-        self._bridge_warning = bridge_saturated
-        self.stats.syncs += 1
-        count = self._sync_count = self._sync_count + 1
-        alive = self._alive_fast
-        self._alive_fast = (alive + 1) & 0xF
-        # :attr:`status` inlined (every drive, every SYNC); OPERATIONAL is given here
-        enabled = self._power is _OPERATION_ENABLED
-        status = (_ST_ENABLED | _ST_LIMIT if self._limit_active else _ST_ENABLED) if enabled else 0
-        if self._fault:
-            status |= _ST_FAULT
-        if self._watchdog_expired:
-            status |= _ST_WATCHDOG
-        cob_id = self.cob_id_tpdo1
-        data = encode_feedback_fast_values(
-            cob_id,
-            self.node_id,
-            position_counts,
-            velocity_mrad_s,
-            bridge_counts,
-            status,
-            alive,
-            True,  # saturate the readings to their fields, as the drive does
+        out: list[Frame] = []
+        readings = (
+            (position_counts,),
+            (velocity_mrad_s,),
+            (bridge_counts,),
+            (applied_current_ma,),
+            (bridge_saturated,),
         )
-        if count % self.params.tpdo2_transmission_type:
-            return [(cob_id, data)]
+        answer_sync_into((self,), readings, lambda cob_id, data: out.append((cob_id, data)))
+        return out
+
+    def _tpdo2(self, applied_current_ma: int, enabled: bool) -> Frame:
+        """The TPDO2 of the SYNC being answered (its alive counter moves on)."""
         alive = self._alive_slow
         self._alive_slow = (alive + 1) & 0xF
         slow = encode_feedback_slow(
@@ -619,7 +612,7 @@ class EmulatedDrive:
             alive,
             saturate=True,
         )
-        return [(cob_id, data), (self.cob_id_tpdo2, slow)]
+        return self.cob_id_tpdo2, slow
 
     # ------------------------------------------------------------------ errors
 
@@ -719,6 +712,64 @@ def powers_into(
         current_ma[i] = drive._applied_setpoint_ma
 
 
+def answer_sync_into(
+    drives: Sequence[EmulatedDrive],
+    readings: tuple[Sequence[int], Sequence[int], Sequence[int], Sequence[int], Sequence[bool]],
+    send: Callable[[int, bytes], None],
+) -> int:
+    """:meth:`EmulatedDrive.on_sync` of every drive, each frame handed to ``send`` as it is
+    made: every OPERATIONAL drive's TPDO1 in drive order, then the TPDO2s due (the bus
+    order of a real SYNC). One call per SYNC for all drives; returns the frames sent.
+
+    ``readings``: ``(position_counts, velocity_mrad_s, bridge_counts, applied_current_ma,
+    bridge_saturated)``, each one value per drive (:attr:`SensorReadings.lists
+    <berthil.emulator.sensors.SensorReadings.lists>`). Readings are saturated to their fields.
+    """
+    slow: list[Frame] | None = None
+    sent = 0
+    for drive, position_counts, velocity_mrad_s, bridge_counts, current_ma, saturated in zip(
+        drives, *readings, strict=True
+    ):
+        if drive.nmt_state is not _OPERATIONAL:
+            continue  # PDOs are exchanged only in OPERATIONAL
+        drive._bridge_warning = saturated
+        drive.stats.syncs += 1
+        count = drive._sync_count = drive._sync_count + 1
+        alive = drive._alive_fast
+        drive._alive_fast = (alive + 1) & 0xF
+        # :attr:`EmulatedDrive.status` inlined; OPERATIONAL is given here
+        enabled = drive._power is _OPERATION_ENABLED
+        status = (_ST_ENABLED | _ST_LIMIT if drive._limit_active else _ST_ENABLED) if enabled else 0
+        if drive._fault:
+            status |= _ST_FAULT
+        if drive._watchdog_expired:
+            status |= _ST_WATCHDOG
+        cob_id = drive.cob_id_tpdo1
+        send(
+            cob_id,
+            encode_feedback_fast_values(
+                cob_id,
+                drive.node_id,
+                position_counts,
+                velocity_mrad_s,
+                bridge_counts,
+                status,
+                alive,
+                True,  # saturate the readings to their fields, as the drive does
+            ),
+        )
+        sent += 1
+        if not count % drive.params.tpdo2_transmission_type:
+            if slow is None:
+                slow = []
+            slow.append(drive._tpdo2(current_ma, enabled))
+    if slow is not None:
+        for cob_id, data in slow:
+            send(cob_id, data)
+        sent += len(slow)
+    return sent
+
+
 def _register_of(code: int) -> int:
     register = EMCY_ERROR_REGISTER.get(code)  # type: ignore[call-overload]
     if register is None:
@@ -733,5 +784,6 @@ __all__ = [
     "EmulatedDrive",
     "Frame",
     "PowerState",
+    "answer_sync_into",
     "powers_into",
 ]

@@ -75,6 +75,7 @@ from berthil.emulator.drive import (
     DriveSdoParams,
     EmulatedDrive,
     Frame,
+    answer_sync_into,
     powers_into,
 )
 from berthil.emulator.errors import EmulatorError
@@ -303,7 +304,6 @@ class BusNode:
         self._current_ma = [0] * n
         self._enabled = [False] * n
         self._readings = simulation.last_readings.lists
-        self._sync_slow: list[Frame] = []
         simulation.set_current_limit_ma([float(d.params.current_limit_ma) for d in self.drives])
 
     # ------------------------------------------------------------------ lookups
@@ -457,36 +457,12 @@ class BusNode:
         self._answer_sync()
 
     def _answer_sync(self) -> None:
-        """Every OPERATIONAL drive's TPDO1, then the TPDO2s due (bus order of a real SYNC).
-
-        Each TPDO1 goes out as its drive answers (the bus order is the same as sending
-        them all after the last drive: nothing else is sent in between); the TPDO2s wait
-        in ``_sync_slow``.
-        """
+        """Every OPERATIONAL drive's TPDO1, then the TPDO2s due (bus order of a real SYNC):
+        :func:`~berthil.emulator.drive.answer_sync_into`, each frame sent as it is made."""
         if self.injector.frame_faults_active:
-            send: SendFn = self.send  # counts what it sends
-            raw = False
+            answer_sync_into(self.drives, self._readings, self.send)  # send() counts
         else:
-            send = self._raw_send
-            raw = True
-        slow = self._sync_slow
-        sent = 0
-        per_drive = zip(self.drives, *self._readings, strict=True)
-        for drive, pos, vel, bridge, current, saturated in per_drive:
-            frames = drive.on_sync(pos, vel, bridge, current, saturated)
-            if frames:
-                cob_id, data = frames[0]
-                send(cob_id, data)
-                sent += 1
-                if len(frames) > 1:
-                    slow.append(frames[1])
-        if slow:
-            for cob_id, data in slow:
-                send(cob_id, data)
-            sent += len(slow)
-            slow.clear()
-        if raw:
-            self.frames_sent += sent
+            self.frames_sent += answer_sync_into(self.drives, self._readings, self._raw_send)
 
     # ------------------------------------------------------------------ time
 

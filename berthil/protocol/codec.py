@@ -1102,6 +1102,17 @@ class AliveCounterCheck:
             self._candidate = (counter + 1) & 0xF
         return verdict
 
+    def accept(self, counter: int, max_lost: int = 0) -> RejectReason | None:
+        """:meth:`check` of a counter that is an int in 0..15 by construction (the 4 bits
+        a frame decoder took out): ``None`` when accepted, else why it is refused (what
+        ``check(counter, max_lost).reject`` gives). The counter that was expected, the
+        frame of every cycle, costs no :class:`Verdict`."""
+        if counter == self._expected:  # the next counter
+            self._expected = (counter + 1) & 0xF
+            self._candidate = -1
+            return None
+        return self.check(counter, max_lost).reject
+
 
 def _count(
     expected_next: list[int], candidate: list[int], index: int, received: int, max_lost: int
