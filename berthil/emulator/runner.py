@@ -338,7 +338,9 @@ class EmulatedArm:
     def pump(self, timeout_s: float = 0.0) -> int:
         """Handle every frame already received (waiting up to ``timeout_s`` for the first).
 
-        Real time: also steps the physics for every control period due by the clock.
+        Real time: also steps the physics for every control period due by the clock, and
+        handles what comes in meanwhile. Lock-step: what was queued when it was called (the
+        caller's thread runs both ends, so nothing comes in meanwhile).
 
         Returns:
             The number of frames handled.
@@ -366,15 +368,16 @@ class EmulatedArm:
                 frames = take()  # everything queued now, in bus order
                 if not frames and timeout_s > 0.0:
                     first = self._reader()(timeout_s)
-                    frames = [] if first is None else [first]
-                while frames:
-                    if lockstep:  # the whole batch in one call (a cycle's RPDO1s and SYNC)
-                        handled += handle_frames(frames)
-                    else:  # real time: the clock's periods are stepped between frames
+                    frames = [] if first is None else [first, *take()]
+                if lockstep:  # the whole batch in one call (a cycle's RPDO1s and SYNC); the
+                    if frames:  # caller's thread runs both ends: nothing came in meanwhile
+                        handled = handle_frames(frames)
+                else:
+                    while frames:  # real time: the clock's periods are stepped between frames
                         for frame in frames:
                             handled += handle_frames((frame,))
                             self._tick_due()
-                    frames = take()  # what came in meanwhile (real time)
+                        frames = take()  # what came in meanwhile
             except can.CanError as exc:
                 raise EmulatorBusError(
                     "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)

@@ -590,10 +590,11 @@ def _unpack_command(
 ) -> tuple[int, int, int]:
     """(current_ma, control, alive) of an RPDO1 with COB-ID ``cob_id`` of ``node_id``
     (checked by the caller once); checks DLC, CRC and the control bits."""
-    if len(data) != DLC_COMMAND:
-        raise _length_error("RPDO1 command", data, DLC_COMMAND, cob_id, node_id)
+    try:  # the length check: only 4 bytes unpack into 4 names
+        b0, b1, b2, b3 = data
+    except ValueError:
+        raise _length_error("RPDO1 command", data, DLC_COMMAND, cob_id, node_id) from None
     t = _T
-    b0, b1, b2, b3 = data
     # The CRC over the whole frame, CRC byte included, leaves a constant residue.
     if t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
         raise _crc_error("RPDO1 command", data, cob_id, node_id)
