@@ -621,12 +621,12 @@ def _pack_feedback_fast(
     """TPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the
     fields as :func:`encode_feedback_fast`."""
     try:
+        # The pack checks the rest: bridge_counts outside int16 ("h"), a negative status or
+        # an alive counter outside 0..15 (the last byte, "B") raise struct.error.
         if (
             POSITION_COUNTS_MIN <= position_counts <= POSITION_COUNTS_MAX
             and VELOCITY_MRAD_S_MIN <= velocity_mrad_s <= VELOCITY_MRAD_S_MAX
-            and INT16_MIN <= bridge_counts <= INT16_MAX
-            and 0 <= status <= 15
-            and 0 <= alive <= 15
+            and status <= 15
         ):
             head = _S_FAST_HEAD.pack(
                 (position_counts & 0x3FFFF) | ((velocity_mrad_s & 0x3FFF) << 18),
