@@ -590,10 +590,11 @@ def _unpack_command(
 ) -> tuple[int, int, int]:
     """(current_ma, control, alive) of an RPDO1 with COB-ID ``cob_id`` of ``node_id``
     (checked by the caller once); checks DLC, CRC and the control bits."""
-    if len(data) != DLC_COMMAND:
-        raise _length_error("RPDO1 command", data, DLC_COMMAND, cob_id, node_id)
+    try:  # the length check: only 4 bytes unpack into 4 names
+        b0, b1, b2, b3 = data
+    except ValueError:
+        raise _length_error("RPDO1 command", data, DLC_COMMAND, cob_id, node_id) from None
     t = _T
-    b0, b1, b2, b3 = data
     # The CRC over the whole frame, CRC byte included, leaves a constant residue.
     if t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
         raise _crc_error("RPDO1 command", data, cob_id, node_id)
@@ -620,12 +621,12 @@ def _pack_feedback_fast(
     """TPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the
     fields as :func:`encode_feedback_fast`."""
     try:
+        # The pack checks the rest: bridge_counts outside int16 ("h"), a negative status or
+        # an alive counter outside 0..15 (the last byte, "B") raise struct.error.
         if (
             POSITION_COUNTS_MIN <= position_counts <= POSITION_COUNTS_MAX
             and VELOCITY_MRAD_S_MIN <= velocity_mrad_s <= VELOCITY_MRAD_S_MAX
-            and INT16_MIN <= bridge_counts <= INT16_MAX
-            and 0 <= status <= 15
-            and 0 <= alive <= 15
+            and status <= 15
         ):
             head = _S_FAST_HEAD.pack(
                 (position_counts & 0x3FFFF) | ((velocity_mrad_s & 0x3FFF) << 18),
@@ -1101,6 +1102,17 @@ class AliveCounterCheck:
         else:
             self._candidate = (counter + 1) & 0xF
         return verdict
+
+    def accept(self, counter: int, max_lost: int = 0) -> RejectReason | None:
+        """:meth:`check` of a counter that is an int in 0..15 by construction (the 4 bits
+        a frame decoder took out): ``None`` when accepted, else why it is refused (what
+        ``check(counter, max_lost).reject`` gives). The counter that was expected, the
+        frame of every cycle, costs no :class:`Verdict`."""
+        if counter == self._expected:  # the next counter
+            self._expected = (counter + 1) & 0xF
+            self._candidate = -1
+            return None
+        return self.check(counter, max_lost).reject
 
 
 def _count(
