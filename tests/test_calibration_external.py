@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from calibration_helpers import TRUE_OFFSET, TRUE_SCALE
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from berthil.calibration import (
@@ -28,6 +28,7 @@ from berthil.emulator.simulation import ArmSimulation
 from berthil.model import ArmModel
 
 SIGMA_MIN = 0.01
+EPS = float(np.finfo(np.float64).eps)
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +53,7 @@ def _jacobian(seed: int, singular_values: list[float]) -> np.ndarray:
 
 
 @settings(max_examples=200, deadline=None)
+@example(seed=149, log_s=[-2.5, -2.734375, -0.25], torque=[0.0, 0.0, 0.0, 1.0])  # found in CI
 @given(
     st.integers(0, 2**32 - 1),
     st.lists(st.floats(-4.0, -0.2), min_size=3, max_size=3),
@@ -68,7 +70,13 @@ def test_closed_form_inverses_equal_numpy(
         fast = force_from_torque(j.tolist(), torque, method, SIGMA_MIN, 0.02)
         ref = force_from_torque_reference(j, torque, method, SIGMA_MIN, 0.02)
         scale = max(float(np.max(np.abs(ref))), 1.0)
-        assert np.allclose(fast.force_n, ref, rtol=0.0, atol=1e-8 * scale), (method, s)
+        tol = 1e-8
+        if method is ForceInverse.PINV:
+            # the normal equations' closed-form inverse of J Jᵀ divides by det(J Jᵀ) =
+            # (s0 s1 s2)², computed from entries of size s0²: it keeps a relative accuracy
+            # of about eps (s0/s1)² (s0/s2)² (seen: 6.5e-7 at s = 0.34, 1.9e-3, 1.1e-3)
+            tol = max(tol, 100.0 * EPS * (s[0] / s[1]) ** 2 * (s[0] / s[2]) ** 2)
+        assert np.allclose(fast.force_n, ref, rtol=0.0, atol=tol * scale), (method, s)
         if method is ForceInverse.SVD:
             assert fast.n_dropped == sum(x < SIGMA_MIN for x in s)
             # σ_min (reported, compared with the threshold): accurate while the second
