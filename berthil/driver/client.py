@@ -673,16 +673,7 @@ class DriveClient:
         self._t_sync_s = self._clock.now_s()
         rx.begin_cycle(self._t_sync_s)
         self._t_sync_wall_s = time.perf_counter()
-        tx = self._tx
-        if tx is None or rx.taps:
-            self._send(COB_ID_SYNC, _SYNC)
-            return
-        try:  # _send without its two calls (every cycle)
-            tx(COB_ID_SYNC, _SYNC)
-        except can.CanError as exc:
-            err = self._send_error(COB_ID_SYNC, exc)
-            self._on_bus_error(err)
-            raise err from exc
+        self._send(COB_ID_SYNC, _SYNC)
 
     def collect(self, timeout_s: float | None = None) -> FeedbackSet:
         """Read this cycle's TPDO1 of every drive (and the TPDO2s due), then judge health.

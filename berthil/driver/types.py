@@ -209,15 +209,8 @@ class FeedbackSet:
         faults: tuple[DriveFault | BusError, ...],
     ) -> FeedbackSet:
         """The set of one cycle's decoded values (arrays made on first access)."""
-        fb = cls.__new__(cls)  # once per cycle: _init's sets inline
-        _fb_cycle(fb, cycle)
-        _fb_t_sync_s(fb, t_sync_s)
-        _fb_t_s(fb, t_s)
-        _fb_state(fb, state)
-        _fb_degraded(fb, degraded)
-        _fb_faults(fb, faults)
-        _fb_arrays(fb, [None] * _N_ARRAYS)
-        _fb_raw(fb, raw)
+        fb = cls.__new__(cls)
+        fb._init(cycle, t_sync_s, t_s, state, degraded, faults, [None] * _N_ARRAYS, raw)
         return fb
 
     def replace(self, **changes: Any) -> FeedbackSet:
@@ -446,13 +439,8 @@ class CommandReport:
         cls, cycle: int, sent_ma: list[int], control: int, clamped: BoolArray, applied: bool
     ) -> CommandReport:
         """The report of the setpoints ``sent_ma`` [mA] (the list is the report's own)."""
-        report = cls.__new__(cls)  # once per cycle: _init's sets inline
-        _cr_cycle(report, cycle)
-        _cr_current_ma(report, None)
-        _cr_sent(report, sent_ma)
-        _cr_control(report, control)
-        _cr_clamped(report, clamped)
-        _cr_applied(report, applied)
+        report = cls.__new__(cls)
+        report._init(cycle, None, sent_ma, control, clamped, applied)
         return report
 
     @property

@@ -700,16 +700,9 @@ class EmulatedDrive:
 def powers_into(
     drives: Sequence[EmulatedDrive], current_ma: list[int], enabled: list[bool]
 ) -> None:
-    """:meth:`EmulatedDrive.power` of every drive into ``current_ma[i]`` and ``enabled[i]``:
-    one call per period for all drives instead of one per drive.
-
-    Reads the state power() reads: a drive is only OPERATION ENABLED in OPERATIONAL (leaving
-    it switches the power stage off), and its applied setpoint is 0 whenever it is not
-    OPERATION ENABLED (every transition out of it sets 0).
-    """
+    """:meth:`EmulatedDrive.power` of every drive into ``current_ma[i]`` and ``enabled[i]``."""
     for i, drive in enumerate(drives):
-        enabled[i] = drive._power is _OPERATION_ENABLED
-        current_ma[i] = drive._applied_setpoint_ma
+        current_ma[i], enabled[i] = drive.power()
 
 
 def answer_sync_into(
