@@ -373,28 +373,37 @@ class BusNode:
         cob_id, data, flags)``, :data:`berthil.bus.virtual.Frame`); returns how many.
 
         The same as :meth:`handle` (and :meth:`handle_flagged` for a frame with flags)
-        frame by frame. A lock-step cycle's RPDO1s and SYNC come as one batch, so the
-        dispatch of those two frames is inlined here: one Python call less per frame.
+        frame by frame. A lock-step cycle's RPDO1s and SYNC come as one batch, so with no
+        frame fault active (nothing in a batch can switch frame faults on) the batch is
+        counted once, the drives' time is read once and again only after a frame that is
+        no RPDO1 (a SYNC moves lock-step time on), and the RPDO1 and SYNC dispatch of
+        :meth:`_handle` is inlined: one Python call less per frame.
         """
-        inj = self.injector
+        if self.injector.frame_faults_active:  # every frame through the injector
+            for _, cob_id, data, flags in frames:
+                if flags:
+                    self.handle_flagged(cob_id, data, flags)
+                else:
+                    self.handle(cob_id, data)
+            return len(frames)
         commanded = self._commanded
         time_s = self.time_s
+        now = time_s()
+        self.frames_received += len(frames)
         for _, cob_id, data, flags in frames:
-            if flags:
+            if flags:  # rare: handle_flagged counts it (or not) itself
+                self.frames_received -= 1
                 self.handle_flagged(cob_id, data, flags)
-                continue
-            self.frames_received += 1
-            if inj.frame_faults_active:
-                for c, d in inj.filter("rx", cob_id, bytes(data), time_s(), self.cycle):
-                    self._handle(c, d)
             elif (drive := commanded.get(cob_id)) is not None:  # _handle's first case
-                out = drive.on_command(data, time_s())
+                out = drive.on_command(data, now)
                 if out:
                     self._send_all(out)
+                continue
             elif cob_id == COB_ID_SYNC and not data:  # _handle's SYNC case
-                self._on_sync()
+                self._on_sync(now)
             else:
                 self._handle(cob_id, data)
+            now = time_s()
         return len(frames)
 
     def handle_flagged(self, cob_id: int, data: bytes | bytearray, flags: int) -> None:
@@ -422,7 +431,7 @@ class BusNode:
             if len(data):  # this bus has no SYNC counter: a SYNC with data is not acted on
                 self.malformed_frames += 1
                 return
-            self._on_sync()
+            self._on_sync(self.time_s())
         elif kind == _K_NMT:
             self._on_nmt(data)
         elif kind == _K_SDO:
@@ -449,9 +458,10 @@ class BusNode:
                 self._send_all(drive.on_nmt(frame.command, now))
         self._sync_limits()
 
-    def _on_sync(self) -> None:
+    def _on_sync(self, now_s: float) -> None:
+        """A SYNC received at drive time ``now_s``."""
         self.cycle += 1
-        self.service(self.time_s())
+        self.service(now_s)
         if self.lockstep:
             self._step()
         self._answer_sync()
