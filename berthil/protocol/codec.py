@@ -585,6 +585,15 @@ def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, aliv
     return _pack_command(cob_id, node_id, current_ma, control, alive)
 
 
+# RPDO1 decoding by table lookups (cheaper than shifts and masks per field):
+_INT16_HIGH_BYTE: tuple[int, ...] = tuple(((b ^ 0x80) - 0x80) << 8 for b in range(256))
+"""The signed value of an INT16 high byte: ``_INT16_HIGH_BYTE[b1] + b0`` is the INT16."""
+_LOW_NIBBLE: tuple[int, ...] = tuple(b & 0xF for b in range(256))
+_HIGH_NIBBLE: tuple[int, ...] = tuple(b >> 4 for b in range(256))
+_REFUSED_CONTROL_BYTES = frozenset(b for b in range(256) if b & _ENABLE_WITHOUT_SWITCH_ON == 1)
+"""RPDO1 byte 2 values with enable operation set and switch on clear (refused)."""
+
+
 def _unpack_command(
     cob_id: int, node_id: int, data: bytes | bytearray | memoryview
 ) -> tuple[int, int, int]:
@@ -598,14 +607,14 @@ def _unpack_command(
     # The CRC over the whole frame, CRC byte included, leaves a constant residue.
     if t[t[t[t[_SEED[cob_id] ^ b0] ^ b1] ^ b2] ^ b3] != _RESIDUE:
         raise _crc_error("RPDO1 command", data, cob_id, node_id)
-    if b2 & _ENABLE_WITHOUT_SWITCH_ON == 1:
+    if b2 in _REFUSED_CONTROL_BYTES:
         raise ProtocolError(
             "RPDO1 command: enable operation (bit 16) without switch on (bit 19)",
             frame_id=cob_id,
             node_id=node_id,
             reason=RejectReason.MALFORMED,
         )
-    return ((b0 | (b1 << 8)) ^ 0x8000) - 0x8000, b2 & 0xF, b2 >> 4
+    return _INT16_HIGH_BYTE[b1] + b0, _LOW_NIBBLE[b2], _HIGH_NIBBLE[b2]
 
 
 def _pack_feedback_fast(
