@@ -92,6 +92,7 @@ _ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
 _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
+_ST_ENABLED_LIMIT = _ST_ENABLED | _ST_LIMIT
 _SW_READY = int(Statusword.READY_TO_SWITCH_ON)
 _SW_SWITCHED_ON = int(Statusword.READY_TO_SWITCH_ON | Statusword.SWITCHED_ON)
 _SW_ENABLED = int(Statusword.SWITCHED_ON | Statusword.OPERATION_ENABLED)
@@ -102,6 +103,8 @@ _SW_LIMIT = int(Statusword.INTERNAL_LIMIT_ACTIVE)
 _SW_WATCHDOG = int(Statusword.WATCHDOG_EXPIRED)
 _OPERATIONAL = NmtState.OPERATIONAL
 _PDO_LENGTH_ERROR = int(EmcyCode.PDO_LENGTH_ERROR)
+_NEXT_ALIVE: tuple[int, ...] = (*range(1, 16), 0)
+"""The alive counter after each (0, 1, ..., 15, 0, ...): a lookup, not ``(alive + 1) & 0xF``."""
 
 TIME_EPS_S = 1e-9
 """Tolerance of the drive's time comparisons [s]: simulated times are sums of periods."""
@@ -354,7 +357,7 @@ class EmulatedDrive:
         """TPDO1 status bits (:class:`~berthil.protocol.codec.StatusBit`)."""
         status = 0
         if self._power is _OPERATION_ENABLED and self.nmt_state is _OPERATIONAL:
-            status = _ST_ENABLED | _ST_LIMIT if self._limit_active else _ST_ENABLED
+            status = _ST_ENABLED_LIMIT if self._limit_active else _ST_ENABLED
         if self._fault:
             status |= _ST_FAULT
         if self._watchdog_expired:
@@ -604,7 +607,7 @@ class EmulatedDrive:
     def _tpdo2(self, applied_current_ma: int, enabled: bool) -> Frame:
         """The TPDO2 of the SYNC being answered (its alive counter moves on)."""
         alive = self._alive_slow
-        self._alive_slow = (alive + 1) & 0xF
+        self._alive_slow = _NEXT_ALIVE[alive]
         slow = encode_feedback_slow(
             self.node_id,
             applied_current_ma if enabled else 0,
@@ -718,10 +721,11 @@ def answer_sync_into(
     bridge_saturated)``, each one value per drive (:attr:`SensorReadings.lists
     <berthil.emulator.sensors.SensorReadings.lists>`). Readings are saturated to their fields.
     """
+    positions, velocities, bridges, currents, saturations = readings
     slow: list[Frame] | None = None
     sent = 0
     for drive, position_counts, velocity_mrad_s, bridge_counts, current_ma, saturated in zip(
-        drives, *readings, strict=True
+        drives, positions, velocities, bridges, currents, saturations, strict=True
     ):
         if drive.nmt_state is not _OPERATIONAL:
             continue  # PDOs are exchanged only in OPERATIONAL
@@ -729,10 +733,10 @@ def answer_sync_into(
         drive.stats.syncs += 1
         count = drive._sync_count = drive._sync_count + 1
         alive = drive._alive_fast
-        drive._alive_fast = (alive + 1) & 0xF
+        drive._alive_fast = _NEXT_ALIVE[alive]
         # :attr:`EmulatedDrive.status` inlined; OPERATIONAL is given here
         enabled = drive._power is _OPERATION_ENABLED
-        status = (_ST_ENABLED | _ST_LIMIT if drive._limit_active else _ST_ENABLED) if enabled else 0
+        status = (_ST_ENABLED_LIMIT if drive._limit_active else _ST_ENABLED) if enabled else 0
         if drive._fault:
             status |= _ST_FAULT
         if drive._watchdog_expired:
