@@ -459,16 +459,14 @@ class BusNode:
         self._sync_limits()
 
     def _on_sync(self, now_s: float) -> None:
-        """A SYNC received at drive time ``now_s``."""
+        """A SYNC received at drive time ``now_s``: the timers, (lock-step) one physics
+        period, then every OPERATIONAL drive's TPDO1 and the TPDO2s due (bus order of a
+        real SYNC): :func:`~berthil.emulator.drive.answer_sync_into`, each frame sent as it
+        is made."""
         self.cycle += 1
         self.service(now_s)
         if self.lockstep:
             self._step()
-        self._answer_sync()
-
-    def _answer_sync(self) -> None:
-        """Every OPERATIONAL drive's TPDO1, then the TPDO2s due (bus order of a real SYNC):
-        :func:`~berthil.emulator.drive.answer_sync_into`, each frame sent as it is made."""
         if self.injector.frame_faults_active:
             answer_sync_into(self.drives, self._readings, self.send)  # send() counts
         else:

@@ -354,14 +354,12 @@ class EmulatedArm:
             raise EmulatorError("pump() while the emulator thread runs: stop() it first")
         if not self._powered or self._closed:
             self.open()
-        bus = self._bus
         take = self._take
-        if bus is None or take is None:
+        if take is None:  # set with the bus
             raise EmulatorError("the emulated arm has no bus: open() it first")
-        handle_frames = self.node.handle_frames
-        lockstep = self._lockstep
         handled = 0
         with self._lock:
+            lockstep = self._lockstep
             if not lockstep:
                 self._tick_due()
             try:
@@ -371,8 +369,9 @@ class EmulatedArm:
                     frames = [] if first is None else [first, *take()]
                 if lockstep:  # the whole batch in one call (a cycle's RPDO1s and SYNC); the
                     if frames:  # caller's thread runs both ends: nothing came in meanwhile
-                        handled = handle_frames(frames)
+                        handled = self.node.handle_frames(frames)
                 else:
+                    handle_frames = self.node.handle_frames
                     while frames:  # real time: the clock's periods are stepped between frames
                         for frame in frames:
                             handled += handle_frames((frame,))
@@ -380,7 +379,9 @@ class EmulatedArm:
                         frames = take()  # what came in meanwhile
             except can.CanError as exc:
                 raise EmulatorBusError(
-                    "receive", f"{type(exc).__name__}: {exc}", channel=str(bus.channel_info)
+                    "receive",
+                    f"{type(exc).__name__}: {exc}",
+                    channel=str(self._require_bus().channel_info),
                 ) from exc
         return handled
 
