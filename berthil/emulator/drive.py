@@ -387,10 +387,11 @@ class EmulatedDrive:
         return word
 
     def power(self) -> tuple[int, bool]:
-        """What the power stage applies this period: (setpoint after the limit [mA], on)."""
-        if self._power is _OPERATION_ENABLED and self.nmt_state is _OPERATIONAL:
-            return self._applied_setpoint_ma, True
-        return 0, False
+        """What the power stage applies this period: (setpoint after the limit [mA], on)
+        (:func:`powers_into` for this drive alone)."""
+        current_ma, enabled = [0], [False]
+        powers_into((self,), current_ma, enabled)
+        return current_ma[0], enabled[0]
 
     # ------------------------------------------------------------------ NMT
 
@@ -703,9 +704,17 @@ class EmulatedDrive:
 def powers_into(
     drives: Sequence[EmulatedDrive], current_ma: list[int], enabled: list[bool]
 ) -> None:
-    """:meth:`EmulatedDrive.power` of every drive into ``current_ma[i]`` and ``enabled[i]``."""
+    """What the power stage of every drive applies this period, into ``current_ma[i]``
+    (the setpoint after the limit [mA]) and ``enabled[i]`` (on): the applied setpoint while
+    OPERATION ENABLED in OPERATIONAL, else 0 and off. One call per period for all drives
+    (:meth:`EmulatedDrive.power` asks it for one)."""
     for i, drive in enumerate(drives):
-        current_ma[i], enabled[i] = drive.power()
+        if drive._power is _OPERATION_ENABLED and drive.nmt_state is _OPERATIONAL:
+            current_ma[i] = drive._applied_setpoint_ma
+            enabled[i] = True
+        else:
+            current_ma[i] = 0
+            enabled[i] = False
 
 
 def answer_sync_into(
