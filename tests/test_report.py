@@ -14,7 +14,13 @@ import numpy as np
 import pytest
 
 from berthil.cli.main import main
-from berthil.log.report import Series, clamp_metrics, fit_second_order
+from berthil.log.report import (
+    Series,
+    clamp_metrics,
+    fit_second_order,
+    second_order_step,
+    step_responses,
+)
 from berthil.telemetry.keys import KeySpace
 from tests.telemetry_helpers import berthil_run, read_log
 from tests.telemetry_helpers import truth_results as truth_results  # the fixture
@@ -71,6 +77,12 @@ def test_report_on_a_fig5_log_finds_the_configured_stiffness(
     assert abs(push["stiffness_relative_error"]) < 0.10  # ... and the hand yields along −y
     assert push["damping_n_s_per_m"] == pytest.approx(C_Y, rel=0.15)
     assert push["demand"]["stiffness_n_per_m"] == pytest.approx(K_Y, rel=0.05)  # eq. (8)
+    (step,) = m["step_responses"]  # issue 10's Fig. 5 figures, against the truth's force
+    assert step["axis"] == "y" and step["force_n"] == pytest.approx(PULL_N, rel=0.02)
+    assert step["expected_displacement_m"] == pytest.approx(PULL_N / K_Y, rel=0.02)
+    assert step["demand_model_rms_fraction"] < 0.10  # X_d follows eq. (8)'s step response
+    truth_after = m["truth"]["tracking_rms_norm_after_skip_m"]  # the true hand's |X - X_r|
+    assert truth_after == pytest.approx(m["tracking_rms_norm_after_skip_m"], rel=0.05)
     (true_push,) = m["pushes_truth_force"]  # scored against the emulator's truth
     assert true_push["settled_force_n"] == pytest.approx(PULL_N, rel=0.02)
     assert true_push["stiffness_n_per_m"] == pytest.approx(K_Y, rel=0.10)
@@ -187,6 +199,9 @@ def test_the_anti_windup_metrics_of_a_clamp_come_from_its_phase_events() -> None
     assert clamp["f_hat_norm_at_start_n"] == pytest.approx(10.0)
     assert clamp["f_hat_norm_peak_n"] == pytest.approx(40.0, abs=0.1)
     assert clamp["k_hat_norm_peak"] == pytest.approx(0.5)
+    assert clamp["f_hat_norm_peak_in_clamp_n"] == pytest.approx(40.0, abs=0.1)
+    assert clamp["k_hat_norm_peak_in_clamp"] == pytest.approx(0.5)
+    assert m["max_abs_current_ma"] == 3000.0
     assert clamp["recovery_s"] == pytest.approx(0.3, abs=0.003)  # under 5 mm from 2.3 s
     assert clamp["error_after_release_m"] == pytest.approx(0.001)  # from 4 s (2 s after)
     stuck = clamp_metrics(windup_series(recovers=False))
@@ -194,3 +209,66 @@ def test_the_anti_windup_metrics_of_a_clamp_come_from_its_phase_events() -> None
     assert stuck["clamps"][0]["error_after_release_m"] == pytest.approx(0.02)
     no_clamp = dataclasses.replace(windup_series(True), events=[])
     assert clamp_metrics(no_clamp) is None
+
+
+def test_the_second_order_step_is_eq8_from_rest() -> None:
+    t = np.arange(4000) * 0.002
+    for m_s, c_s, k_s in ((2.0, 40.0, 20.0), (2.0, 4.0, 20.0), (2.0, 2.0 * np.sqrt(40.0), 20.0)):
+        eps = second_order_step(m_s, c_s, k_s, t)
+        x = v = 0.0
+        h = 0.002 / 20
+        numeric = []
+        for _ in t:  # semi-implicit Euler, 20 substeps per sample
+            numeric.append(x)
+            for _ in range(20):
+                v += h * (1.0 - c_s * v - k_s * x) / m_s
+                x += h * v
+        assert np.max(np.abs(eps - np.array(numeric))) < 2e-3 / k_s
+        assert eps[0] == pytest.approx(0.0, abs=1e-12)
+        assert second_order_step(m_s, c_s, k_s, np.array([100.0]))[0] == pytest.approx(1 / k_s)
+
+
+def step_series(demand_gain: float, hand_offset_m: float, truth: bool = True) -> Series:
+    """A synthetic held hand pushed by 0.3 N along x from 1 s to 19 s (phase events), with
+    the paper's Fig. 5 x axis (M_s 2, C_s 20, K_s 10): X_d − X_r is ``demand_gain`` times
+    eq. (8)'s response, the hand ``hand_offset_m`` beyond X_d; the truth's F_ext is −0.3 N."""
+    t = np.arange(10000) * 0.002  # 20 s at 500 Hz
+    n = t.size
+    on = (t >= 1.0) & (t <= 19.0)
+    response = np.where(on, 0.3 * second_order_step(2.0, 20.0, 10.0, np.maximum(t - 1.0, 0.0)), 0)
+    x_r = np.tile([0.2, 0.46, -0.35], (n, 1))
+    x_d = x_r.copy()
+    x_d[:, 0] += demand_gain * response
+    x = x_d.copy()
+    x[:, 0] += np.where(on, hand_offset_m, 0.0)
+    f_true = np.column_stack([np.where(on, -0.3, 0.0), np.zeros(n), np.zeros(n)])
+    k = slice(None, None, 10) if truth else slice(0, 0)
+    reference = {"mass_kg": [2.0] * 3, "damping_n_s_per_m": [20.0, 40.0, 20.0],
+                 "stiffness_n_per_m": [10.0, 20.0, 10.0]}  # fmt: skip
+    return Series(
+        t_s=t, running=np.ones(n, dtype=bool), x_m=x, x_r_m=x_r, x_d_m=x_d,
+        f_ext_n=0.9 * f_true,  # the sensed force reads 10 % low: not what is scored
+        c=np.ones(n), f_hat_norm=np.zeros(n), k_hat_norm=np.zeros(n),
+        current_ma=np.zeros((n, 4)), current_limit_ma=np.full((n, 4), 3000.0),
+        saturated=np.zeros((n, 4), dtype=bool), lateness_s=np.zeros(n),
+        truth_t_s=t[k], truth_hand_m=x[k], truth_f_ext_n=f_true[k],
+        config={"controller": {"reference": reference}},
+        events=[
+            {"t_s": 1.0, "kind": "phase", "name": "force_step#1 start"},
+            {"t_s": 19.0, "kind": "phase", "name": "force_step#1 end"},
+        ],
+    )  # fmt: skip
+
+
+def test_step_responses_score_the_displacement_against_the_true_force_over_k_s() -> None:
+    (step,) = step_responses(step_series(demand_gain=0.93, hand_offset_m=0.003))
+    assert step["axis"] == "x" and step["force_n"] == pytest.approx(0.3)
+    assert step["expected_displacement_m"] == pytest.approx(0.03)
+    assert step["demand_relative_error"] == pytest.approx(-0.07, abs=2e-3)
+    assert step["hand_relative_error"] == pytest.approx(-0.07 + 0.1, abs=2e-3)
+    assert step["truth_hand_relative_error"] == pytest.approx(-0.07 + 0.1, abs=2e-3)
+    assert 0.05 < step["demand_model_rms_fraction"] < 0.07  # 7 % low over most of the push
+    (exact,) = step_responses(step_series(demand_gain=1.0, hand_offset_m=0.0))
+    assert abs(exact["demand_relative_error"]) < 2e-3
+    assert exact["demand_model_rms_fraction"] < 1e-3
+    assert step_responses(step_series(1.0, 0.0, truth=False)) == []  # no truth: no figure

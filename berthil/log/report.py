@@ -16,6 +16,16 @@ and where the log has clamps (Fig. 7), ``anti_windup``: c outside the clamps, th
 current, how far ‖f̂‖ and ‖K̂‖ grew, the error after each release and its recovery time
 (:func:`clamp_metrics`).
 
+**Issue 10's figures against the truth** (where the log has it): ``truth`` holds the RMS
+of the *true* hand's |X − X_r| after the first :data:`TRACKING_SKIP_S` (Fig. 4), and
+``step_responses`` per push (Figs. 5–6, :func:`step_responses`) the steady displacement
+of X_d, of X and of the true hand from X_r against F/K_s — F the true step force on the
+hand, K_s the configured stiffness — and X_d's response against eq. (8)'s step response
+(RMS as a fraction of its peak). The fits below use the *sensed* force, so they measure
+the compliance the controller realises for what it senses, and hide what the sensing
+loses (a dead zone, a calibration error): a hand that yields 6 % short of F/K_s because
+F_ext reads 6 % low still fits K = K_s.
+
 **Apparent stiffness.** The compliance the paper prescribes is eq. (8) for the deviation
 ε = X_d − X_r, ``M_s ε̈ + C_s ε̇ + K_s ε = −F_ext``, with F_ext the paper's sensed force
 (= −the force the environment applies to the hand: the sign ``ControlSample.f_ext_n``
@@ -80,6 +90,9 @@ SETTLED_DRIFT = 0.05
 """... if ε moved by less than this fraction of its mean over it (else: not settled)."""
 BASELINE_S = 0.5
 """Rest values of ε and u: their mean over this long before a push [s]."""
+STEADY_S = 0.5
+"""``step_responses``: the steady displacement is the mean over the last this long of a
+push [s]."""
 _PHASE = re.compile(r"^(?P<label>\w+#\d+) (?P<edge>start|end)$")
 
 
@@ -317,24 +330,30 @@ def _push_fit(
     return dataclasses.replace(fit, static_stiffness_n_per_m=float(np.mean(u[settled])) / mean)
 
 
+def _pushes(s: Series, force: FloatArray) -> list[tuple[int, int, int]]:
+    """The pushes of the log: the scripted ones where the emulator scripted the world
+    (phase events, nothing else), else where ``force`` is large."""
+    if phase_windows(s.events):
+        return phase_pushes(s, force)
+    return find_pushes(s.t_s, np.where(s.running[:, None], force, 0.0))
+
+
+def _truth_on_control(s: Series, values: FloatArray) -> FloatArray:
+    """A truth signal (shape (k, 3)) interpolated onto the control samples' times."""
+    return np.column_stack([np.interp(s.t_s, s.truth_t_s, values[:, k]) for k in range(3)])
+
+
 def fit_pushes(s: Series, use_truth: bool) -> list[PushFit]:
     """Fit every push of the log; with ``use_truth`` the hand and the force are the truth's
     (where logged)."""
     if use_truth:
         if s.truth_t_s.size < 2:
             return []
-        force = np.column_stack(
-            [np.interp(s.t_s, s.truth_t_s, s.truth_f_ext_n[:, k]) for k in range(3)]
-        )
-        hand = np.column_stack(
-            [np.interp(s.t_s, s.truth_t_s, s.truth_hand_m[:, k]) for k in range(3)]
-        )
+        force = _truth_on_control(s, s.truth_f_ext_n)
+        hand = _truth_on_control(s, s.truth_hand_m)
     else:
         force, hand = s.f_ext_n, s.x_m
-    if phase_windows(s.events):  # the emulator scripted the world: its pushes, nothing else
-        pushes = phase_pushes(s, force)
-    else:
-        pushes = find_pushes(s.t_s, np.where(s.running[:, None], force, 0.0))
+    pushes = _pushes(s, force)
     fits = []
     for i, (axis, start, end) in enumerate(pushes):
         # from a little before the push (at rest) to the next push or the end of the run
@@ -365,6 +384,74 @@ def fit_pushes(s: Series, use_truth: bool) -> list[PushFit]:
             )
         )
     return fits
+
+
+def second_order_step(m: float, c: float, k: float, t_s: FloatArray) -> FloatArray:
+    """ε(t) of ``m ε̈ + c ε̇ + k ε = 1`` from rest (eq. (8) per axis, a unit step force)
+    [m/N]; multiply by the step force. ``m, c, k > 0``."""
+    disc = complex(c * c - 4.0 * m * k)
+    if abs(disc) <= 1e-12 * c * c:  # critically damped
+        wn = math.sqrt(k / m)
+        out: FloatArray = (1.0 - np.exp(-wn * t_s) * (1.0 + wn * t_s)) / k
+        return out
+    s1 = (-c + disc**0.5) / (2.0 * m)
+    s2 = (-c - disc**0.5) / (2.0 * m)
+    e = 1.0 + (s2 * np.exp(s1 * t_s) - s1 * np.exp(s2 * t_s)) / (s1 - s2)
+    real: FloatArray = np.real(e) / k
+    return real
+
+
+def step_responses(s: Series) -> list[dict[str, Any]]:
+    """Figs. 5–6 as issue 10 states them, per push, against the truth (empty without the
+    truth in the log or the configured reference model).
+
+    F is the true step force on the hand along the push's axis (−the truth's F_ext), its
+    mean over the last :data:`STEADY_S` of the push; the displacements are X_d − X_r,
+    X − X_r and true hand − X_r, their mean over the same window (not taken from a rest
+    value: the issue's "displacement from X_r"); ``*_relative_error`` is each over F/K_s,
+    minus 1. ``demand_model_rms_fraction``: RMS over the push of X_d − X_r against eq. (8)'s
+    response to the step F at the push's start (configured M_s, C_s, K_s), divided by that
+    response's peak."""
+    configured = _configured_reference(s.config)
+    if configured is None or s.truth_t_s.size < 2:
+        return []
+    force = _truth_on_control(s, s.truth_f_ext_n)
+    hand = _truth_on_control(s, s.truth_hand_m)
+    out = []
+    for axis, start, end in _pushes(s, force):
+        k_s, c_s, m_s = (v[axis] for v in configured)
+        t0, t1 = float(s.t_s[start]), float(s.t_s[end])
+        push = s.running & (s.t_s >= t0) & (s.t_s <= t1)
+        steady = push & (s.t_s >= t1 - STEADY_S)
+        if not steady.any() or k_s <= 0.0 or c_s <= 0.0 or m_s <= 0.0:
+            continue
+        f_n = float(np.mean(-force[steady, axis]))
+        expected = f_n / k_s
+        demand = s.x_d_m[:, axis] - s.x_r_m[:, axis]
+        shift = {
+            "demand": float(np.mean(demand[steady])),
+            "hand": float(np.mean(s.x_m[steady, axis] - s.x_r_m[steady, axis])),
+            "truth_hand": float(np.mean(hand[steady, axis] - s.x_r_m[steady, axis])),
+        }
+        model = f_n * second_order_step(m_s, c_s, k_s, s.t_s[push] - t0)
+        peak = float(np.max(np.abs(model)))
+        rms = float(np.sqrt(np.mean((demand[push] - model) ** 2)))
+        entry: dict[str, Any] = {
+            "axis": AXES[axis],
+            "start_s": t0,
+            "end_s": t1,
+            "steady_s": STEADY_S,
+            "force_n": f_n,
+            "expected_displacement_m": expected,
+            **{f"{name}_displacement_m": v for name, v in shift.items()},
+            **{
+                f"{name}_relative_error": (v / expected - 1.0) if expected != 0.0 else None
+                for name, v in shift.items()
+            },
+            "demand_model_rms_fraction": rms / peak if peak > 0.0 else None,
+        }
+        out.append(entry)
+    return out
 
 
 # --------------------------------------------------------------------------- metrics
@@ -419,6 +506,7 @@ def clamp_metrics(s: Series) -> dict[str, Any] | None:
         until = windows[k + 1][1] if k + 1 < len(windows) else math.inf
         span = run & (t >= t0) & (t < until)
         after = run & (t >= t1) & (t < until)
+        held = run & (t >= t0) & (t < t1)
         start = int(np.argmax(t >= t0))
         recovery: float | None = None
         if after.any():
@@ -439,6 +527,10 @@ def clamp_metrics(s: Series) -> dict[str, Any] | None:
                 "current_limit_ma": float(s.current_limit_ma[span].max()) if span.any() else None,
                 "f_hat_norm_at_start_n": float(s.f_hat_norm[start]),
                 "f_hat_norm_peak_n": float(s.f_hat_norm[span].max()) if span.any() else None,
+                "f_hat_norm_peak_in_clamp_n": float(s.f_hat_norm[held].max())
+                if held.any()
+                else None,
+                "k_hat_norm_peak_in_clamp": float(s.k_hat_norm[held].max()) if held.any() else None,
                 "k_hat_norm_at_start": float(s.k_hat_norm[start]),
                 "k_hat_norm_peak": float(s.k_hat_norm[span].max()) if span.any() else None,
                 "error_after_release_m": float(err[late].max()) if late.any() else None,
@@ -447,6 +539,8 @@ def clamp_metrics(s: Series) -> dict[str, Any] | None:
         )
     return {
         "c_one_fraction_outside": float(np.mean(s.c[outside] >= 1.0)) if outside.any() else None,
+        # Fig. 7 asks for |current| <= the limit in every cycle, not only around the clamps
+        "max_abs_current_ma": float(np.abs(s.current_ma[run]).max()) if run.any() else None,
         "recovered_error_m": RECOVERED_ERROR_M,
         "recovery_check_s": RECOVERY_CHECK_S,
         "clamps": clamps,
@@ -502,8 +596,13 @@ def metrics(s: Series) -> dict[str, Any]:
     if has_truth:
         hand = np.column_stack([np.interp(s.truth_t_s, s.t_s, s.x_m[:, k]) for k in range(3)])
         f_log = np.column_stack([np.interp(s.truth_t_s, s.t_s, s.f_ext_n[:, k]) for k in range(3)])
+        x_r = np.column_stack([np.interp(s.truth_t_s, s.t_s, s.x_r_m[:, k]) for k in range(3)])
+        nearest = np.clip(np.searchsorted(s.t_s, s.truth_t_s), 0, len(s.t_s) - 1)
+        late_truth = run[nearest] & (s.truth_t_s - s.t_s[0] > TRACKING_SKIP_S)
         out["truth"] = {
             "samples": len(s.truth_t_s),
+            # Fig. 4 against the truth: the true hand's |X - X_r| after the skip
+            "tracking_rms_norm_after_skip_m": _rms_norm((s.truth_hand_m - x_r)[late_truth]),
             "hand_position_rms_m": dict(zip(AXES, _rms(hand - s.truth_hand_m), strict=True)),
             "f_ext_rms_n": dict(zip(AXES, _rms(f_log - s.truth_f_ext_n), strict=True)),
         }
@@ -533,6 +632,7 @@ def metrics(s: Series) -> dict[str, Any]:
                 entry["damping_relative_error"] = fit.hand.damping_n_s_per_m / c_cfg - 1.0
         pushes.append(entry)
     out["pushes"] = pushes
+    out["step_responses"] = step_responses(s)
     if has_truth:
         out["pushes_truth_force"] = [
             {"axis": f.axis, "start_s": f.start_s, "settled_force_n": f.settled_force_n,
@@ -661,4 +761,6 @@ __all__ = [
     "metrics",
     "phase_windows",
     "report",
+    "second_order_step",
+    "step_responses",
 ]
