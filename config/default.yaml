@@ -219,7 +219,7 @@ calibration:                  # bridge calibration, φ identification, external 
     seed: 3                   # draws the excitation waypoints and the held-out validation poses
     waypoints: 20             # the excitation trajectory: slow minimum-jerk moves through this many random poses (margin_deg inside the limits), at rest at each
     max_speed_deg_per_s: 40.0 # peak joint speed of its moves
-    samples_per_waypoint: 50  # at each waypoint, once at rest: this many cycles, one RLS update each (the arm at rest: no inertial torque in the gauges)
+    samples_per_waypoint: 200 # at each waypoint, once at rest: this many cycles, one RLS update each (the arm at rest: no inertial torque in the gauges); 50 left φ·W(q) up to 6 mN·m off on holdout seeds (README "Experiments")
     validation_poses: 8       # held-out poses visited after the trajectory, not used for the fit
     max_condition_number: 1000.0  # refuse a stacked regressor conditioned worse than this
   external_force:             # T_ext = Dz(T_meas - φ W(q)), F_ext = J_SVD^-T T_ext (berthil/calibration/external.py)

@@ -1,17 +1,23 @@
 """The controller loop on the lock-step session against the emulator (issue 10's acceptance):
 noise on, the sensed F_ext from the calibrated bridges and φ in the loop (a stand-in for
-the calibration result files, ``loop_helpers.truth_estimator``), ground truth for scoring.
+the calibration result files, ``loop_helpers.truth_estimator``, except in the holdout test,
+which calibrates and identifies first as ``berthil run`` does), ground truth for scoring.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from loop_helpers import TruthRecorder, WireCommands, run_loop
 from test_control_reference_model import analytic_step
 
+from berthil.calibration import load_calibration
+from berthil.calibration.results import emulated_plant_id
+from berthil.cli.main import main
+from berthil.config import load_config
 from berthil.control.path import _null_direction
 from berthil.control.trajectory import HoldTrajectory
 from berthil.loop.controller import ControllerLoop, LoopState, RunResult
@@ -56,6 +62,44 @@ def test_posture_torque_lowers_the_effort_over_the_fig4_run(fig4: dict) -> None:
     late = with_posture.running() & (with_posture.col("t") > 5.0)
     late_off = without.running() & (without.col("t") > 5.0)
     assert with_posture.col("effort")[late].mean() < without.col("effort")[late_off].mean() - 0.05
+
+
+HOLDOUT_SEED = 104
+"""An emulated arm no other test or README table uses. With φ identified from 50 cycles a
+waypoint this test's circle ran at 2.07 mm RMS (`berthil run`'s 20 s: 2.17 mm; φ·W(q) up
+to 6 mN·m off the plant's gravity at the circle's poses, so F_ext leaked through the dead
+zone and X_d wandered from X_r at K_s = 10 N/m); with 200 (the default) 0.81 mm (20 s:
+0.73 mm)."""
+
+
+def test_fig4_circle_on_a_holdout_seed_with_its_own_calibration_and_identification(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 10's condition in full: calibrated and identified φ in the loop, not the
+    truth's stand-in, on a seed nothing was tuned on."""
+    sets = [
+        f"emulator.seed={HOLDOUT_SEED}",
+        f"calibration.identification.seed={HOLDOUT_SEED + 1000}",
+        f"calibration.results_dir={tmp_path}",
+        "calibration.weights_kg=[2.0]",  # the bridges from one weight at four poses (their
+        "calibration.poses.count=4",  # scales within 0.03 %); φ by the default identification
+    ]
+    for command in ("calibrate", "identify"):
+        assert main([command, *(x for a in sets for x in ("--set", a))]) == 0
+    capsys.readouterr()
+    cfg = load_config([], sets)
+    model = ArmModel.from_mjcf()
+    cal = load_calibration(
+        cfg.calibration,
+        robot=model.robot_name,
+        joint_names=model.joint_names,
+        emulated_plant=emulated_plant_id(cfg.emulator),
+    )
+    result, rec, _ = run_loop(
+        ["fig4_circle.yaml"], sets, duration_s=9.0, force=lambda *_: cal.estimator
+    )
+    assert result.stop_reason.cause is StopCause.FINISHED
+    assert rms_error_m(rec, after_s=5.0) <= 2e-3
 
 
 def test_model_error_run_is_tracked_within_4_mm() -> None:
