@@ -5,6 +5,10 @@
 # the clamp and nothing winds up (and a 3000 N/m contact against C_s = 20 N·s/m rings at
 # ~6 Hz until the speed limit stops the arm); without it the law is a stiff position
 # controller whose error grows while the reference moves on, so the currents saturate.
+# The clamp lasts one period of the 0.2 Hz circle, so X_r is back at the clamped point at
+# the release. Released elsewhere on the circle (2-7.5 s clamps, measured) the hand, 2-6 cm
+# from X_r with every current at its limit, leaps free faster than the 250 mm/s speed limit
+# and the safety layer stops the arm at the release (README "Experiments").
 controller:
   duration_s: 14.0
   anti_windup:
