@@ -338,3 +338,68 @@ def test_send_frame_reaches_the_receivers_on_the_channel_at_each_send() -> None:
         with pytest.raises(can.CanOperationError):
             take_second()
         assert sender.queue._items == deque()  # no receive_own_messages
+
+
+def test_a_burst_reaches_every_receiver_as_its_frames_sent_one_by_one() -> None:
+    """send_frames is send_frame of each frame in order, for each kind of receiver: a fast
+    end (one peer and several), python-can's own virtual bus, this bus's own receive queue;
+    the frames share one stamp; a closed bus sends nothing."""
+    from berthil.bus import FastVirtualBus, FramesNotSent, frame_burst_sender, frame_drain
+
+    cob_ids = (0x201, 0x202, 0x080)
+    datas = (b"\x01\x02\x03\x04", bytearray(b"\x05"), b"")
+    for kinds in (("fast",), ("fast", "fast"), ("fast", "plain"), ("own",)):
+        channel = unique_channel()
+        cfg = rig_config(channel=channel)
+        sender = open_bus(cfg.bus, filters=False, receive_own_messages="own" in kinds)
+        assert isinstance(sender, FastVirtualBus)
+        receivers = [
+            open_bus(cfg.bus, filters=False)
+            if kind == "fast"
+            else can.Bus(interface="virtual", channel=channel)
+            for kind in kinds
+            if kind != "own"
+        ]
+        try:
+            frame_burst_sender(sender)(cob_ids, datas)
+            burst = [frame_drain(r)() for r in receivers]
+            own_burst = frame_drain(sender)()
+            for cob_id, data in zip(cob_ids, datas, strict=True):
+                sender.send_frame(cob_id, data)
+            single = [frame_drain(r)() for r in receivers]
+            own_single = frame_drain(sender)()
+            assert [[f[1:] for f in got] for got in burst] == [
+                [f[1:] for f in got] for got in single
+            ]
+            assert [(c, bytes(d), 0) for c, d in zip(cob_ids, datas, strict=True)] == [
+                f[1:] for f in (burst[0] if receivers else own_burst)
+            ]
+            assert [f[1:] for f in own_burst] == [f[1:] for f in own_single]
+            assert all(len({f[0] for f in got}) == 1 for got in burst)  # one stamp
+            with pytest.raises(ValueError, match="3 COB-IDs for 2 frames"):
+                sender.send_frames(cob_ids, datas[:2])
+            assert all(frame_drain(r)() == [] for r in receivers)  # nothing went out
+        finally:
+            for r in receivers:
+                r.shutdown()
+            sender.shutdown()
+        with pytest.raises(FramesNotSent) as info:
+            sender.send_frames(cob_ids, datas)
+        assert info.value.index == 0 and isinstance(info.value.cause, can.CanOperationError)
+
+
+def test_a_burst_frame_by_frame_stops_at_the_first_failure_naming_it() -> None:
+    """one_by_one (every bus without send_frames): the frames before the failing one went out."""
+    from berthil.bus import FramesNotSent, one_by_one
+
+    sent: list[int] = []
+
+    def send(cob_id: int, data: bytes) -> None:
+        if cob_id == 0x203:
+            raise can.CanOperationError("bus-off (simulated)")
+        sent.append(cob_id)
+
+    with pytest.raises(FramesNotSent) as info:
+        one_by_one(send)((0x201, 0x202, 0x203, 0x204), (b"", b"", b"", b""))
+    assert sent == [0x201, 0x202]
+    assert info.value.index == 2 and "bus-off" in str(info.value.cause)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from fake_drive import Rig, make_rig
 
+from berthil.bus import one_by_one
 from berthil.config import BerthilConfig
 from berthil.driver import (
     BusError,
@@ -467,6 +468,7 @@ class FlakyBus:
             return recv_frames()
 
         bus.send_frame = flaky_send_frame  # what the client sends with (bus.frame_sender)
+        bus.send_frames = one_by_one(flaky_send_frame)  # its bursts (bus.frame_burst_sender)
         bus.recv_frame = flaky_recv_frame  # what it receives with (bus.frame_reader,
         bus.recv_frames = flaky_recv_frames  # bus.frame_drain)
         self.bus = bus

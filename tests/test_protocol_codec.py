@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 import struct
 import subprocess
 import sys
@@ -758,3 +759,44 @@ def test_the_per_cycle_by_cob_id_paths_give_the_checked_functions_bytes(
     )
     with pytest.raises(ProtocolError):  # the CRC is still checked
         codec.decode_command_values(rpdo1, node, command[:3] + bytes([command[3] ^ 1]))
+
+
+@given(
+    currents=st.lists(st.integers(-32768, 32767), min_size=1, max_size=6),
+    control=st.sampled_from([0, 2, 4, 6, 8, 9, 10, 11, 12, 13, 14, 15]),
+    alive0=st.integers(0, 15),
+)
+def test_a_cycles_rpdo1s_packed_at_once_are_each_frames_independent_bytes(
+    currents: list[int], control: int, alive0: int
+) -> None:
+    """_pack_commands (the client's cycle) gives, frame by frame, the layout and E2E CRC of
+    an independent bitwise packing."""
+    nodes = list(range(1, len(currents) + 1))
+    cob_ids = [ids.COB_ID_RPDO1_BASE + n for n in nodes]
+    alives = [(alive0 + k) % 16 for k in range(len(nodes))]
+    frames = codec.encode_commands_values(cob_ids, nodes, currents, control, alives)
+    assert len(frames) == len(nodes)
+    for frame, cob_id, current, alive in zip(frames, cob_ids, currents, alives, strict=True):
+        payload = struct.pack("<hB", current, control | (alive << 4))
+        assert frame == payload + bytes((e2e_bitwise(cob_id, payload),))
+
+
+@pytest.mark.parametrize(
+    ("currents", "control", "alives", "named"),
+    [
+        ([1, 2.0, 3], 9, [0, 1, 2], "current_ma must be an integer, got float 2.0"),
+        ([1, 2, 40_000], 9, [0, 1, 2], "current_ma = 40000 is outside"),
+        ([1, 2, 3], 9, [0, 16, 2], "alive = 16 is outside"),
+        ([1, 2, 3], 1, [0, 1, 2], "enable operation (bit 0) needs switch on"),
+        ([1, 2, 3], 16, [0, 1, 2], "control = 16 is outside"),
+    ],
+)
+def test_a_bad_field_in_a_cycles_rpdo1s_is_refused_naming_it_and_its_frame(
+    currents: list[object], control: int, alives: list[int], named: str
+) -> None:
+    nodes = [1, 2, 3]
+    cob_ids = [ids.COB_ID_RPDO1_BASE + n for n in nodes]
+    with pytest.raises(ProtocolError, match=re.escape(named)):
+        codec.encode_commands_values(cob_ids, nodes, currents, control, alives)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"shorter|longer"):  # lengths are the caller's
+        codec.encode_commands_values(cob_ids, nodes, [1, 2], 9, [0, 1, 2])

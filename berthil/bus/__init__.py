@@ -4,8 +4,9 @@
   (``virtual``, SocketCAN, any other backend, python-can's own config).
 * :class:`FastVirtualBus` (``virtual.py``): python-can's ``virtual`` bus with a cheap
   frame copy and a raw-frame lane between its ends; what ``open_bus`` gives for
-  ``interface: virtual``. :func:`frame_sender` / :func:`frame_reader` / :func:`frame_drain` send
-  and receive light frames (:data:`Frame`) on any bus, through that lane where there is one.
+  ``interface: virtual``. :func:`frame_sender` / :func:`frame_burst_sender` / :func:`frame_reader` /
+  :func:`frame_drain` send and receive light frames (:data:`Frame`) on any bus, through that
+  lane where there is one.
 * receive filters named by direction (``filters.py``):
   :func:`drive_to_master_filters` (what the master hears) and
   :func:`master_to_drive_filters` (what the drives hear).
@@ -25,15 +26,18 @@ from berthil.bus.errors import BusError
 from berthil.bus.factory import (
     BUS_LOAD_REFUSE_ABOVE,
     BUS_LOAD_WARN_ABOVE,
+    FrameBurstSender,
     FrameDrain,
     FrameReader,
     FrameSender,
     Role,
     configured_bus_load,
     describe_bus,
+    frame_burst_sender,
     frame_drain,
     frame_reader,
     frame_sender,
+    one_by_one,
     open_bus,
     resolve_bus_kwargs,
 )
@@ -43,7 +47,7 @@ from berthil.bus.filters import (
     master_to_drive_filters,
 )
 from berthil.bus.timestamps import frame_age_s
-from berthil.bus.virtual import FastVirtualBus, Frame
+from berthil.bus.virtual import FastVirtualBus, Frame, FramesNotSent
 
 __all__ = [
     "BUS_LOAD_REFUSE_ABOVE",
@@ -51,19 +55,23 @@ __all__ = [
     "BusError",
     "FastVirtualBus",
     "Frame",
+    "FrameBurstSender",
     "FrameDrain",
     "FrameReader",
     "FrameSender",
+    "FramesNotSent",
     "Role",
     "configured_bus_load",
     "describe_bus",
     "drive_to_master_filters",
     "drive_to_master_ids",
     "frame_age_s",
+    "frame_burst_sender",
     "frame_drain",
     "frame_reader",
     "frame_sender",
     "master_to_drive_filters",
+    "one_by_one",
     "open_bus",
     "resolve_bus_kwargs",
 ]

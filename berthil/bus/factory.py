@@ -32,14 +32,14 @@ heartbeat (:func:`master_to_drive_filters`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Literal
 
 import can
 
 from berthil.bus.errors import BusError
 from berthil.bus.filters import drive_to_master_filters, master_to_drive_filters
-from berthil.bus.virtual import FastVirtualBus, Frame, frame_of
+from berthil.bus.virtual import FastVirtualBus, Frame, FramesNotSent, frame_of
 from berthil.config.schema import BusConfig
 from berthil.protocol.busload import BusLoadReport, check, compute_bus_load
 
@@ -154,6 +154,39 @@ def frame_sender(bus: can.BusABC) -> FrameSender:
         send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
 
     return send_message
+
+
+FrameBurstSender = Callable[[Sequence[int], Sequence[bytes]], None]
+"""Sends classic data frames in order (COB-IDs, data: frame k is ``(cob_ids[k],
+datas[k])``); raises :class:`~berthil.bus.virtual.FramesNotSent` at the first that fails
+(its ``index``; the frames before it went out)."""
+
+
+def frame_burst_sender(bus: can.BusABC) -> FrameBurstSender:
+    """The cheapest way to send several classic data frames at once on ``bus``.
+
+    :class:`~berthil.bus.virtual.FastVirtualBus` sends them in one call (``send_frames``:
+    one time stamp, one route to the receivers); any other bus frame by frame through
+    :func:`frame_sender` (:func:`one_by_one`).
+    """
+    send_frames = getattr(bus, "send_frames", None)
+    if callable(send_frames):
+        return send_frames  # type: ignore[no-any-return]
+    return one_by_one(frame_sender(bus))
+
+
+def one_by_one(send: FrameSender) -> FrameBurstSender:
+    """A burst sender that hands each frame to ``send`` in turn and stops at the first
+    failure (:class:`~berthil.bus.virtual.FramesNotSent` naming it)."""
+
+    def send_each(cob_ids: Sequence[int], datas: Sequence[bytes]) -> None:
+        for index, (cob_id, data) in enumerate(zip(cob_ids, datas, strict=True)):
+            try:
+                send(cob_id, data)
+            except can.CanError as exc:
+                raise FramesNotSent(index, exc) from exc
+
+    return send_each
 
 
 FrameReader = Callable[[float | None], Frame | None]

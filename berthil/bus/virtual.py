@@ -28,6 +28,10 @@ for it then, the same message python-can's virtual bus would have delivered (rec
 stamped at send, on this channel). Every other receiver on the channel (python-can's own
 ``VirtualBus``) gets its own message copy at send, as before.
 
+A burst (:meth:`FastVirtualBus.send_frames`: several frames, in order, one time stamp, one
+route to the receivers) is what a lock-step cycle sends at once: the master's RPDO1s, the
+drives' answer to a SYNC.
+
 Receiving: python-can's ``BusABC.recv`` filters in software and, with
 ``timeout=0``, returns ``None`` at the first frame a filter drops even when
 matching frames are queued behind it. Single-threaded lock-step needs "``None``
@@ -42,6 +46,7 @@ import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import can
@@ -59,6 +64,17 @@ FLAG_EXTENDED = 1
 FLAG_REMOTE = 2
 FLAG_ERROR = 4
 FLAG_FD = 8
+
+
+class FramesNotSent(can.CanOperationError):
+    """A burst of frames (:meth:`FastVirtualBus.send_frames`, :func:`berthil.bus.
+    frame_burst_sender`) stopped at frame ``index``: the frames before it went out, that
+    one and the rest did not. ``cause`` is the error of that frame's send."""
+
+    def __init__(self, index: int, cause: can.CanError) -> None:
+        super().__init__(f"frame {index} of the burst not sent: {cause}")
+        self.index = index
+        self.cause = cause
 
 
 def frame_of(msg: can.Message) -> Frame:
@@ -296,33 +312,75 @@ class FastVirtualBus(VirtualBus):
         if type(data) is not bytes:
             data = bytes(data)
         frame = (timestamp, cob_id, data, 0)
-        channel = self.channel
         routed, peers, single = self._routes
-        if channel != routed:  # receivers joined or left the channel since the last send
-            routed, peers, single = self._routes = self._route(channel)
+        if self.channel != routed:  # receivers joined or left the channel since the last send
+            routed, peers, single = self._routes = self._route(self.channel)
         if single is not None:  # one other end (a lock-step pair): append to its deque
             single._items.append(frame)
             if single._waiting:
                 single.wake()
             return
+        self._fan_out((frame,), peers)
+
+    def send_frames(self, cob_ids: Sequence[int], datas: Sequence[bytes]) -> None:
+        """Send classic data frames with 11-bit ids as one burst: ``cob_ids[k]`` with
+        ``datas[k]``, in order, one time stamp for all.
+
+        The same as :meth:`send_frame` of each pair in turn (every receiver gets them in
+        this order), with one route to the receivers for the burst: a lock-step pair's
+        cycle (a master's RPDO1s, the drives' answer to a SYNC) in one call.
+
+        Raises:
+            FramesNotSent: the bus is closed (``index`` 0: nothing went out; the cause is
+                python-can's error).
+        """
+        if not self._open:
+            try:
+                self._check_if_open()
+            except can.CanError as exc:
+                raise FramesNotSent(0, exc) from exc
+        timestamp = time.time()  # noqa: TID251  (python-can's virtual bus stamps wall time)
+        frames: list[Frame] = []
+        append = frames.append
+        for cob_id, data in zip(cob_ids, datas):  # noqa: B905  (no keyword: checked below)
+            append((timestamp, cob_id, data if type(data) is bytes else bytes(data), 0))
+        if len(frames) != len(cob_ids) or len(datas) != len(cob_ids):
+            raise ValueError(f"{len(cob_ids)} COB-IDs for {len(datas)} frames")
+        routed, peers, single = self._routes
+        if self.channel != routed:  # receivers joined or left the channel since the last send
+            routed, peers, single = self._routes = self._route(self.channel)
+        if single is not None:
+            single._items.extend(frames)
+            if single._waiting:
+                single.wake()
+            return
+        self._fan_out(frames, peers)
+
+    def _fan_out(self, frames: Sequence[Frame], peers: _Peers | None) -> None:
+        """Hand raw-lane ``frames`` (stamped, in order) to every receiver but a single peer:
+        appended to each peer's deque (``peers``, see :meth:`_route`), else each receiver of
+        the channel its own way (a message for python-can's queues and for this bus when it
+        receives its own frames)."""
         if peers is not None:  # the common case (see _route): append to each deque
             for items, peer in peers:
-                items.append(frame)
+                items.extend(frames)
                 if peer._waiting:
                     peer.wake()
             return
         own = self.queue
-        for bus_queue in channel:
+        for bus_queue in self.channel:
             if bus_queue is own:
                 if not self.receive_own_messages:
                     continue
-                bus_queue.put(self._message(frame, is_rx=False))
+                for frame in frames:
+                    bus_queue.put(self._message(frame, is_rx=False))
             elif type(bus_queue) is FrameQueue:
-                bus_queue._items.append(frame)
+                bus_queue._items.extend(frames)
                 if bus_queue._waiting:
                     bus_queue.wake()
             else:
-                bus_queue.put(self._message(frame, is_rx=True))
+                for frame in frames:
+                    bus_queue.put(self._message(frame, is_rx=True))
 
     _routes: tuple[list[Any] | None, _Peers | None, FrameQueue | None] = (None, None, None)
     """What :meth:`_route` made of the channel's receive queues at the last send that saw
@@ -398,5 +456,6 @@ __all__ = [
     "FastVirtualBus",
     "Frame",
     "FrameQueue",
+    "FramesNotSent",
     "frame_of",
 ]

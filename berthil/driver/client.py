@@ -104,10 +104,13 @@ import numpy.typing as npt
 from canopen.sdo.exceptions import SdoError as CanopenSdoError
 
 from berthil.bus.factory import (
+    FrameBurstSender,
     FrameSender,
     configured_bus_load,
     describe_bus,
+    frame_burst_sender,
     frame_sender,
+    one_by_one,
     open_bus,
 )
 from berthil.bus.od import (
@@ -117,6 +120,7 @@ from berthil.bus.od import (
     OD_TPDO2_TRANSMISSION_TYPE,
     ObjectAddress,
 )
+from berthil.bus.virtual import FramesNotSent
 from berthil.clock import Clock, MonotonicClock
 from berthil.config.driver_schema import DriverConfig
 from berthil.config.schema import BusConfig
@@ -157,7 +161,7 @@ from berthil.protocol.codec import (
     NmtCommand,
     StatusBit,
     encode_command,
-    encode_command_values,
+    encode_commands_values,
     encode_nmt,
     encode_sync,
 )
@@ -256,6 +260,11 @@ class DriveClient:
 
         self._bus: can.BusABC | None = bus
         self._tx: FrameSender | None = frame_sender(bus) if bus is not None else None
+        self._tx_burst: FrameBurstSender | None = (
+            frame_burst_sender(bus) if bus is not None else None
+        )
+        self._tx_tapped: FrameBurstSender = one_by_one(self._send_tapped)
+        """The bursts while taps are on: frame by frame, each tapped just before it is sent."""
         self._owns_bus = bus is None
         self._iface: str | None = bus_cfg.interface
         self._channel: str | None = bus_cfg.channel
@@ -286,10 +295,9 @@ class DriveClient:
         self._state = DriverState.DISCONNECTED
         self._faults: list[Fault] = []
         self._cob_ids_command = tuple(COB_ID_RPDO1_BASE + node_id for node_id in self.node_ids)
-        self._tx_alive = [0] * n
-        """Next RPDO1 alive counter per drive; advanced only when the frame was sent."""
-        self._command_ids = tuple(zip(range(n), self._cob_ids_command, self.node_ids, strict=True))
-        """(index, RPDO1 COB-ID, node id) per drive, joint order."""
+        self._tx_alive = bytearray(n)
+        """Next RPDO1 alive counter [0..15] per drive, joint order (bytes: one translate
+        advances them all); advanced only when the frame was sent."""
         self._t_sync_s = math.nan
         self._t_sync_wall_s = math.nan
         self._commands_cycle = -1
@@ -408,6 +416,7 @@ class DriveClient:
             self._bus = open_bus(self._bus_cfg)
             self._iface, self._channel = describe_bus(self._bus)
         self._tx = frame_sender(self._bus)
+        self._tx_burst = frame_burst_sender(self._bus)
         try:
             network = MasterNetwork(self._bus, self._send_raw)
             for node_id in self.node_ids:
@@ -535,7 +544,7 @@ class DriveClient:
         self._rx.reset_for_start()
         for h in self._health.drives:
             h.missed_streak = 0
-        self._tx_alive = [0] * self._n
+        self._tx_alive = bytearray(self._n)
         self._commands_cycle = -1
         self._sent_history.clear()
         self._faults = []
@@ -975,25 +984,25 @@ class DriveClient:
         else:
             report = CommandReport.from_sent(cycle, current_ma, control, flags, applied)
         self._last_report = report
-        alive = self._tx_alive
-        tx = self._tx
-        taps = self._rx.taps
-        if tx is None:
+        if self._tx_burst is None:
             raise StateError("send", self._state.name, "connect() first")
-        for (i, cob_id, node_id), current in zip(self._command_ids, current_ma, strict=True):
-            counter = alive[i]
-            data = encode_command_values(cob_id, node_id, current, control, counter)
-            if taps:
-                self._tap_tx(cob_id, data)
-            try:
-                tx(cob_id, data)
-            except can.CanError as exc:
-                err = self._send_error(cob_id, exc)
-                self._on_bus_error(err)
-                raise err from exc
+        # With taps each frame is tapped just before it goes out (a tap may act on it
+        # first), as by _send_raw; else the cycle's frames go out in one burst.
+        tx = self._tx_tapped if self._rx.taps else self._tx_burst
+        alive = self._tx_alive
+        cob_ids = self._cob_ids_command
+        frames = encode_commands_values(cob_ids, self.node_ids, current_ma, control, alive)
+        try:
+            tx(cob_ids, frames)
+        except FramesNotSent as exc:
+            sent = exc.index
             # The alive counter advances only once the frame is out: a failed send must
             # not make the drive see a skipped counter on the stop command that follows.
-            alive[i] = (counter + 1) & 0xF
+            alive[:sent] = alive[:sent].translate(_NEXT_ALIVE)
+            err = self._send_error(cob_ids[sent], exc.cause)
+            self._on_bus_error(err)
+            raise err from exc.cause
+        self._tx_alive = alive.translate(_NEXT_ALIVE)
         return report
 
     def _send(self, cob_id: int, data: bytes) -> None:
@@ -1020,6 +1029,11 @@ class DriveClient:
         t = self._clock.now_s()
         for tap in self._rx.taps:
             tap(t, cob_id, data, False)
+
+    def _send_tapped(self, cob_id: int, data: bytes) -> None:
+        """Send one frame of a burst, the taps first (:attr:`_tx_tapped`)."""
+        self._tap_tx(cob_id, data)
+        self._tx(cob_id, data)  # type: ignore[misc]  # connected: checked by the caller
 
     def _send_error(self, cob_id: int, exc: BaseException) -> BusError:
         """A failed send, counted: the BusError that names it."""
@@ -1084,6 +1098,9 @@ class DriveClient:
 
 
 _new_raw = tuple.__new__
+
+_NEXT_ALIVE = bytes((counter + 1) & 0xF for counter in range(256))
+"""``bytearray.translate`` table: each RPDO1 alive counter [0..15] to the next one."""
 
 _CYCLING = (DriverState.ENABLED, *sorted(CYCLING_STATES - {DriverState.ENABLED}, key=str))
 """CYCLING_STATES as a tuple for the per-cycle checks (identity tests, no enum hashing)."""

@@ -559,30 +559,67 @@ _ENCODE_ERRORS = (TypeError, ValueError, StructError)
 
 def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
     """RPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the fields
-    as :func:`encode_command`."""
+    as :func:`encode_command` (:func:`_pack_commands` of one frame)."""
+    return _pack_commands((cob_id,), (node_id,), (current_ma,), control, (alive,))[0]
+
+
+def _pack_commands(
+    cob_ids: Sequence[int],
+    node_ids: Sequence[int],
+    currents_ma: Sequence[int],
+    control: int,
+    alives: Sequence[int],
+) -> list[bytes]:
+    """The RPDO1s of one cycle, in order: frame k has COB-ID ``cob_ids[k]`` of
+    ``node_ids[k]`` (checked by the caller once), ``currents_ma[k]``, ``control`` (every
+    frame's) and ``alives[k]``; the fields as :func:`encode_command`.
+
+    Raises:
+        ProtocolError: a field of a frame is no integer or outside its range, naming it
+            (the first such frame's).
+    """
     try:
-        if (
-            INT16_MIN <= current_ma <= INT16_MAX
-            and 0 <= control <= 15
-            and control & _ENABLE_WITHOUT_SWITCH_ON != 1
-            and 0 <= alive <= 15
-        ):
-            byte2 = control | (alive << 4)
+        if 0 <= control <= 15 and control & _ENABLE_WITHOUT_SWITCH_ON != 1:
             t = _T
-            crc = t[t[t[_SEED[cob_id] ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
-            return _S_COMMAND.pack(current_ma, byte2, crc ^ 0xFF)
+            seed = _SEED
+            pack = _S_COMMAND.pack
+            frames: list[bytes] = []
+            # (no strict=: a keyword costs a parse per call; a length mismatch ends the
+            # loop early, and the slow path's strict zip raises it)
+            for cob_id, current_ma, alive in zip(cob_ids, currents_ma, alives):  # noqa: B905
+                if not (INT16_MIN <= current_ma <= INT16_MAX and 0 <= alive <= 15):
+                    break
+                byte2 = control | (alive << 4)
+                low = seed[cob_id] ^ (current_ma & 0xFF)
+                crc = t[t[t[low] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
+                frames.append(pack(current_ma, byte2, crc ^ 0xFF))
+            else:
+                if len(frames) == len(cob_ids) == len(node_ids):
+                    return frames
     except _ENCODE_ERRORS:
         pass
-    current_ma = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
-    control = _int_field(control, "control", 0, 15, cob_id, node_id)
-    if control & _ENABLE_WITHOUT_SWITCH_ON == 1:
+    return [
+        _pack_command_checked(cob_id, node_id, current_ma, control, alive)
+        for cob_id, node_id, current_ma, alive in zip(
+            cob_ids, node_ids, currents_ma, alives, strict=True
+        )
+    ]
+
+
+def _pack_command_checked(
+    cob_id: int, node_id: int, current_ma: object, control: object, alive: object
+) -> bytes:
+    """Slow path of :func:`_pack_commands`: each field converted or refused by name."""
+    current = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
+    bits = _int_field(control, "control", 0, 15, cob_id, node_id)
+    if bits & _ENABLE_WITHOUT_SWITCH_ON == 1:
         raise ProtocolError(
             "control: enable operation (bit 0) needs switch on (bit 3)",
             frame_id=cob_id,
             node_id=node_id,
         )
-    alive = _int_field(alive, "alive", 0, 15, cob_id, node_id)
-    return _pack_command(cob_id, node_id, current_ma, control, alive)
+    counter = _int_field(alive, "alive", 0, 15, cob_id, node_id)
+    return _pack_commands((cob_id,), (node_id,), (current,), bits, (counter,))[0]
 
 
 def _unpack_command(
@@ -906,6 +943,7 @@ def decode_feedback_slow(node_id: int, data: bytes | bytearray | memoryview) -> 
 decode_command_values = _unpack_command
 encode_feedback_fast_values = _pack_feedback_fast
 encode_command_values = _pack_command
+encode_commands_values = _pack_commands
 
 
 def encode_emcy(
