@@ -6,7 +6,6 @@ controller and the calibration see of the drives, once per cycle.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import FrozenInstanceError
 from enum import Enum
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -102,23 +101,9 @@ _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
 _ST_WATCHDOG = int(StatusBit.WATCHDOG_EXPIRED)
 
 
-class FeedbackSet:
-    """One cycle's feedback from all drives; arrays have shape (n,) in joint order.
-
-    A drive whose TPDO1 did not arrive (valid) in this cycle keeps its last
-    values (``fresh[i]`` False, "held") and the set is ``degraded``.
-
-    Immutable, like a frozen dataclass: fields cannot be reassigned, and nothing the
-    client does later changes a set already handed out (keep as many as you like).
-    The client builds it from the cycle's decoded values (:class:`RawFeedback`) and
-    makes each numpy array on first access (then keeps it): a cycle whose consumer
-    reads ``q_rad`` and ``v_rad_s`` pays for two small arrays, not thirteen.
-
-    Fields (keyword or positional, in this order, as the dataclass it was):
-    ``cycle, t_sync_s, t_s, state, q_rad, v_rad_s, bridge_counts, applied_current_ma,
-    statusword, status, operation_enabled, drive_fault, current_limit_active,
-    watchdog_expired, fresh, slow_fresh, age_s, degraded, faults``.
-    """
+class _FeedbackSetSlots:
+    """Where a :class:`FeedbackSet` keeps its fields (the class refuses assignment; see
+    :func:`_new_feedback_set`)."""
 
     __slots__ = ("_arrays", "_raw", "cycle", "degraded", "faults", "state", "t_s", "t_sync_s")
 
@@ -138,8 +123,29 @@ class FeedbackSet:
     """The array fields, in field order; None until made from ``_raw``."""
     _raw: RawFeedback | None
 
-    def __init__(
-        self,
+
+class FeedbackSet(_FeedbackSetSlots):
+    """One cycle's feedback from all drives; arrays have shape (n,) in joint order.
+
+    A drive whose TPDO1 did not arrive (valid) in this cycle keeps its last
+    values (``fresh[i]`` False, "held") and the set is ``degraded``.
+
+    Immutable, like a frozen dataclass: fields cannot be reassigned, and nothing the
+    client does later changes a set already handed out (keep as many as you like).
+    The client builds it from the cycle's decoded values (:class:`RawFeedback`) and
+    makes each numpy array on first access (then keeps it): a cycle whose consumer
+    reads ``q_rad`` and ``v_rad_s`` pays for two small arrays, not thirteen.
+
+    Fields (keyword or positional, in this order, as the dataclass it was):
+    ``cycle, t_sync_s, t_s, state, q_rad, v_rad_s, bridge_counts, applied_current_ma,
+    statusword, status, operation_enabled, drive_fault, current_limit_active,
+    watchdog_expired, fresh, slow_fresh, age_s, degraded, faults``.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
         cycle: int,
         t_sync_s: float,
         t_s: float,
@@ -159,7 +165,7 @@ class FeedbackSet:
         age_s: FloatArray,
         degraded: bool,
         faults: tuple[DriveFault | BusError, ...],
-    ) -> None:
+    ) -> FeedbackSet:
         arrays: list[npt.NDArray[Any] | None] = [
             q_rad,
             v_rad_s,
@@ -175,31 +181,10 @@ class FeedbackSet:
             slow_fresh,
             age_s,
         ]
-        self._init(cycle, t_sync_s, t_s, state, degraded, faults, arrays, None)
+        return _new_feedback_set(cycle, t_sync_s, t_s, state, degraded, faults, arrays, None)
 
-    def _init(
-        self,
-        cycle: int,
-        t_sync_s: float,
-        t_s: float,
-        state: DriverState,
-        degraded: bool,
-        faults: tuple[DriveFault | BusError, ...],
-        arrays: list[npt.NDArray[Any] | None],
-        raw: RawFeedback | None,
-    ) -> None:
-        _fb_cycle(self, cycle)
-        _fb_t_sync_s(self, t_sync_s)
-        _fb_t_s(self, t_s)
-        _fb_state(self, state)
-        _fb_degraded(self, degraded)
-        _fb_faults(self, faults)
-        _fb_arrays(self, arrays)
-        _fb_raw(self, raw)
-
-    @classmethod
+    @staticmethod
     def from_raw(
-        cls,
         cycle: int,
         t_sync_s: float,
         t_s: float,
@@ -209,9 +194,9 @@ class FeedbackSet:
         faults: tuple[DriveFault | BusError, ...],
     ) -> FeedbackSet:
         """The set of one cycle's decoded values (arrays made on first access)."""
-        fb = cls.__new__(cls)
-        fb._init(cycle, t_sync_s, t_s, state, degraded, faults, [None] * _N_ARRAYS, raw)
-        return fb
+        return _new_feedback_set(
+            cycle, t_sync_s, t_s, state, degraded, faults, [None] * _N_ARRAYS, raw
+        )
 
     def replace(self, **changes: Any) -> FeedbackSet:
         """A copy with some fields changed (as :func:`dataclasses.replace`)."""
@@ -223,8 +208,7 @@ class FeedbackSet:
             k = _ARRAY_INDEX.get(name)
             if k is not None:
                 arrays[k] = value
-        fb = type(self).__new__(type(self))
-        fb._init(
+        return _new_feedback_set(
             changes.get("cycle", self.cycle),
             changes.get("t_sync_s", self.t_sync_s),
             changes.get("t_s", self.t_s),
@@ -234,7 +218,6 @@ class FeedbackSet:
             arrays,
             self._raw,
         )
-        return fb
 
     # ------------------------------------------------------------------ immutability
 
@@ -393,13 +376,8 @@ class FeedbackSet:
         return self.state is DriverState.ENABLED and not self.degraded
 
 
-class CommandReport:
-    """What :meth:`DriveClient.send_commands` put on the wire; arrays of shape (n,).
-
-    Immutable, like a frozen dataclass; ``current_ma`` is made from the setpoints sent
-    when first read. Fields (keyword or positional): ``cycle, current_ma, control,
-    clamped, applied``.
-    """
+class _CommandReportSlots:
+    """Where a :class:`CommandReport` keeps its fields (see :func:`_new_command_report`)."""
 
     __slots__ = ("_current_ma", "_sent", "applied", "clamped", "control", "cycle")
 
@@ -413,35 +391,28 @@ class CommandReport:
     _current_ma: IntArray | None
     _sent: list[int] | None
 
-    def __init__(
-        self, cycle: int, current_ma: IntArray, control: int, clamped: BoolArray, applied: bool
-    ) -> None:
-        self._init(cycle, current_ma, None, control, clamped, applied)
 
-    def _init(
-        self,
-        cycle: int,
-        current_ma: IntArray | None,
-        sent: list[int] | None,
-        control: int,
-        clamped: BoolArray,
-        applied: bool,
-    ) -> None:
-        _cr_cycle(self, cycle)
-        _cr_current_ma(self, current_ma)
-        _cr_sent(self, sent)
-        _cr_control(self, control)
-        _cr_clamped(self, clamped)
-        _cr_applied(self, applied)
+class CommandReport(_CommandReportSlots):
+    """What :meth:`DriveClient.send_commands` put on the wire; arrays of shape (n,).
 
-    @classmethod
+    Immutable, like a frozen dataclass; ``current_ma`` is made from the setpoints sent
+    when first read. Fields (keyword or positional): ``cycle, current_ma, control,
+    clamped, applied``.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls, cycle: int, current_ma: IntArray, control: int, clamped: BoolArray, applied: bool
+    ) -> CommandReport:
+        return _new_command_report(cycle, current_ma, None, control, clamped, applied)
+
+    @staticmethod
     def from_sent(
-        cls, cycle: int, sent_ma: list[int], control: int, clamped: BoolArray, applied: bool
+        cycle: int, sent_ma: list[int], control: int, clamped: BoolArray, applied: bool
     ) -> CommandReport:
         """The report of the setpoints ``sent_ma`` [mA] (the list is the report's own)."""
-        report = cls.__new__(cls)
-        report._init(cycle, None, sent_ma, control, clamped, applied)
-        return report
+        return _new_command_report(cycle, None, sent_ma, control, clamped, applied)
 
     @property
     def current_ma(self) -> IntArray:
@@ -471,29 +442,67 @@ class CommandReport:
         )
 
 
-def _slot_setters(cls: type, names: str) -> tuple[Callable[[Any, Any], None], ...]:
-    """The setters of ``cls``'s slots ``names`` (the classes refuse assignment; a slot's
-    own setter is what ``object.__setattr__`` finds after looking the name up)."""
-    return tuple(cls.__dict__[name].__set__ for name in names.split())
+class _FeedbackSetBuilder(_FeedbackSetSlots):
+    """A :class:`FeedbackSet` while its fields are set: the same slots, assignable."""
+
+    __slots__ = ()
 
 
-(
-    _fb_cycle,
-    _fb_t_sync_s,
-    _fb_t_s,
-    _fb_state,
-    _fb_degraded,
-    _fb_faults,
-    _fb_arrays,
-    _fb_raw,
-) = _slot_setters(FeedbackSet, "cycle t_sync_s t_s state degraded faults _arrays _raw")
-(
-    _cr_cycle,
-    _cr_current_ma,
-    _cr_sent,
-    _cr_control,
-    _cr_clamped,
-    _cr_applied,
-) = _slot_setters(CommandReport, "cycle _current_ma _sent control clamped applied")
+class _CommandReportBuilder(_CommandReportSlots):
+    """A :class:`CommandReport` while its fields are set: the same slots, assignable."""
+
+    __slots__ = ()
+
+
+_new_object = object.__new__
+
+
+def _new_feedback_set(
+    cycle: int,
+    t_sync_s: float,
+    t_s: float,
+    state: DriverState,
+    degraded: bool,
+    faults: tuple[DriveFault | BusError, ...],
+    arrays: list[npt.NDArray[Any] | None],
+    raw: RawFeedback | None,
+) -> FeedbackSet:
+    """A set with these fields: filled in as a builder (plain slot stores, no setter
+    calls), then made a :class:`FeedbackSet` (same slots: ``__class__`` may change)."""
+    fb = _new_object(_FeedbackSetBuilder)
+    fb.cycle = cycle
+    fb.t_sync_s = t_sync_s
+    fb.t_s = t_s
+    fb.state = state
+    fb.degraded = degraded
+    fb.faults = faults
+    fb._arrays = arrays
+    fb._raw = raw
+    fb.__class__ = FeedbackSet  # type: ignore[assignment]
+    return fb  # type: ignore[return-value]
+
+
+def _new_command_report(
+    cycle: int,
+    current_ma: IntArray | None,
+    sent: list[int] | None,
+    control: int,
+    clamped: BoolArray,
+    applied: bool,
+) -> CommandReport:
+    """A report with these fields, built as :func:`_new_feedback_set` builds a set."""
+    report = _new_object(_CommandReportBuilder)
+    report.cycle = cycle
+    report._current_ma = current_ma
+    report._sent = sent
+    report.control = control
+    report.clamped = clamped
+    report.applied = applied
+    report.__class__ = CommandReport  # type: ignore[assignment]
+    return report  # type: ignore[return-value]
+
+
+_cr_current_ma = _CommandReportSlots.__dict__["_current_ma"].__set__
+"""Sets a report's array of the setpoints when first read (the class refuses assignment)."""
 
 __all__ = ["CYCLING_STATES", "CommandReport", "DriverState", "FeedbackSet", "RawFeedback"]
