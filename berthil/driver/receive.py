@@ -400,6 +400,21 @@ class Receiver:
         taps = self.taps
         stamps = self.rx_timestamps
         lookup = self._lookup
+        # What the TPDO1s below read, once per call: nothing a frame's dispatch runs (the
+        # take-in methods, canopen's SDO client, a tap) starts a cycle or swaps these lists.
+        collecting = self.collecting
+        cycle = self.cycle
+        t_sync_s = self.t_sync_s
+        horizon_s = self._horizon_s
+        decode = self._decode_fast
+        drives = self.health.drives
+        taken_cycle = self.taken_cycle
+        fast_cycle = self.fast_cycle
+        lost_budget = self.lost_budget
+        fast_rx_s = self.fast_rx_s
+        fast_sync_s = self.fast_sync_s
+        fast_data = self._fast_data
+        jump_per_mrad_s_s = self._jump_per_mrad_s_s
         for timestamp, cob_id, data, flags in frames:
             t = now_s - frame_age_s(timestamp) if stamps else now_s
             if taps:
@@ -422,22 +437,16 @@ class Receiver:
                 take(i, data, t)
                 continue
             # A TPDO1 (what every cycle brings n of): taken in here.
-            if not self.collecting:
+            if not collecting:
                 self._rx_late(i, data, fast=True)
                 continue
-            cycle = self.cycle
-            if self.taken_cycle[i] == cycle:
+            if taken_cycle[i] == cycle:
                 self._rx_fast_again(i, data)
                 continue
-            h = self.health.drives[i]
-            lost = self.lost_budget[i]
+            h = drives[i]
+            lost = lost_budget[i]
             try:
-                verdict = self._decode_fast(
-                    i,
-                    data,
-                    lost,
-                    (self._horizon_s - self.fast_sync_s[i]) * self._jump_per_mrad_s_s[i],
-                )
+                verdict = decode(i, data, lost, (horizon_s - fast_sync_s[i]) * jump_per_mrad_s_s[i])
             except ProtocolError as exc:
                 h.reject(exc.reason or RejectReason.MALFORMED)
                 continue
@@ -451,13 +460,13 @@ class Receiver:
                 elif reason is _RESYNC:
                     h.resyncs += 1
             if lost:
-                self.lost_budget[i] = 0
-            self.fast_rx_s[i] = t
-            self.fast_sync_s[i] = self.t_sync_s
+                lost_budget[i] = 0
+            fast_rx_s[i] = t
+            fast_sync_s[i] = t_sync_s
             h.accepted_fast += 1
             h.last_valid_rx_s = t
-            self.fast_cycle[i] = self.taken_cycle[i] = cycle
-            self._fast_data[i] = data
+            fast_cycle[i] = taken_cycle[i] = cycle
+            fast_data[i] = data
             self.pending_fast -= 1
 
     def _rx_sdo(self, i: int, data: bytes, t: float) -> None:
