@@ -733,10 +733,7 @@ class DriveClient:
             and cycle not in rx.slow_cycle
             and cycle not in rx.slow_due
             and now - rx.oldest_heartbeat_s <= self._consumer_s
-            and (
-                self._state is not DriverState.ENABLED
-                or all(map(_HEALTHY_STATUS.__contains__, rx.status))
-            )
+            and (self._state is not _ENABLED or _HEALTHY_STATUS.issuperset(rx.status))
             and self._judge_shortcut
         ):
             if not self._streaks_zero:
@@ -876,7 +873,7 @@ class DriveClient:
             self._require(CYCLING_STATES, "send_commands")
         if self._commands_cycle == self._rx.cycle:
             return self._last_report
-        enabled = self._state is DriverState.ENABLED
+        enabled = self._state is _ENABLED
         control = _RUN if enabled else 0
         currents = _real_values(current_ma, self._n)
         if isinstance(currents, str):
@@ -1102,7 +1099,9 @@ _new_raw = tuple.__new__
 _NEXT_ALIVE = bytes((counter + 1) & 0xF for counter in range(256))
 """``bytearray.translate`` table: each RPDO1 alive counter [0..15] to the next one."""
 
-_CYCLING = (DriverState.ENABLED, *sorted(CYCLING_STATES - {DriverState.ENABLED}, key=str))
+_ENABLED = DriverState.ENABLED
+"""(A module constant: the per-cycle checks compare with it, no class attribute lookup.)"""
+_CYCLING = (_ENABLED, *sorted(CYCLING_STATES - {_ENABLED}, key=str))
 """CYCLING_STATES as a tuple for the per-cycle checks (identity tests, no enum hashing)."""
 
 _HEALTHY_STATUS = frozenset(
