@@ -787,6 +787,8 @@ def test_a_cycles_rpdo1s_packed_at_once_are_each_frames_independent_bytes(
         ([1, 2.0, 3], 9, [0, 1, 2], "current_ma must be an integer, got float 2.0"),
         ([1, 2, 40_000], 9, [0, 1, 2], "current_ma = 40000 is outside"),
         ([1, 2, 3], 9, [0, 16, 2], "alive = 16 is outside"),
+        ([1, 2, 3], 9, [0, 1, -1], "alive = -1 is outside"),
+        ([-40_000, 2, 3], 9, [0, 1, 2], "current_ma = -40000 is outside"),
         ([1, 2, 3], 1, [0, 1, 2], "enable operation (bit 0) needs switch on"),
         ([1, 2, 3], 16, [0, 1, 2], "control = 16 is outside"),
     ],

@@ -555,6 +555,8 @@ def _crc_error(
 # that is in range raises TypeError or struct.error there; the slow path after the
 # ``except`` then names the field (and converts ``__index__`` objects, or saturates).
 _ENCODE_ERRORS = (TypeError, ValueError, StructError)
+_COMMAND_ERRORS = (*_ENCODE_ERRORS, IndexError)
+"""(:func:`_pack_commands` also indexes the CRC table with a byte it has not checked.)"""
 
 
 def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
@@ -586,17 +588,18 @@ def _pack_commands(
             frames: list[bytes] = []
             # (no strict=: a keyword costs a parse per call; a length mismatch ends the
             # loop early, and the slow path's strict zip raises it)
+            # The rest is range checked on the way: a current outside int16 raises
+            # struct.error in the pack ("h"), an alive counter outside 0..15 makes the byte
+            # outside 0..255 (IndexError in the CRC table, or struct.error at "B"), a float
+            # raises TypeError at the first "&" or "<<".
             for cob_id, current_ma, alive in zip(cob_ids, currents_ma, alives):  # noqa: B905
-                if not (INT16_MIN <= current_ma <= INT16_MAX and 0 <= alive <= 15):
-                    break
                 byte2 = control | (alive << 4)
                 low = seed[cob_id] ^ (current_ma & 0xFF)
                 crc = t[t[t[low] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
                 frames.append(pack(current_ma, byte2, crc ^ 0xFF))
-            else:
-                if len(frames) == len(cob_ids) == len(node_ids):
-                    return frames
-    except _ENCODE_ERRORS:
+            if len(frames) == len(cob_ids) == len(node_ids):
+                return frames
+    except _COMMAND_ERRORS:
         pass
     return [
         _pack_command_checked(cob_id, node_id, current_ma, control, alive)
