@@ -802,3 +802,27 @@ def test_a_bad_field_in_a_cycles_rpdo1s_is_refused_naming_it_and_its_frame(
         codec.encode_commands_values(cob_ids, nodes, currents, control, alives)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"shorter|longer"):  # lengths are the caller's
         codec.encode_commands_values(cob_ids, nodes, [1, 2], 9, [0, 1, 2])
+
+
+@given(
+    margin=st.one_of(
+        st.floats(-3.0, 40.0), st.sampled_from([0.0, 2.0, 2.5, math.inf, -math.inf, math.nan])
+    ),
+    jump=st.integers(-40, 40),
+)
+def test_a_tpdo1_jump_is_implausible_exactly_when_beyond_the_margin(
+    margin: float, jump: int
+) -> None:
+    """With no velocity the jump bound is the margin itself: the whole-count pre-check in
+    front of it must let through exactly the jumps with |jump| <= margin."""
+    drives, master = CycleCodec((1,)), CycleCodec((1,))
+    master.set_position_plausibility([1 << 17], [margin])
+    assert master.decode_feedback_fast_into(0, drives.encode_feedback_fast(0, 100, 0, 0, 1))
+    frame = drives.encode_feedback_fast(0, 100 + jump, 0, 0, 1)
+    if jump > margin or -jump > margin:
+        with pytest.raises(ProtocolError) as info:
+            master.decode_feedback_fast_into(0, frame, 0, 0.0)
+        assert info.value.reason is RejectReason.IMPLAUSIBLE
+    else:
+        assert master.decode_feedback_fast_into(0, frame, 0, 0.0).accepted
+        assert master.feedback_fast.position_counts[0] == 100 + jump

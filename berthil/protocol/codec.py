@@ -35,6 +35,7 @@ Pure module: stdlib ``struct`` only.
 
 from __future__ import annotations
 
+import math
 import operator
 from collections.abc import Mapping, Sequence
 from enum import Enum, IntEnum, IntFlag
@@ -460,8 +461,12 @@ class NmtFrame(NamedTuple):
 
 _S_COMMAND = Struct("<hBB")  # current, control | alive << 4, crc
 _S_FAST_HEAD = Struct("<IhB")  # position | velocity << 18, bridge, status | alive << 4
-_S_FAST_LOW = Struct("<Ih")
-"""The first 6 bytes of TPDO1: position and velocity (one uint32), bridge."""
+_S_FAST_LOW = Struct("<ih")
+"""The first 6 bytes of TPDO1: position and velocity (one int32: velocity is its top 14 bits,
+so an arithmetic shift sign-extends it), bridge."""
+_LOW_NIBBLE: tuple[int, ...] = tuple(byte & 0xF for byte in range(256))
+_HIGH_NIBBLE: tuple[int, ...] = tuple(byte >> 4 for byte in range(256))
+"""A byte's low / high 4 bits (TPDO1 byte 6: status, alive counter), by table."""
 _S_SLOW_HEAD = Struct("<hHB")  # current, statusword, alive
 _S_EMCY = Struct("<HB5s")
 _S_NMT = Struct("<BB")
@@ -720,10 +725,10 @@ def _unpack_feedback_fast(
     low, bridge_counts = _S_FAST_LOW.unpack_from(data)
     return (
         ((low & 0x3FFFF) ^ 0x20000) - 0x20000,
-        ((low >> 18) ^ 0x2000) - 0x2000,
+        low >> 18,
         bridge_counts,
-        b6 & 0xF,
-        b6 >> 4,
+        _LOW_NIBBLE[b6],
+        _HIGH_NIBBLE[b6],
     )
 
 
@@ -1081,6 +1086,21 @@ _FIRST: tuple[Verdict, ...] = tuple(
 _SKIPPED = CounterStatus.SKIPPED
 _OK: tuple[Verdict, ...] = tuple(_VERDICTS[counter][counter] for counter in range(ALIVE_MODULO))
 """The verdict on the counter that was expected (``_judge`` gives the same)."""
+_NEXT_COUNTER: tuple[int, ...] = tuple((counter + 1) & 0xF for counter in range(ALIVE_MODULO))
+"""The alive counter after each one [0..15]."""
+_JUMP_ANY = 1 << 20
+"""More counts than any two TPDO1 positions (18-bit field) are apart."""
+
+
+def _whole_counts_within(margin: float) -> int:
+    """The whole number ``w`` for which ``jump > margin`` exactly when ``jump > w``, for
+    every integer jump between two TPDO1 positions (|jump| < :data:`_JUMP_ANY`); so also
+    ``-jump > margin`` exactly when ``jump < -w``. NaN and inf: no jump is beyond them."""
+    if margin != margin or margin >= _JUMP_ANY:  # NaN compares False, like a huge margin
+        return _JUMP_ANY
+    if margin <= -_JUMP_ANY:
+        return -_JUMP_ANY
+    return math.floor(margin)
 
 
 def _judge(expected: int, candidate: int, received: int, max_lost: int) -> Verdict:
@@ -1267,6 +1287,7 @@ class CycleCodec:
         "_cand_command",
         "_cand_fast",
         "_cand_slow",
+        "_jump_free_counts",
         "_jump_margin_counts",
         "_lookup",
         "_position_limit_counts",
@@ -1312,6 +1333,8 @@ class CycleCodec:
         self._cand_slow = [-1] * n
         self._position_limit_counts: list[int] = [-POSITION_COUNTS_MIN] * n  # the field: no check
         self._jump_margin_counts: list[float] = [0.0] * n
+        self._jump_free_counts: list[int] = [0] * n
+        """The largest whole jump within each margin [counts] (:func:`_whole_counts_within`)."""
         lookup: dict[int, tuple[FrameKind, int]] = {}
         for index in range(n):
             lookup[self.cob_ids_command[index]] = (FrameKind.COMMAND, index)
@@ -1351,6 +1374,7 @@ class CycleCodec:
             raise ProtocolError(f"plausibility needs {n} limits and {n} margins")
         self._position_limit_counts = [int(v) for v in limit_counts]
         self._jump_margin_counts = [float(v) for v in jump_margin_counts]
+        self._jump_free_counts = [_whole_counts_within(m) for m in self._jump_margin_counts]
 
     # master -> drive ------------------------------------------------------------------------
 
@@ -1462,10 +1486,11 @@ class CycleCodec:
         buffer = self.feedback_fast
         if jump_counts_per_mrad_s >= 0.0 and expected >= 0:
             jump = position - buffer.position_counts[index]
-            margin = self._jump_margin_counts[index]
+            free = self._jump_free_counts[index]
             # Within the margin the bound (margin + a product >= 0) holds whatever the
-            # velocities: only a larger jump needs them.
-            if jump > margin or -jump > margin:
+            # velocities: only a larger jump needs them (|jump| > margin, in whole counts).
+            if jump > free or jump < -free:
+                margin = self._jump_margin_counts[index]
                 previous = buffer.velocity_mrad_s[index]
                 speed = velocity if velocity >= 0 else -velocity
                 if previous > speed or -previous > speed:
@@ -1478,7 +1503,7 @@ class CycleCodec:
                         self.cob_ids_feedback_fast[index],
                         self.node_ids[index],
                     )
-        rx[index] = (alive + 1) & 0xF
+        rx[index] = _NEXT_COUNTER[alive]
         self._cand_fast[index] = -1
         buffer.position_counts[index] = position
         buffer.velocity_mrad_s[index] = velocity
