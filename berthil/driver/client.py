@@ -288,6 +288,8 @@ class DriveClient:
         )
         self._rx.idle = idle
         self._rx.bus = bus
+        self._cycle_complete = self._rx.cycle_complete
+        """(Bound once: what collect waits for.)"""
         self._rx.interface, self._rx.channel = self._iface, self._channel
         self._rx_failure: BusError | None = None
         """A receive error met outside collect (the drain before a SYNC), raised by collect."""
@@ -712,7 +714,7 @@ class DriveClient:
         if rx_failure is None:
             timeout = self.feedback_timeout_s if timeout_s is None else timeout_s
             try:
-                rx.wait(rx.cycle_complete, self._t_sync_wall_s + timeout)
+                rx.wait(self._cycle_complete, self._t_sync_wall_s + timeout)
                 rx.drain()  # whatever else is already in (heartbeats, EMCY)
             except BusError as exc:
                 rx_failure = exc
@@ -823,8 +825,10 @@ class DriveClient:
     ) -> FeedbackSet:
         rx = self._rx
         latched: tuple[bool, ...] | None = None
+        faults: tuple[Fault, ...] = ()
         if self._faults:
-            nodes = {f.node_id for f in self._faults if isinstance(f, DriveFault)}
+            faults = tuple(self._faults)
+            nodes = {f.node_id for f in faults if isinstance(f, DriveFault)}
             latched = tuple(n in nodes for n in self.node_ids)
         # The cycle's own copies of the receiver's buffers (they change next cycle); the
         # arrays are made when the caller first reads them.
@@ -845,9 +849,7 @@ class DriveClient:
                 latched,
             ),
         )
-        return FeedbackSet.from_raw(
-            cycle, self._t_sync_s, now, self._state, raw, degraded, tuple(self._faults)
-        )
+        return FeedbackSet.from_raw(cycle, self._t_sync_s, now, self._state, raw, degraded, faults)
 
     def send_commands(self, current_ma: npt.ArrayLike) -> CommandReport:
         """Send this cycle's current setpoints, shape (n,) in joint order [mA].

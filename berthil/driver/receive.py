@@ -139,6 +139,7 @@ class Receiver:
         position_jump_margin_rad: float,
     ) -> None:
         n = len(node_ids)
+        self._n = n
         self.node_ids = tuple(node_ids)
         self.health = health
         self.clock = clock
@@ -276,7 +277,7 @@ class Receiver:
         self._begun += 1
         self._held_alive[:] = self.codec.feedback_fast.alive
         self._held_sync_s[:] = self.fast_sync_s
-        self.pending_fast = len(self.node_ids)
+        self.pending_fast = self._n
         self.pending_slow = self.slow_due.count(cycle)
         return cycle
 

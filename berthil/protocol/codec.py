@@ -475,6 +475,8 @@ _T = CRC8_TABLE
 _RESIDUE = CRC8_RESIDUE
 _XOR = CRC8_XOR_OUT
 _SEED: tuple[int, ...] = tuple(e2e_seed_for_cob_id(cob_id) for cob_id in range(0x800))
+_T_OUT: tuple[int, ...] = tuple(_T[register] ^ _XOR for register in range(256))
+"""The CRC table's last step with the final XOR: the CRC byte, by one lookup."""
 _BYTE: tuple[bytes, ...] = tuple(bytes((value,)) for value in range(256))
 _new = tuple.__new__
 
@@ -588,6 +590,7 @@ def _pack_commands(
     try:
         if 0 <= control <= 15 and control & _ENABLE_WITHOUT_SWITCH_ON != 1:
             t = _T
+            t_out = _T_OUT
             seed = _SEED
             pack = _S_COMMAND.pack
             frames: list[bytes] = []
@@ -600,8 +603,8 @@ def _pack_commands(
             for cob_id, current_ma, alive in zip(cob_ids, currents_ma, alives):  # noqa: B905
                 byte2 = control | (alive << 4)
                 low = seed[cob_id] ^ (current_ma & 0xFF)
-                crc = t[t[t[low] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
-                frames.append(pack(current_ma, byte2, crc ^ 0xFF))
+                crc = t_out[t[t[low] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
+                frames.append(pack(current_ma, byte2, crc))
             if len(frames) == len(cob_ids) == len(node_ids):
                 return frames
     except _COMMAND_ERRORS:
