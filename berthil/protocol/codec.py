@@ -35,6 +35,7 @@ Pure module: stdlib ``struct`` only.
 
 from __future__ import annotations
 
+import math
 import operator
 from collections.abc import Mapping, Sequence
 from enum import Enum, IntEnum, IntFlag
@@ -460,8 +461,12 @@ class NmtFrame(NamedTuple):
 
 _S_COMMAND = Struct("<hBB")  # current, control | alive << 4, crc
 _S_FAST_HEAD = Struct("<IhB")  # position | velocity << 18, bridge, status | alive << 4
-_S_FAST_LOW = Struct("<Ih")
-"""The first 6 bytes of TPDO1: position and velocity (one uint32), bridge."""
+_S_FAST_LOW = Struct("<ih")
+"""The first 6 bytes of TPDO1: position and velocity (one int32: velocity is its top 14 bits,
+so an arithmetic shift sign-extends it), bridge."""
+_LOW_NIBBLE: tuple[int, ...] = tuple(byte & 0xF for byte in range(256))
+_HIGH_NIBBLE: tuple[int, ...] = tuple(byte >> 4 for byte in range(256))
+"""A byte's low / high 4 bits (TPDO1 byte 6: status, alive counter), by table."""
 _S_SLOW_HEAD = Struct("<hHB")  # current, statusword, alive
 _S_EMCY = Struct("<HB5s")
 _S_NMT = Struct("<BB")
@@ -470,6 +475,8 @@ _T = CRC8_TABLE
 _RESIDUE = CRC8_RESIDUE
 _XOR = CRC8_XOR_OUT
 _SEED: tuple[int, ...] = tuple(e2e_seed_for_cob_id(cob_id) for cob_id in range(0x800))
+_T_OUT: tuple[int, ...] = tuple(_T[register] ^ _XOR for register in range(256))
+"""The CRC table's last step with the final XOR: the CRC byte, by one lookup."""
 _BYTE: tuple[bytes, ...] = tuple(bytes((value,)) for value in range(256))
 _new = tuple.__new__
 
@@ -555,34 +562,75 @@ def _crc_error(
 # that is in range raises TypeError or struct.error there; the slow path after the
 # ``except`` then names the field (and converts ``__index__`` objects, or saturates).
 _ENCODE_ERRORS = (TypeError, ValueError, StructError)
+_COMMAND_ERRORS = (*_ENCODE_ERRORS, IndexError)
+"""(:func:`_pack_commands` also indexes the CRC table with a byte it has not checked.)"""
 
 
 def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
     """RPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the fields
-    as :func:`encode_command`."""
+    as :func:`encode_command` (:func:`_pack_commands` of one frame)."""
+    return _pack_commands((cob_id,), (node_id,), (current_ma,), control, (alive,))[0]
+
+
+def _pack_commands(
+    cob_ids: Sequence[int],
+    node_ids: Sequence[int],
+    currents_ma: Sequence[int],
+    control: int,
+    alives: Sequence[int],
+) -> list[bytes]:
+    """The RPDO1s of one cycle, in order: frame k has COB-ID ``cob_ids[k]`` of
+    ``node_ids[k]`` (checked by the caller once), ``currents_ma[k]``, ``control`` (every
+    frame's) and ``alives[k]``; the fields as :func:`encode_command`.
+
+    Raises:
+        ProtocolError: a field of a frame is no integer or outside its range, naming it
+            (the first such frame's).
+    """
     try:
-        if (
-            INT16_MIN <= current_ma <= INT16_MAX
-            and 0 <= control <= 15
-            and control & _ENABLE_WITHOUT_SWITCH_ON != 1
-            and 0 <= alive <= 15
-        ):
-            byte2 = control | (alive << 4)
+        if 0 <= control <= 15 and control & _ENABLE_WITHOUT_SWITCH_ON != 1:
             t = _T
-            crc = t[t[t[_SEED[cob_id] ^ (current_ma & 0xFF)] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
-            return _S_COMMAND.pack(current_ma, byte2, crc ^ 0xFF)
-    except _ENCODE_ERRORS:
+            t_out = _T_OUT
+            seed = _SEED
+            pack = _S_COMMAND.pack
+            frames: list[bytes] = []
+            # (no strict=: a keyword costs a parse per call; a length mismatch ends the
+            # loop early, and the slow path's strict zip raises it)
+            # The rest is range checked on the way: a current outside int16 raises
+            # struct.error in the pack ("h"), an alive counter outside 0..15 makes the byte
+            # outside 0..255 (IndexError in the CRC table, or struct.error at "B"), a float
+            # raises TypeError at the first "&" or "<<".
+            for cob_id, current_ma, alive in zip(cob_ids, currents_ma, alives):  # noqa: B905
+                byte2 = control | (alive << 4)
+                low = seed[cob_id] ^ (current_ma & 0xFF)
+                crc = t_out[t[t[low] ^ ((current_ma >> 8) & 0xFF)] ^ byte2]
+                frames.append(pack(current_ma, byte2, crc))
+            if len(frames) == len(cob_ids) == len(node_ids):
+                return frames
+    except _COMMAND_ERRORS:
         pass
-    current_ma = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
-    control = _int_field(control, "control", 0, 15, cob_id, node_id)
-    if control & _ENABLE_WITHOUT_SWITCH_ON == 1:
+    return [
+        _pack_command_checked(cob_id, node_id, current_ma, control, alive)
+        for cob_id, node_id, current_ma, alive in zip(
+            cob_ids, node_ids, currents_ma, alives, strict=True
+        )
+    ]
+
+
+def _pack_command_checked(
+    cob_id: int, node_id: int, current_ma: object, control: object, alive: object
+) -> bytes:
+    """Slow path of :func:`_pack_commands`: each field converted or refused by name."""
+    current = _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, cob_id, node_id)
+    bits = _int_field(control, "control", 0, 15, cob_id, node_id)
+    if bits & _ENABLE_WITHOUT_SWITCH_ON == 1:
         raise ProtocolError(
             "control: enable operation (bit 0) needs switch on (bit 3)",
             frame_id=cob_id,
             node_id=node_id,
         )
-    alive = _int_field(alive, "alive", 0, 15, cob_id, node_id)
-    return _pack_command(cob_id, node_id, current_ma, control, alive)
+    counter = _int_field(alive, "alive", 0, 15, cob_id, node_id)
+    return _pack_commands((cob_id,), (node_id,), (current,), bits, (counter,))[0]
 
 
 def _unpack_command(
@@ -680,10 +728,10 @@ def _unpack_feedback_fast(
     low, bridge_counts = _S_FAST_LOW.unpack_from(data)
     return (
         ((low & 0x3FFFF) ^ 0x20000) - 0x20000,
-        ((low >> 18) ^ 0x2000) - 0x2000,
+        low >> 18,
         bridge_counts,
-        b6 & 0xF,
-        b6 >> 4,
+        _LOW_NIBBLE[b6],
+        _HIGH_NIBBLE[b6],
     )
 
 
@@ -906,6 +954,7 @@ def decode_feedback_slow(node_id: int, data: bytes | bytearray | memoryview) -> 
 decode_command_values = _unpack_command
 encode_feedback_fast_values = _pack_feedback_fast
 encode_command_values = _pack_command
+encode_commands_values = _pack_commands
 
 
 def encode_emcy(
@@ -1040,6 +1089,21 @@ _FIRST: tuple[Verdict, ...] = tuple(
 _SKIPPED = CounterStatus.SKIPPED
 _OK: tuple[Verdict, ...] = tuple(_VERDICTS[counter][counter] for counter in range(ALIVE_MODULO))
 """The verdict on the counter that was expected (``_judge`` gives the same)."""
+_NEXT_COUNTER: tuple[int, ...] = tuple((counter + 1) & 0xF for counter in range(ALIVE_MODULO))
+"""The alive counter after each one [0..15]."""
+_JUMP_ANY = 1 << 20
+"""More counts than any two TPDO1 positions (18-bit field) are apart."""
+
+
+def _whole_counts_within(margin: float) -> int:
+    """The whole number ``w`` for which ``jump > margin`` exactly when ``jump > w``, for
+    every integer jump between two TPDO1 positions (|jump| < :data:`_JUMP_ANY`); so also
+    ``-jump > margin`` exactly when ``jump < -w``. NaN and inf: no jump is beyond them."""
+    if margin != margin or margin >= _JUMP_ANY:  # NaN compares False, like a huge margin
+        return _JUMP_ANY
+    if margin <= -_JUMP_ANY:
+        return -_JUMP_ANY
+    return math.floor(margin)
 
 
 def _judge(expected: int, candidate: int, received: int, max_lost: int) -> Verdict:
@@ -1226,6 +1290,7 @@ class CycleCodec:
         "_cand_command",
         "_cand_fast",
         "_cand_slow",
+        "_jump_free_counts",
         "_jump_margin_counts",
         "_lookup",
         "_position_limit_counts",
@@ -1271,6 +1336,8 @@ class CycleCodec:
         self._cand_slow = [-1] * n
         self._position_limit_counts: list[int] = [-POSITION_COUNTS_MIN] * n  # the field: no check
         self._jump_margin_counts: list[float] = [0.0] * n
+        self._jump_free_counts: list[int] = [0] * n
+        """The largest whole jump within each margin [counts] (:func:`_whole_counts_within`)."""
         lookup: dict[int, tuple[FrameKind, int]] = {}
         for index in range(n):
             lookup[self.cob_ids_command[index]] = (FrameKind.COMMAND, index)
@@ -1310,6 +1377,7 @@ class CycleCodec:
             raise ProtocolError(f"plausibility needs {n} limits and {n} margins")
         self._position_limit_counts = [int(v) for v in limit_counts]
         self._jump_margin_counts = [float(v) for v in jump_margin_counts]
+        self._jump_free_counts = [_whole_counts_within(m) for m in self._jump_margin_counts]
 
     # master -> drive ------------------------------------------------------------------------
 
@@ -1421,10 +1489,11 @@ class CycleCodec:
         buffer = self.feedback_fast
         if jump_counts_per_mrad_s >= 0.0 and expected >= 0:
             jump = position - buffer.position_counts[index]
-            margin = self._jump_margin_counts[index]
+            free = self._jump_free_counts[index]
             # Within the margin the bound (margin + a product >= 0) holds whatever the
-            # velocities: only a larger jump needs them.
-            if jump > margin or -jump > margin:
+            # velocities: only a larger jump needs them (|jump| > margin, in whole counts).
+            if jump > free or jump < -free:
+                margin = self._jump_margin_counts[index]
                 previous = buffer.velocity_mrad_s[index]
                 speed = velocity if velocity >= 0 else -velocity
                 if previous > speed or -previous > speed:
@@ -1437,7 +1506,7 @@ class CycleCodec:
                         self.cob_ids_feedback_fast[index],
                         self.node_ids[index],
                     )
-        rx[index] = (alive + 1) & 0xF
+        rx[index] = _NEXT_COUNTER[alive]
         self._cand_fast[index] = -1
         buffer.position_counts[index] = position
         buffer.velocity_mrad_s[index] = velocity
