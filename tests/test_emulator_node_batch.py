@@ -135,3 +135,16 @@ def test_a_batch_is_handled_as_its_frames_one_by_one() -> None:
 def test_a_batch_is_handled_as_its_frames_one_by_one_with_frame_faults() -> None:
     batched, one_by_one = run_both(faulty=True)
     assert batched == one_by_one
+
+
+def test_every_kind_of_frame_counts_as_received_and_the_unknown_kinds_as_unknown() -> None:
+    sent: Sent = []
+    node = make_node(sent, None)
+    received, unknown, answered = node.frames_received, node.unknown_frames, len(sent)
+    node.handle_flagged(0x7FF, b"", FLAG_ERROR)
+    node.handle_flagged(COB_ID_SYNC, b"", FLAG_REMOTE)
+    node.handle_flagged(0x1234567, b"\x01", FLAG_EXTENDED)
+    node.handle_frames([(0.0, 0x7FF, b"", FLAG_ERROR), (0.0, 0x123, b"", FLAG_REMOTE)])
+    assert node.frames_received - received == 5
+    assert node.unknown_frames - unknown == 5
+    assert len(sent) == answered  # nothing answers them

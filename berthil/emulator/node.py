@@ -266,6 +266,7 @@ class BusNode:
         self.cycle = 0
         """SYNCs received."""
         self.frames_received = 0
+        """Every frame handed to the node, of any kind (error, remote, extended included)."""
         self.frames_sent = 0
         self.unknown_frames = 0
         self.malformed_frames = 0
@@ -408,9 +409,10 @@ class BusNode:
 
     def handle_flagged(self, cob_id: int, data: bytes | bytearray, flags: int) -> None:
         """A frame that is not a classic 11-bit data frame (``flags`` as
-        :data:`berthil.bus.virtual.Frame`): error and remote frames are unknown to the
-        drives, an extended id is handed on (and counted there)."""
+        :data:`berthil.bus.virtual.Frame`): received and unknown to the drives, error and
+        remote frames are counted here, an extended id is handed on (and counted there)."""
         if flags & (FLAG_ERROR | FLAG_REMOTE):
+            self.frames_received += 1
             self.unknown_frames += 1
         else:
             self.handle(cob_id, data, bool(flags & FLAG_EXTENDED))

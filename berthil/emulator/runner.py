@@ -123,6 +123,7 @@ class ArmStats:
     cycles: int
     """SYNCs received."""
     frames_received: int
+    """Every frame the drives were handed, of any kind (error, remote, extended included)."""
     frames_sent: int
     unknown_frames: int
     malformed_frames: int
