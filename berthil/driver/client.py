@@ -153,10 +153,12 @@ from berthil.drives import DriveSet
 from berthil.errors import ConfigError
 from berthil.paths import resolve
 from berthil.protocol.codec import (
+    ALIVE_MODULO,
     CONTROL_ENABLE_OPERATION,
     CONTROL_SHUTDOWN,
     CONTROL_SWITCH_ON,
     CURRENT_MA_VALID,
+    NEXT_ALIVE,
     ControlBit,
     NmtCommand,
     StatusBit,
@@ -1098,7 +1100,7 @@ class DriveClient:
 
 _new_raw = tuple.__new__
 
-_NEXT_ALIVE = bytes((counter + 1) & 0xF for counter in range(256))
+_NEXT_ALIVE = bytes(NEXT_ALIVE) * (256 // ALIVE_MODULO)
 """``bytearray.translate`` table: each RPDO1 alive counter [0..15] to the next one."""
 
 _ENABLED = DriverState.ENABLED

@@ -54,6 +54,7 @@ from enum import IntEnum
 from berthil.errors import ProtocolError
 from berthil.protocol.codec import (
     EMCY_ERROR_REGISTER,
+    NEXT_ALIVE,
     AliveCounterCheck,
     ControlBit,
     EmcyCode,
@@ -103,8 +104,6 @@ _SW_LIMIT = int(Statusword.INTERNAL_LIMIT_ACTIVE)
 _SW_WATCHDOG = int(Statusword.WATCHDOG_EXPIRED)
 _OPERATIONAL = NmtState.OPERATIONAL
 _PDO_LENGTH_ERROR = int(EmcyCode.PDO_LENGTH_ERROR)
-_NEXT_ALIVE: tuple[int, ...] = (*range(1, 16), 0)
-"""The alive counter after each (0, 1, ..., 15, 0, ...): a lookup, not ``(alive + 1) & 0xF``."""
 
 TIME_EPS_S = 1e-9
 """Tolerance of the drive's time comparisons [s]: simulated times are sums of periods."""
@@ -608,7 +607,7 @@ class EmulatedDrive:
     def _tpdo2(self, applied_current_ma: int, enabled: bool) -> Frame:
         """The TPDO2 of the SYNC being answered (its alive counter moves on)."""
         alive = self._alive_slow
-        self._alive_slow = _NEXT_ALIVE[alive]
+        self._alive_slow = NEXT_ALIVE[alive]
         slow = encode_feedback_slow(
             self.node_id,
             applied_current_ma if enabled else 0,
@@ -742,7 +741,7 @@ def answer_sync_into(
         drive.stats.syncs += 1
         count = drive._sync_count = drive._sync_count + 1
         alive = drive._alive_fast
-        drive._alive_fast = _NEXT_ALIVE[alive]
+        drive._alive_fast = NEXT_ALIVE[alive]
         # :attr:`EmulatedDrive.status` inlined; OPERATIONAL is given here
         enabled = drive._power is _OPERATION_ENABLED
         status = (_ST_ENABLED_LIMIT if drive._limit_active else _ST_ENABLED) if enabled else 0

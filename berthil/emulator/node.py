@@ -392,7 +392,7 @@ class BusNode:
         now = time_s()
         self.frames_received += len(frames)
         for _, cob_id, data, flags in frames:
-            if flags:  # rare: handle_flagged counts it (or not) itself
+            if flags:  # rare: handle_flagged counts it itself
                 self.frames_received -= 1
                 self.handle_flagged(cob_id, data, flags)
             elif (drive := commanded.get(cob_id)) is not None:  # _handle's first case

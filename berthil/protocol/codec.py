@@ -1097,8 +1097,8 @@ _FIRST: tuple[Verdict, ...] = tuple(
 _SKIPPED = CounterStatus.SKIPPED
 _OK: tuple[Verdict, ...] = tuple(_VERDICTS[counter][counter] for counter in range(ALIVE_MODULO))
 """The verdict on the counter that was expected (``_judge`` gives the same)."""
-_NEXT_COUNTER: tuple[int, ...] = tuple((counter + 1) & 0xF for counter in range(ALIVE_MODULO))
-"""The alive counter after each one [0..15]."""
+NEXT_ALIVE: tuple[int, ...] = tuple((counter + 1) % ALIVE_MODULO for counter in range(ALIVE_MODULO))
+"""The alive counter after each one [0..15] (both ends step theirs by this lookup)."""
 _JUMP_ANY = 1 << 20
 """More counts than any two TPDO1 positions (18-bit field) are apart."""
 
@@ -1514,7 +1514,7 @@ class CycleCodec:
                         self.cob_ids_feedback_fast[index],
                         self.node_ids[index],
                     )
-        rx[index] = _NEXT_COUNTER[alive]
+        rx[index] = NEXT_ALIVE[alive]
         self._cand_fast[index] = -1
         buffer.position_counts[index] = position
         buffer.velocity_mrad_s[index] = velocity
