@@ -42,7 +42,7 @@ controller:                   # the adaptive compliance controller (berthil/cont
   gains:                      # eqs. (3)-(7), (12)-(16); diagonals per axis x, y, z (README "Gains")
     lambda_per_s: [80.0, 80.0, 80.0]      # Λ: r = ė + Λe, Ẋ*_d = Ẋ_d + Λe, Ẍ*_d = Ẍ_d + Λė
     k_n_s_per_m: 40.0                     # k: fixed feedback (2k + K̂) r of eq. (3)
-    k_beta_f_n_per_m: [1000.0, 1000.0, 1000.0]    # K_β1, eq. (4): f̂ (gravity, friction, static forces)
+    k_beta_f_n_per_m: [1000.0, 1000.0, 1000.0]    # K_β1, eq. (4): f̂ (static forces: gravity the model misses, payload, friction)
     k_beta_a_kg_s2_per_m2: [2.0, 2.0, 2.0]        # K_β2, eq. (5): Â (Cartesian inertia)
     k_beta_b_kg_per_m2: [5.0, 5.0, 5.0]           # K_β3, eq. (6): B̂ (velocity terms)
     k_beta_k_kg_per_m2: [50.0, 50.0, 50.0]        # K_β4, eq. (7): K̂ (adaptive feedback gain)
@@ -51,17 +51,20 @@ controller:                   # the adaptive compliance controller (berthil/cont
     forgetting_a: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
     forgetting_b: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
     forgetting_k: {k_alpha0_per_s: [0.1, 0.1, 0.1], k_alpha1_per_m: [0.0, 0.0, 0.0], k_alpha2_per_n_s: [1.0, 1.0, 1.0]}
-    initial_estimates: model  # model: f̂ = J̄ᵀG and Â = A at the start pose, B̂ = K̂ = 0; zero: all 0
+    initial_estimates: model  # model: Â = A at the start pose, f̂ = J̄ᵀG (0 with the feed-forward below), B̂ = K̂ = 0; zero: all 0
+    task_gravity_feedforward: true  # T += Jᵀ J̄ᵀ G, the model's task-space gravity outside eq. (17)'s blend; f̂ adapts
+                                    # what the model misses (false: f̂ carries the weight, the paper's eq. (4))
   anti_windup:                # eqs. (10)-(17)
-    enabled: true             # false: eqs. (3)-(7) alone (F̂ = F, c = 1), for comparison
-    k_f_n: 40.0               # K_f: artificial limit on ||F||, eq. (10)
+    enabled: true             # false: eqs. (3)-(7) alone (F̂ = F, c = 1, ‖Λe‖ unbounded), for comparison
+    k_f_n: 16.0               # K_f: artificial limit on ||F||, eq. (10); Jᵀ F̂ + G stays inside ±3000 mA (the paper's rule)
     delta: 0.5                # δ of the scheduling element c, eq. (11)
+    approach_speed_m_per_s: 0.05  # ‖Λe‖ bound in r and Ẋ*_d: a far-off hand returns at this speed (README "Anti-windup"); null: none
   posture:                    # T_p of eq. (9), projected by Nᵀ = I − Jᵀ J̄ᵀ
     enabled: true
     effort_gain_rad: 2.0      # T_p = −gain ∇U_p, U_p = Gᵀ K_m⁻¹ G [N·m]; the self-motion settles in ~5 s
     activation_n_m: [14.4, 14.4, 9.0, 9.0]  # K_m diagonal: each joint's torque at its current limit
     damping_n_m_s_per_rad: 3.0              # null-space damping −D q̇ (settles the redundant motion)
-    null_space_gravity: true  # + Nᵀ G: the model's gravity in the null space (the task part is f̂'s)
+    null_space_gravity: true  # + Nᵀ G: the model's gravity in the null space (the task part: gains.task_gravity_feedforward or f̂)
     limit_band_deg: 10.0      # a spring pushes a joint back when it is closer than this to a limit
     limit_stiffness_n_m_per_rad: 100.0
   estimate:                   # between the feedback and the law (berthil/loop/estimate.py)

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from berthil.config.schema import ControllerConfig
-from berthil.control.antiwindup import dead_zone, scheduling
+from berthil.control.antiwindup import bounded_approach, dead_zone, scheduling
 from berthil.control.posture import PostureParams, posture_torque
 from berthil.control.reference_model import discretise_axis
 from berthil.drives import DriveSet
@@ -73,7 +73,8 @@ class ReferenceController:
         self.est["k"] = np.zeros((3, 3))
         if self.config.gains.initial_estimates == "model":
             m = self.model
-            self.est["f"] = m.dynamically_consistent_inverse(q_rad).T @ m.gravity(q_rad)
+            if not self.config.gains.task_gravity_feedforward:
+                self.est["f"] = m.dynamically_consistent_inverse(q_rad).T @ m.gravity(q_rad)
             self.est["a"] = m.cartesian_inertia(q_rad)
 
     def step(
@@ -108,9 +109,14 @@ class ReferenceController:
 
         e = x_d - x
         e_dot = xd_d - xdot
-        r = e_dot + self.lam @ e
-        xd_star = xd_d + self.lam @ e
-        xdd_star = xdd_d + self.lam @ e_dot
+        lam_e = self.lam @ e
+        lam_e_dot = self.lam @ e_dot
+        aw = self.config.anti_windup
+        if aw.enabled and aw.approach_speed_m_per_s is not None:
+            lam_e, lam_e_dot = bounded_approach(lam_e, lam_e_dot, aw.approach_speed_m_per_s)
+        r = e_dot + lam_e
+        xd_star = xd_d + lam_e
+        xdd_star = xdd_d + lam_e_dot
 
         est = self.est
         force = (
@@ -121,7 +127,6 @@ class ReferenceController:
             + (2.0 * self.k * np.eye(3) + est["k"]) @ r
         )  # eq. (3)
 
-        aw = self.config.anti_windup
         dz = dead_zone(float(np.linalg.norm(force)), aw.k_f_n)  # eq. (10)
         if aw.enabled:
             c = scheduling(dz, aw.k_f_n, aw.delta)  # eq. (11)
@@ -141,6 +146,10 @@ class ReferenceController:
             torque = jac.T @ force_hat + n_t @ tp
         else:
             torque = jac.T @ force_hat
+        if self.config.gains.task_gravity_feedforward:  # Jᵀ J̄ᵀ G
+            minv = np.linalg.inv(mass)
+            jbar = minv @ jac.T @ np.linalg.inv(jac @ minv @ jac.T)
+            torque = torque + jac.T @ jbar.T @ grav
         current = np.clip(
             torque / self.torque_per_current, -self.current_limit, self.current_limit
         )  # eq. (18)

@@ -14,7 +14,7 @@ from control_reference import ReferenceController
 
 from berthil.config import load_config
 from berthil.config.schema import ControllerConfig
-from berthil.control.antiwindup import dead_zone, scheduling
+from berthil.control.antiwindup import bounded_approach, dead_zone, scheduling
 from berthil.control.law import ComplianceController, NonFiniteControlError
 from berthil.control.posture import (
     PostureParams,
@@ -50,8 +50,18 @@ def _variant(cfg: ControllerConfig, name: str) -> ControllerConfig:
         return cfg
     if name == "anti-windup off":
         return replace(cfg, anti_windup=replace(cfg.anti_windup, enabled=False))
+    # (K_f raised with the posture torque off: else Jᵀ F̂ + G never reaches Sat, eq. (18))
+    aw_60 = replace(cfg.anti_windup, k_f_n=60.0)
     if name == "posture off":
-        return replace(cfg, posture=replace(cfg.posture, enabled=False))
+        return replace(cfg, posture=replace(cfg.posture, enabled=False), anti_windup=aw_60)
+    if name == "posture off, no task gravity":
+        gains = replace(cfg.gains, task_gravity_feedforward=False)
+        posture = replace(cfg.posture, enabled=False)
+        return replace(cfg, gains=gains, posture=posture, anti_windup=aw_60)
+    if name == "f̂ carries the weight (paper), no approach bound":
+        aw = replace(cfg.anti_windup, approach_speed_m_per_s=None)
+        gains = replace(cfg.gains, task_gravity_feedforward=False)
+        return replace(cfg, gains=gains, anti_windup=aw)
     if name == "no null-space gravity, zero start, speed forgetting":
         fg = replace(cfg.gains.forgetting_a, k_alpha1_per_m=(0.5, 1.0, 2.0))
         gains = replace(cfg.gains, initial_estimates="zero", forgetting_a=fg, forgetting_k=fg)
@@ -84,6 +94,8 @@ def _random_cycles(arm: ArmModel, n: int, seed: int) -> list[tuple[FloatArray, .
         "default",
         "anti-windup off",
         "posture off",
+        "posture off, no task gravity",
+        "f̂ carries the weight (paper), no approach bound",
         "no null-space gravity, zero start, speed forgetting",
     ],
 )
@@ -96,8 +108,13 @@ def test_fast_step_equals_the_numpy_reference_on_random_states(
     q_start = arm.neutral_pose_rad
     fast.reset(q_start)
     ref.reset(q_start)
-    saturated = blended = 0
+    saturated = blended = bounded = 0
+    cap = cfg.anti_windup.approach_speed_m_per_s if cfg.anti_windup.enabled else None
+    lam = np.array(cfg.gains.lambda_per_s)
     for q, v, x_r, xd_r, xdd_r, f_ext in _random_cycles(arm, 150, SEED):
+        if cap is not None:  # this cycle's ‖Λe‖ (X_d = ref's X_d, advanced in step)
+            e = x_r + ref.dev[:, 0] - arm.position_ee_in_base(q)
+            bounded += bool(np.linalg.norm(lam * e) > cap)
         current = fast.step(q, v, x_r.tolist(), xd_r.tolist(), xdd_r.tolist(), f_ext.tolist())
         expected = ref.step(q, v, x_r, xd_r, xdd_r, f_ext)
         np.testing.assert_allclose(current, expected, rtol=0, atol=1e-9)
@@ -113,6 +130,8 @@ def test_fast_step_equals_the_numpy_reference_on_random_states(
     assert saturated > 10
     if cfg.anti_windup.enabled:
         assert blended > 10
+    if cap is not None:
+        assert bounded > 10
 
 
 @pytest.mark.parametrize("one_pass", [True, False])
@@ -147,7 +166,7 @@ def test_posture_torque_does_not_accelerate_the_hand(
             ctl.reset(q)
         # small errors: no saturation, c = 1, so the torques differ by Nᵀ T_p alone
         x_r = arm.position_ee_in_base(q)
-        args = (q, 0.1 * v, x_r.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3)
+        args = (q, 0.02 * v, x_r.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3)
         on.step(*args)
         off.step(*args)
         assert not on.saturated and on.c == 1.0
@@ -209,15 +228,16 @@ def test_dead_zone_and_scheduling_element() -> None:
 def test_anti_windup_bounds_the_applied_force(
     arm: ArmModel, drives: DriveSet, controller_config: ControllerConfig
 ) -> None:
-    """A huge error: with the compensator ‖F̂‖ stays near K_f; without, F̂ = F is huge."""
+    """A huge error: with the compensator ‖F̂‖ stays near K_f; without, F̂ = F is huge.
+
+    (The approach-speed bound is off here: it would shrink F itself, see below.)"""
     q = arm.neutral_pose_rad
     x = arm.position_ee_in_base(q)
     far = (x + np.array([0.3, 0.0, 0.0])).tolist()
     results = {}
     for enabled in (True, False):
-        cfg = replace(
-            controller_config, anti_windup=replace(controller_config.anti_windup, enabled=enabled)
-        )
+        aw = replace(controller_config.anti_windup, enabled=enabled, approach_speed_m_per_s=None)
+        cfg = replace(controller_config, anti_windup=aw)
         ctl = ComplianceController(arm, drives, cfg, PERIOD_S)
         ctl.reset(q)
         ctl.step(q, np.zeros(4), far, [0.0] * 3, [0.0] * 3, [0.0] * 3)
@@ -231,6 +251,50 @@ def test_anti_windup_bounds_the_applied_force(
     assert applied_on < 1.5 * k_f
     assert c_off == 1.0
     assert applied_off == pytest.approx(force_off)
+
+
+def test_bounded_approach_caps_the_speed_and_its_rate_is_the_derivative() -> None:
+    v = 0.05
+    rng = np.random.default_rng(SEED)
+    for _ in range(20):
+        le, led = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 5.0, 3)
+        small = 0.5 * v * le / np.linalg.norm(le)
+        out, out_dot = bounded_approach(small, led, v)  # within the bound: unchanged
+        np.testing.assert_array_equal(out, small)
+        np.testing.assert_array_equal(out_dot, led)
+        out, out_dot = bounded_approach(le, led, v)  # beyond: length v, same direction
+        assert np.linalg.norm(out) == pytest.approx(v)
+        np.testing.assert_allclose(out / v, le / np.linalg.norm(le), atol=1e-12)
+        h = 1e-7  # the rate is d/dt of the bounded vector along Λe(t) = le + t led
+        ahead, _ = bounded_approach(le + h * led, led, v)
+        behind, _ = bounded_approach(le - h * led, led, v)
+        np.testing.assert_allclose(out_dot, (ahead - behind) / (2 * h), atol=1e-6)
+
+
+def test_the_approach_bound_limits_the_push_on_a_far_off_hand(
+    arm: ArmModel, drives: DriveSet, controller_config: ControllerConfig
+) -> None:
+    """Hand 3 cm from X_d at rest: r is Λe (2.4 m/s at Λ = 80/s) without the bound, the
+    approach speed v with it; so F = 2k r shrinks by the same ratio and the compensator
+    is not even needed (c = 1)."""
+    q = arm.neutral_pose_rad
+    far = (arm.position_ee_in_base(q) + np.array([0.0, 0.0, 0.03])).tolist()
+    norm_r = {}
+    for cap in (None, controller_config.anti_windup.approach_speed_m_per_s):
+        aw = replace(controller_config.anti_windup, approach_speed_m_per_s=cap)
+        cfg = replace(controller_config, anti_windup=aw)
+        ctl = ComplianceController(arm, drives, cfg, PERIOD_S)
+        ctl.reset(q)
+        ctl.step(q, np.zeros(4), far, [0.0] * 3, [0.0] * 3, [0.0] * 3)
+        e = np.array(ctl.error_m)
+        lam = np.array(controller_config.gains.lambda_per_s)
+        # first cycle at rest, G fed forward: f̂ = B̂ = K̂ = 0, ė = 0, Ẍ*_d = 0, so F = 2k r
+        norm_r[cap] = (np.linalg.norm(ctl.force_n), ctl.c, np.linalg.norm(lam * e))
+    (f_off, c_off, le_off), (f_on, c_on, le_on) = norm_r.values()
+    assert le_off == pytest.approx(le_on) and le_off > 2.0  # the same 3 cm error, Λe > 2 m/s
+    assert c_off < 0.2  # unbounded: ‖F‖ far beyond K_f
+    assert c_on == 1.0
+    assert f_on == pytest.approx(f_off * 0.05 / le_off, rel=0.05)
 
 
 # --------------------------------------------------------------------------- eq. (18), guards
@@ -283,23 +347,29 @@ def test_singular_pose_raises_a_typed_error(
 def test_model_start_estimates_hold_the_arm_from_the_first_cycle(
     arm: ArmModel, drives: DriveSet, controller_config: ControllerConfig
 ) -> None:
-    """initial_estimates = model: with no error the first torque is the model's gravity."""
-    ctl = ComplianceController(arm, drives, controller_config, PERIOD_S)
+    """initial_estimates = model: with no error the first torque is the model's gravity,
+    Jᵀ J̄ᵀ G + Nᵀ G = G, the task part fed forward or as f̂ = J̄ᵀ G; plus the posture
+    gradient, which lives in the null space."""
     q = arm.neutral_pose_rad
-    ctl.reset(q)
-    ctl.step(q, np.zeros(4), arm.position_ee_in_base(q).tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3)
-    # Jᵀ J̄ᵀ G + Nᵀ G = G, plus the posture gradient (which lives in the null space).
-    posture = PostureParams.from_config(
-        controller_config.posture, arm.lower_limits_rad, arm.upper_limits_rad
-    )
     jac = arm.jacobian_position(q)
     jbar = arm.dynamically_consistent_inverse(q)
     n_t = np.eye(4) - jac.T @ jbar.T
     from berthil.control.posture import posture_torque
 
+    posture = PostureParams.from_config(
+        controller_config.posture, arm.lower_limits_rad, arm.upper_limits_rad
+    )
+    assert posture.null_space_gravity
     tp = posture_torque(q, np.zeros(4), arm.gravity(q), arm.gravity_derivative(q), posture)
     expected = jac.T @ jbar.T @ arm.gravity(q) + n_t @ tp
-    np.testing.assert_allclose(ctl.torque_n_m, expected, atol=1e-9)
+    for feedforward in (True, False):
+        gains = replace(controller_config.gains, task_gravity_feedforward=feedforward)
+        ctl = ComplianceController(arm, drives, replace(controller_config, gains=gains), PERIOD_S)
+        ctl.reset(q)
+        assert (np.linalg.norm(ctl.f_hat) == 0.0) == feedforward
+        x = arm.position_ee_in_base(q).tolist()
+        ctl.step(q, np.zeros(4), x, [0.0] * 3, [0.0] * 3, [0.0] * 3)
+        np.testing.assert_allclose(ctl.torque_n_m, expected, atol=1e-9, err_msg=str(feedforward))
 
 
 def test_observe_shares_the_model_terms_with_the_next_step_only(

@@ -198,6 +198,35 @@ def test_anti_windup_keeps_a_clamped_hand_from_winding_up_the_law() -> None:
     assert off_result.stop_reason.t_s < 9.0  # it diverged while clamped
 
 
+@pytest.mark.parametrize("clamp_s", [2.0, 3.5])
+def test_a_hand_released_away_from_its_path_comes_back_below_the_speed_limit(
+    clamp_s: float,
+) -> None:
+    """Fig. 7's clamp released elsewhere on the circle, 2-6 cm from X_r: the hand returns
+    at the bounded approach speed (no speed-limit stop) and is back within 2 s."""
+    release_s = 4.0 + clamp_s
+    clamp = (
+        f"{{start_s: 4.0, duration_s: {clamp_s},"
+        " stiffness_n_per_m: 3000.0, damping_n_s_per_m: 100.0}"
+    )
+    result, rec, loop = run_loop(
+        ["windup_clamp.yaml"], [f"emulator.world.clamps=[{clamp}]"], duration_s=release_s + 2.5
+    )
+    t = rec.col("t")
+    err = np.linalg.norm(rec.col("x") - rec.col("x_r"), axis=1)
+    assert err[rec.running() & (np.abs(t - release_s) < 0.01)].min() > 0.02  # far off
+    assert result.stop_reason.cause is StopCause.FINISHED, result.stop_reason
+    after = np.flatnonzero(rec.running() & (t > release_s))
+    q, v = rec.col("q"), rec.col("v")
+    speed = [np.linalg.norm(rec.model.jacobian_position(q[i]) @ v[i]) for i in after]  # truth
+    limit = loop.cfg.controller.safety.cartesian_speed_limit_m_per_s
+    assert max(speed) < 0.9 * limit
+    assert err[rec.running() & (t > release_s + 2.0)].max() < 5e-3
+    assert np.all(np.abs(rec.col("current")) <= 3000.0)
+    outside = rec.running() & ~((t >= 4.0) & (t < release_s))
+    assert np.mean(rec.col("c")[outside] == 1.0) >= 0.95
+
+
 # --------------------------------------------------------------------------- safety
 
 

@@ -130,15 +130,20 @@ class AdaptiveGainsConfig:
     forgetting_b: ForgettingConfig
     forgetting_k: ForgettingConfig
     initial_estimates: Literal["model", "zero"]
+    task_gravity_feedforward: bool
 
 
 @dataclass(frozen=True, slots=True)
 class AntiWindupConfig:
-    """Anti-windup compensator, eqs. (10)-(17); ``enabled: false`` runs eqs. (3)-(7) alone."""
+    """Anti-windup compensator, eqs. (10)-(17), and the bound on the approach speed ‖Λe‖
+    (not in the paper); ``enabled: false`` runs eqs. (3)-(7) alone, without either."""
 
     enabled: bool
     k_f_n: float = field(metadata=bounds(gt=0.0))
     delta: float = field(metadata=bounds(gt=0.0))
+    approach_speed_m_per_s: float | None = field(
+        metadata=bounds(gt=0.0, doc="null: ‖Λe‖ unbounded, as in the paper")
+    )
 
 
 @dataclass(frozen=True, slots=True)

@@ -7,14 +7,17 @@ One :meth:`ComplianceController.step` is all the math of one control cycle:
 2. reference model (8): X_d, Ẋ_d, Ẍ_d from X_r, Ẋ_r, Ẍ_r and the sensed F_ext
    (:class:`~berthil.control.reference_model.ReferenceModel`);
 3. errors: e = X_d − X, ė = Ẋ_d − Ẋ, filtered error r = ė + Λe, modified demand
-   Ẋ*_d = Ẋ_d + Λe and Ẍ*_d = Ẍ_d + Λė;
+   Ẋ*_d = Ẋ_d + Λe and Ẍ*_d = Ẍ_d + Λė; with ``anti_windup.approach_speed_m_per_s``
+   = v, Λe is bounded to ‖Λe‖ ≤ v (below);
 4. adaptive Cartesian force (3): F = Â Ẍ*_d + B̂ Ẋ*_d + f̂ + F_ext + (2k + K̂) r;
 5. anti-windup (10), (11), (17): DZ = max(‖F‖ − K_f, 0), c(DZ), F̂ = cF + (1 − c) K_f r/‖r‖;
 6. posture torque T_p (:mod:`berthil.control.posture`) through Nᵀ = I − Jᵀ J̄ᵀ (9),
    J̄ = M⁻¹ Jᵀ A, A = (J M⁻¹ Jᵀ)⁻¹; computed in closed form from J's one-dimensional
    null space n: Nᵀ T_p = M n (nᵀ T_p) / (nᵀ M n), no inverse at all;
-7. joint torque (18): T = Sat(Jᵀ F̂ + Nᵀ T_p), Sat being each drive's ±current limit after
-   torque → current through the drive parameters (:class:`~berthil.drives.DriveSet`);
+7. joint torque (18): T = Sat(Jᵀ F̂ + Nᵀ T_p [+ Jᵀ J̄ᵀ G]), Sat being each drive's ±current
+   limit after torque → current through the drive parameters
+   (:class:`~berthil.drives.DriveSet`); the model's task-space gravity Jᵀ J̄ᵀ G with
+   ``gains.task_gravity_feedforward`` (= G − Nᵀ G, also without an inverse);
 8. adaptation (12)-(16) (or (4)-(7) with the compensator off): each estimate θ of
    f̂, Â, B̂, K̂ follows θ̇ = −K_α θ + K_β c u(r), K_α = K_α0 + K_α1 ‖Ẋ‖ + K_α2 DZ.
 
@@ -32,6 +35,23 @@ One :meth:`ComplianceController.step` is all the math of one control cycle:
   forgets at axis i's rate), as does K_β.
 * Sign of F_ext: the paper's sensed force, −(force on the hand); see
   :mod:`berthil.control.reference_model`.
+
+**Additions to the paper** (both keep the compensator's force limit K_f meaningful when
+the hand is held far from its path, README "Anti-windup"):
+
+* ``gains.task_gravity_feedforward``: the model's task-space gravity J̄ᵀ G(q) is added
+  outside eq. (17)'s blend, and f̂ adapts only what the model misses (payload, model
+  error, friction). The paper's f̂ carries the weight itself (eq. (4)); then the
+  compensator's c → 0 forgets the arm's weight with the rest of f̂ while the hand is
+  held, and F̂'s limit K_f must cover the weight besides the force on the hand. The
+  null-space part Nᵀ G stays the posture torque's (``posture.null_space_gravity``).
+* ``anti_windup.approach_speed_m_per_s`` = v: Λe → v Λe/‖Λe‖ when ‖Λe‖ > v, in r and
+  Ẋ*_d, and Λė → (v/‖Λe‖)(I − u uᵀ) Λė (u = Λe/‖Λe‖, the rate of the bounded vector) in
+  Ẍ*_d. The sliding surface r = 0 then means "approach X_d at v at most", as the
+  velocity saturation of Khatib's operational-space formulation (1987) does: without
+  it r = 0 asks for Λ‖e‖ (2.4 m/s for 3 cm at Λ = 80/s), so eq. (17)'s sliding term
+  K_f r/‖r‖ pushes a released hand on at full force past the speed limit. Part of the
+  anti-windup measures: off with ``anti_windup.enabled: false``.
 
 **Discretisation of the adaptation.** Each θ̇ = −K_α θ + K_β c u is advanced with the
 forgetting term implicit and the drive explicit: θ⁺ = (θ + T K_β c u) / (1 + T K_α).
@@ -143,6 +163,8 @@ class ComplianceController:
         self._fg_uniform = triples.pop() if len(triples) == 1 else None
         aw = config.anti_windup
         self._aw = aw.enabled
+        self._v_cap = aw.approach_speed_m_per_s if aw.enabled else None
+        self._g_task = config.gains.task_gravity_feedforward
         self._k_f = aw.k_f_n
         self._kf2_delta = aw.k_f_n * aw.k_f_n * aw.delta  # K_f² δ and K_f δ of eq. (11)
         self._kf_delta = aw.k_f_n * aw.delta
@@ -154,7 +176,8 @@ class ComplianceController:
         self._p_neg_gain2 = -(2.0 * p.effort_gain_rad)  # −g_U ∇U_p = −2 g_U (∂G/∂q)ᵀ K_m⁻¹ G
         self._p_inv_km = tuple(1.0 / x for x in p.activation_n_m)
         self._p_d = p.damping_n_m_s_per_rad
-        self._p_nsg = p.null_space_gravity
+        # G inside the projection: + Nᵀ G for the posture, − Nᵀ G for Jᵀ J̄ᵀ G = G − Nᵀ G
+        self._ns_g = float(p.enabled and p.null_space_gravity) - float(self._g_task)
         self._p_klim = p.limit_stiffness_n_m_per_rad
         self._p_hi = tuple(u - p.limit_band_rad for u in p.upper_rad)
         self._p_lo = tuple(lo + p.limit_band_rad for lo in p.lower_rad)
@@ -191,10 +214,11 @@ class ComplianceController:
     def reset(self, q_rad: npt.ArrayLike) -> None:
         """Start afresh at the start pose ``q_rad`` (4,) [rad]: X_d = X_r, estimates initial.
 
-        ``gains.initial_estimates``: ``model`` starts f̂ at the model's task-space gravity
-        J̄ᵀ G and Â at the model's A = (J M⁻¹ Jᵀ)⁻¹ (the adaptation starts from the
-        model instead of from nothing: no sag while f̂ builds up), B̂ = K̂ = 0;
-        ``zero`` starts all four at 0.
+        ``gains.initial_estimates``: ``model`` starts Â at the model's
+        A = (J M⁻¹ Jᵀ)⁻¹ and f̂ at the model's task-space gravity J̄ᵀ G, or at 0 when
+        that is fed forward (``gains.task_gravity_feedforward``: f̂ adapts only what the
+        model misses); the adaptation starts from the model instead of from nothing (no
+        sag while f̂ builds up); B̂ = K̂ = 0. ``zero`` starts all four at 0.
 
         Raises:
             SingularConfigurationError: the start pose is singular (``model`` start).
@@ -206,7 +230,7 @@ class ComplianceController:
             q = np.asarray(q_rad, dtype=np.float64)
             a = self._model.cartesian_inertia(q)
             jbar = self._model.dynamically_consistent_inverse(q)
-            self.f_hat = (jbar.T @ self._model.gravity(q)).tolist()
+            self.f_hat = [0.0] * 3 if self._g_task else (jbar.T @ self._model.gravity(q)).tolist()
             self.a_hat = a.tolist()
         else:
             self.f_hat = [0.0] * 3
@@ -280,9 +304,21 @@ class ComplianceController:
         l0, l1, l2 = self._lam
         e0, e1, e2 = d0 - x0, d1 - x1, d2 - x2
         ed0, ed1, ed2 = dd0 - xd0, dd1 - xd1, dd2 - xd2
-        r0, r1, r2 = ed0 + l0 * e0, ed1 + l1 * e1, ed2 + l2 * e2
-        vs0, vs1, vs2 = dd0 + l0 * e0, dd1 + l1 * e1, dd2 + l2 * e2  # Ẋ*_d
-        as0, as1, as2 = ddd0 + l0 * ed0, ddd1 + l1 * ed1, ddd2 + l2 * ed2  # Ẍ*_d
+        le0, le1, le2 = l0 * e0, l1 * e1, l2 * e2  # Λe
+        la0, la1, la2 = l0 * ed0, l1 * ed1, l2 * ed2  # Λė
+        cap = self._v_cap
+        if cap is not None:
+            nn = le0 * le0 + le1 * le1 + le2 * le2
+            if nn > cap * cap:  # approach-speed bound (module doc): ‖Λe‖ → v
+                nle = math.sqrt(nn)
+                sc = cap / nle
+                u0, u1, u2 = le0 / nle, le1 / nle, le2 / nle
+                ul = u0 * la0 + u1 * la1 + u2 * la2
+                la0, la1, la2 = sc * (la0 - u0 * ul), sc * (la1 - u1 * ul), sc * (la2 - u2 * ul)
+                le0, le1, le2 = sc * le0, sc * le1, sc * le2
+        r0, r1, r2 = ed0 + le0, ed1 + le1, ed2 + le2
+        vs0, vs1, vs2 = dd0 + le0, dd1 + le1, dd2 + le2  # Ẋ*_d
+        as0, as1, as2 = ddd0 + la0, ddd1 + la1, ddd2 + la2  # Ẍ*_d
 
         # eq. (3): F = Â Ẍ*_d + B̂ Ẋ*_d + f̂ + F_ext + (2k + K̂) r.
         (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self.a_hat
@@ -322,9 +358,12 @@ class ComplianceController:
             c = 1.0
             fa0, fa1, fa2 = f0, f1, f2
 
-        # Posture torque T_p and its null-space projection, eq. (9).
-        if self._p_on:
+        # Posture torque T_p and its null-space projection, eq. (9); the task-space gravity.
+        if self._p_on or self._g_task:
             g0, g1, g2, g3 = terms.g
+        if not self._p_on:
+            tp0 = tp1 = tp2 = tp3 = 0.0
+        else:
             ik0, ik1, ik2, ik3 = self._p_inv_km
             w0, w1, w2, w3 = g0 * ik0, g1 * ik1, g2 * ik2, g3 * ik3  # K_m⁻¹ G
             (h00, h01, h02, h03), (h10, h11, h12, h13), (h20, h21, h22, h23), (
@@ -354,8 +393,10 @@ class ComplianceController:
                 tp3 -= kl * (q3 - hi3)
             elif q3 < lo3:
                 tp3 += kl * (lo3 - q3)
-            if self._p_nsg:
-                tp0, tp1, tp2, tp3 = tp0 + g0, tp1 + g1, tp2 + g2, tp3 + g3
+        if self._p_on or self._g_task:
+            nsg = self._ns_g  # Nᵀ (T_p ± G), see __init__
+            if nsg != 0.0:
+                tp0, tp1, tp2, tp3 = tp0 + nsg * g0, tp1 + nsg * g1, tp2 + nsg * g2, tp3 + nsg * g3
             # eq. (9), Nᵀ = I − Jᵀ J̄ᵀ. J (3×4) has a one-dimensional null space spanned
             # by n, n_j = (−1)^j det(J without column j); N = I − J̄ J projects onto it
             # along range(M⁻¹ Jᵀ), so N = n nᵀ M / (nᵀ M n) and Nᵀ T_p = M n (nᵀ T_p)/(nᵀ M n).
@@ -386,11 +427,13 @@ class ComplianceController:
             s = (n0 * tp0 + n1 * tp1 + n2 * tp2 + n3 * tp3) / (
                 n0 * mn0 + n1 * mn1 + n2 * mn2 + n3 * mn3
             )
-            # eq. (18) argument: Jᵀ F̂ + Nᵀ T_p.
+            # eq. (18) argument: Jᵀ F̂ + Nᵀ T_p (+ Jᵀ J̄ᵀ G = G − Nᵀ G).
             t0 = j00 * fa0 + j10 * fa1 + j20 * fa2 + s * mn0
             t1 = j01 * fa0 + j11 * fa1 + j21 * fa2 + s * mn1
             t2 = j02 * fa0 + j12 * fa1 + j22 * fa2 + s * mn2
             t3 = j03 * fa0 + j13 * fa1 + j23 * fa2 + s * mn3
+            if self._g_task:
+                t0, t1, t2, t3 = t0 + g0, t1 + g1, t2 + g2, t3 + g3
         else:
             t0 = j00 * fa0 + j10 * fa1 + j20 * fa2  # T = Jᵀ F̂
             t1 = j01 * fa0 + j11 * fa1 + j21 * fa2

@@ -4,20 +4,16 @@
 # used (controller.estimate.f_ext_enabled: false): with it the compliant demand follows
 # the clamp and nothing winds up (and a 3000 N/m contact against C_s = 20 N·s/m rings at
 # ~6 Hz until the speed limit stops the arm); without it the law is a stiff position
-# controller whose error grows while the reference moves on, so the currents saturate.
-# The clamp lasts one period of the 0.2 Hz circle, so X_r is back at the clamped point at
-# the release. Released elsewhere on the circle (2-7.5 s clamps, measured) the hand, 2-6 cm
-# from X_r with every current at its limit, leaps free faster than the 250 mm/s speed limit
-# and the safety layer stops the arm at the release (README "Experiments").
+# controller whose error grows while the reference moves on.
+# Any clamp time works: the hand, released 2-6 cm from X_r, comes back at the bounded
+# approach speed (controller.anti_windup.approach_speed_m_per_s) below the 250 mm/s speed
+# limit (README "Anti-windup"; tests/test_loop.py releases it elsewhere on the circle).
 controller:
   duration_s: 14.0
-  anti_windup:
-    k_f_n: 40.0
-    delta: 0.5
   estimate:
     f_ext_enabled: false
   safety:                     # room for the run without the compensator to wind up (with it,
-    f_hat_bound_n: 10000.0    # ||f̂|| stays near 30 N and ||K̂|| below 1): the comparison needs
+    f_hat_bound_n: 10000.0    # ||f̂|| stays below K_f and ||K̂|| below 1): the comparison needs
     k_hat_bound_n_s_per_m: 10000.0  # to see how far they grow; the speed limit still applies
 emulator:
   world:
