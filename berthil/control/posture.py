@@ -11,9 +11,9 @@ and eq. (9) applies it through Nᵀ = I − Jᵀ J̄ᵀ, so it cannot move the h
 
 * ``−g_U ∇U_p`` (``effort_gain_rad``): the paper's effort minimisation;
 * ``[G]`` (``null_space_gravity``): the model's gravity, of which Nᵀ keeps only the
-  null-space part (the task part is f̂'s job, eq. (4)). Without it the null-space
-  motion is driven by gravity and settles near the potential-energy minimum of the
-  self-motion instead of the effort minimum;
+  null-space part (the task part is the law's feed-forward, or f̂'s, eq. (4)). Without
+  it the null-space motion is driven by gravity and settles near the potential-energy
+  minimum of the self-motion instead of the effort minimum;
 * ``−k_lim ∇B`` with B = ½ Σ max(0, band − distance to a limit)²: a spring that only
   acts within ``limit_band_deg`` of a joint limit. An addition to the paper: on this
   arm the effort minimum of the self-motion lies at the humeral-rotation and flexion
