@@ -56,7 +56,7 @@ controller:                   # the adaptive compliance controller (berthil/cont
                                     # what the model misses (false: f̂ carries the weight, the paper's eq. (4))
   anti_windup:                # eqs. (10)-(17)
     enabled: true             # false: eqs. (3)-(7) alone (F̂ = F, c = 1, ‖Λe‖ unbounded), for comparison
-    k_f_n: 16.0               # K_f: artificial limit on ||F||, eq. (10); Jᵀ F̂ + G stays inside ±3000 mA (the paper's rule)
+    k_f_n: 16.0               # K_f: artificial limit on ||F||, eq. (10); keeps Jᵀ F̂ + G inside ±3000 mA for most directions (README)
     delta: 0.5                # δ of the scheduling element c, eq. (11)
     approach_speed_m_per_s: 0.05  # ‖Λe‖ bound in r and Ẋ*_d: a far-off hand returns at this speed (README "Anti-windup"); null: none
   posture:                    # T_p of eq. (9), projected by Nᵀ = I − Jᵀ J̄ᵀ
