@@ -58,7 +58,7 @@ controller:                   # the adaptive compliance controller (berthil/cont
     enabled: true             # false: eqs. (3)-(7) alone (F̂ = F, c = 1, ‖Λe‖ unbounded), for comparison
     k_f_n: 16.0               # K_f: artificial limit on ||F||, eq. (10); keeps Jᵀ F̂ + G inside ±3000 mA for most directions (README)
     delta: 0.5                # δ of the scheduling element c, eq. (11)
-    approach_speed_m_per_s: 0.05  # ‖Λe‖ bound in r and Ẋ*_d: a far-off hand returns at this speed (README "Anti-windup"); null: none
+    approach_speed_m_per_s: 0.05  # ‖Λe‖ bound in r and Ẋ*_d: a far-off hand returns at this speed (README "The controller"); null: none
   posture:                    # T_p of eq. (9), projected by Nᵀ = I − Jᵀ J̄ᵀ
     enabled: true
     effort_gain_rad: 2.0      # T_p = −gain ∇U_p, U_p = Gᵀ K_m⁻¹ G [N·m]; the self-motion settles in ~5 s

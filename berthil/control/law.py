@@ -37,7 +37,7 @@ One :meth:`ComplianceController.step` is all the math of one control cycle:
   :mod:`berthil.control.reference_model`.
 
 **Additions to the paper** (both keep the compensator's force limit K_f meaningful when
-the hand is held far from its path, README "Anti-windup"):
+the hand is held far from its path, README "The controller", "Experiments"):
 
 * ``gains.task_gravity_feedforward``: the model's task-space gravity J̄ᵀ G(q) is added
   outside eq. (17)'s blend, and f̂ adapts only what the model misses (payload, model

@@ -7,7 +7,7 @@
 # controller whose error grows while the reference moves on.
 # Any clamp time works: the hand, released 2-6 cm from X_r, comes back at the bounded
 # approach speed (controller.anti_windup.approach_speed_m_per_s) below the 250 mm/s speed
-# limit (README "Anti-windup"; tests/test_loop.py releases it elsewhere on the circle).
+# limit (README "Experiments"; tests/test_loop.py releases it elsewhere on the circle).
 controller:
   duration_s: 14.0
   estimate:
