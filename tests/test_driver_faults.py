@@ -182,6 +182,10 @@ def test_out_of_range_commands_are_clamped_to_each_drive_limit_and_flagged(
         np.testing.assert_array_equal(report.current_ma, [0, 1500, -2, -2])
         assert not report.clamped.any()
         assert rig.client.health().clamped_commands == 3
+        # an integer array is clamped and rounded as its floats (huge values too)
+        _, report = rig.cycle(np.array([2**62, -(2**62), 1, -1], dtype=np.int64))
+        np.testing.assert_array_equal(report.current_ma, [3000, -1500, 1, -1])
+        assert report.clamped.tolist() == [True, True, False, False]
         every_current = [c.current_ma for n in ALL for c in rig.fake.commands(n)]
         assert max(abs(c) for c in every_current) <= 3000
 

@@ -898,14 +898,16 @@ class DriveClient:
         if -self._min_limit <= min(currents) and max(currents) <= self._min_limit:
             # Within every drive's limit (the common case): nothing to clamp, the loop below
             # would round each value and flag none.
-            return self._send_all(list(map(round, currents)), control)
+            return self._send_all(list(map(_round_half_even, currents)), control)
         sent: list[int] = []
         clamped: list[bool] = []
         for value, limit in zip(currents, self._limit_list, strict=True):
             over = value > limit or value < -limit
             clamped.append(over)
             # round half to even, as np.rint; then within the limit
-            sent.append(round(limit if value > limit else -limit if value < -limit else value))
+            sent.append(
+                _round_half_even(limit if value > limit else -limit if value < -limit else value)
+            )
         if True in clamped:
             self._health.bus.clamped_commands += clamped.count(True)
             return self._send_all(sent, control, clamped=np.array(clamped, dtype=bool))
@@ -1113,21 +1115,30 @@ _HEALTHY_STATUS = frozenset(
 )
 """TPDO1 status values :func:`judge_cycle` finds nothing in while enabled (4 bits)."""
 
+_round_half_even = float.__round__
+"""``round`` of a float (half to even, as ``np.rint``), called as the method itself: the
+builtin looks ``__round__`` up on every call, which costs more than the rounding."""
+
 _REAL_DTYPE_KINDS = frozenset("fiu")
 """numpy dtype kinds of a current command: floating, signed and unsigned integer."""
 
 
 def _real_values(current_ma: object, n: int) -> list[float] | str:
-    """``current_ma`` as ``n`` Python numbers [mA], or why it is no real command of shape (n,).
+    """``current_ma`` as ``n`` Python floats [mA], or why it is no real command of shape (n,).
 
     Finiteness is the caller's check (it names the drives). Nothing is converted from
-    text: ``"1500"`` is refused like ``"abc"``; ``True`` is no current either.
+    text: ``"1500"`` is refused like ``"abc"``; ``True`` is no current either. Floats
+    always (an integer array's too), so the caller rounds them with
+    :data:`_round_half_even` (every integer current a drive takes is exact in a float).
     """
     if isinstance(current_ma, np.ndarray):
-        if current_ma.dtype.kind not in _REAL_DTYPE_KINDS:
+        kind = current_ma.dtype.kind
+        if kind not in _REAL_DTYPE_KINDS:
             return f"expected real numbers, got an array of dtype {current_ma.dtype}"
         if current_ma.shape != (n,):
             return f"expected shape ({n},), got {current_ma.shape}"
+        if kind != "f":
+            current_ma = current_ma.astype(np.float64)
         values: list[float] = current_ma.tolist()
         return values
     if not isinstance(current_ma, (list, tuple)):
