@@ -186,6 +186,10 @@ def test_out_of_range_commands_are_clamped_to_each_drive_limit_and_flagged(
         _, report = rig.cycle(np.array([2**62, -(2**62), 1, -1], dtype=np.int64))
         np.testing.assert_array_equal(report.current_ma, [3000, -1500, 1, -1])
         assert report.clamped.tolist() == [True, True, False, False]
+        # finite values whose sum overflows are commands (clamped), not refused
+        _, report = rig.cycle(np.array([1e308, 1e308, -1e308, 0.0]))
+        np.testing.assert_array_equal(report.current_ma, [3000, 1500, -3000, 0])
+        assert report.applied and report.clamped.tolist() == [True, True, True, False]
         every_current = [c.current_ma for n in ALL for c in rig.fake.commands(n)]
         assert max(abs(c) for c in every_current) <= 3000
 

@@ -884,7 +884,10 @@ class DriveClient:
             self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
             raise CommandError((), (), currents)
-        if not all(map(math.isfinite, currents)):
+        # Finite, the common case, told by one sum: total - total is 0.0 unless a value is
+        # NaN or inf (or the sum overflows); only then is each value looked at.
+        total = sum(currents)
+        if total - total != 0.0 and not all(map(math.isfinite, currents)):
             self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
             bad = [not math.isfinite(v) for v in currents]
@@ -895,7 +898,8 @@ class DriveClient:
             )
         if not enabled:
             return self._send_all(self._zero_list, 0, applied=False)
-        if -self._min_limit <= min(currents) and max(currents) <= self._min_limit:
+        ordered = sorted(currents)  # smallest and largest in one call (min() + max() cost more)
+        if -self._min_limit <= ordered[0] and ordered[-1] <= self._min_limit:
             # Within every drive's limit (the common case): nothing to clamp, the loop below
             # would round each value and flag none.
             return self._send_all(list(map(_round_half_even, currents)), control)
