@@ -732,12 +732,12 @@ def answer_sync_into(
     positions, velocities, bridges, currents, saturations = readings
     slow: list[Frame] | None = None
     sent = 0
-    for drive, position_counts, velocity_mrad_s, bridge_counts, current_ma, saturated in zip(
-        drives, positions, velocities, bridges, currents, saturations, strict=True
-    ):
+    # By index, not a zip of six: a zip's set-up costs more than the lookups (each reading
+    # list has one entry per drive, SensorReadings.lists; a short one raises IndexError).
+    for i, drive in enumerate(drives):
         if drive.nmt_state is not _OPERATIONAL:
             continue  # PDOs are exchanged only in OPERATIONAL
-        drive._bridge_warning = saturated
+        drive._bridge_warning = saturations[i]
         drive.stats.syncs += 1
         count = drive._sync_count = drive._sync_count + 1
         alive = drive._alive_fast
@@ -755,9 +755,9 @@ def answer_sync_into(
             encode_feedback_fast_values(
                 cob_id,
                 drive.node_id,
-                position_counts,
-                velocity_mrad_s,
-                bridge_counts,
+                positions[i],
+                velocities[i],
+                bridges[i],
                 status,
                 alive,
                 True,  # saturate the readings to their fields, as the drive does
@@ -767,7 +767,7 @@ def answer_sync_into(
         if not count % drive.params.tpdo2_transmission_type:
             if slow is None:
                 slow = []
-            slow.append(drive._tpdo2(current_ma, enabled))
+            slow.append(drive._tpdo2(currents[i], enabled))
     if slow is not None:
         for cob_id, data in slow:
             send(cob_id, data)
