@@ -884,10 +884,11 @@ class DriveClient:
             self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
             raise CommandError((), (), currents)
-        # Finite, the common case, told by one sum: total - total is 0.0 unless a value is
-        # NaN or inf (or the sum overflows); only then is each value looked at.
-        total = sum(currents)
-        if total - total != 0.0 and not all(map(math.isfinite, currents)):
+        # Rounded first, which also tells finite values (the common case) from NaN
+        # (ValueError) and inf (OverflowError): only then is each value looked at.
+        try:
+            rounded = list(map(_round_half_even, currents))
+        except (ValueError, OverflowError):
             self._health.bus.refused_commands += 1
             self._send_all(self._zero_list, control, applied=False)
             bad = [not math.isfinite(v) for v in currents]
@@ -895,14 +896,14 @@ class DriveClient:
                 tuple(n for n, b in zip(self.node_ids, bad, strict=True) if b),
                 tuple(v for v, b in zip(currents, bad, strict=True) if b),
                 "not a finite number",
-            )
+            ) from None
         if not enabled:
             return self._send_all(self._zero_list, 0, applied=False)
         ordered = sorted(currents)  # smallest and largest in one call (min() + max() cost more)
         if -self._min_limit <= ordered[0] and ordered[-1] <= self._min_limit:
             # Within every drive's limit (the common case): nothing to clamp, the loop below
             # would round each value and flag none.
-            return self._send_all(list(map(_round_half_even, currents)), control)
+            return self._send_all(rounded, control)
         sent: list[int] = []
         clamped: list[bool] = []
         for value, limit in zip(currents, self._limit_list, strict=True):
