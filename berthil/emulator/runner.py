@@ -359,7 +359,11 @@ class EmulatedArm:
         if take is None:  # set with the bus
             raise EmulatorError("the emulated arm has no bus: open() it first")
         handled = 0
-        with self._lock:
+        lock = self._lock
+        # acquire / release, not ``with``: the with statement's __enter__ and __exit__
+        # lookups cost more than the lock itself, once per cycle in lock-step
+        lock.acquire()
+        try:
             lockstep = self._lockstep
             if not lockstep:
                 self._tick_due()
@@ -384,6 +388,8 @@ class EmulatedArm:
                     f"{type(exc).__name__}: {exc}",
                     channel=str(self._require_bus().channel_info),
                 ) from exc
+        finally:
+            lock.release()
         return handled
 
     def _reader(self) -> FrameReader:
