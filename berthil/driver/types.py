@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import FrozenInstanceError
 from enum import Enum
+from operator import mul
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -95,6 +96,9 @@ _FIELDS = (
 _ARRAY_FIELDS = _FIELDS[4:17]
 _ARRAY_INDEX = {name: k for k, name in enumerate(_ARRAY_FIELDS)}
 _N_ARRAYS = len(_ARRAY_FIELDS)
+_F8 = np.dtype(np.float64)
+_MILLI = (1e-3).__mul__
+"""``v * 1e-3`` (the same product) as one C call: mrad/s to rad/s."""
 _ST_ENABLED = int(StatusBit.OPERATION_ENABLED)
 _ST_FAULT = int(StatusBit.FAULT)
 _ST_LIMIT = int(StatusBit.CURRENT_LIMIT_ACTIVE)
@@ -243,13 +247,10 @@ class FeedbackSet(_FeedbackSetSlots):
         if raw is None:  # built from arrays: all are there
             raise AttributeError(_ARRAY_FIELDS[k])
         a: npt.NDArray[Any]
-        if k == 0:
-            a = np.array(
-                [p * r for p, r in zip(raw.position_counts, raw.rad_per_count, strict=True)],
-                dtype=np.float64,
-            )
+        if k == 0:  # (q and v are read every cycle: C-level maps, the dtype positional)
+            a = np.array([*map(mul, raw.position_counts, raw.rad_per_count)], _F8)
         elif k == 1:
-            a = np.array([v * 1e-3 for v in raw.velocity_mrad_s], dtype=np.float64)
+            a = np.array([*map(_MILLI, raw.velocity_mrad_s)], _F8)
         elif k == 2:
             a = np.array(raw.bridge_counts, dtype=np.int64)
         elif k == 3:
