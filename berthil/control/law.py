@@ -361,39 +361,38 @@ class ComplianceController:
         # Posture torque T_p and its null-space projection, eq. (9); the task-space gravity.
         if self._p_on or self._g_task:
             g0, g1, g2, g3 = terms.g
-        if not self._p_on:
-            tp0 = tp1 = tp2 = tp3 = 0.0
-        else:
-            ik0, ik1, ik2, ik3 = self._p_inv_km
-            w0, w1, w2, w3 = g0 * ik0, g1 * ik1, g2 * ik2, g3 * ik3  # K_m⁻¹ G
-            (h00, h01, h02, h03), (h10, h11, h12, h13), (h20, h21, h22, h23), (
-                h30, h31, h32, h33
-            ) = terms.dg  # fmt: skip
-            ngu, dmp, kl = self._p_neg_gain2, self._p_d, self._p_klim
-            lo0, lo1, lo2, lo3 = self._p_lo
-            hi0, hi1, hi2, hi3 = self._p_hi
-            # −g_U ∇U_p, ∇U_p = 2 (∂G/∂q)ᵀ K_m⁻¹ G; −k_lim ∇B; −D q̇.
-            tp0 = ngu * (h00 * w0 + h10 * w1 + h20 * w2 + h30 * w3) - dmp * v0
-            tp1 = ngu * (h01 * w0 + h11 * w1 + h21 * w2 + h31 * w3) - dmp * v1
-            tp2 = ngu * (h02 * w0 + h12 * w1 + h22 * w2 + h32 * w3) - dmp * v2
-            tp3 = ngu * (h03 * w0 + h13 * w1 + h23 * w2 + h33 * w3) - dmp * v3
-            if q0 > hi0:
-                tp0 -= kl * (q0 - hi0)
-            elif q0 < lo0:
-                tp0 += kl * (lo0 - q0)
-            if q1 > hi1:
-                tp1 -= kl * (q1 - hi1)
-            elif q1 < lo1:
-                tp1 += kl * (lo1 - q1)
-            if q2 > hi2:
-                tp2 -= kl * (q2 - hi2)
-            elif q2 < lo2:
-                tp2 += kl * (lo2 - q2)
-            if q3 > hi3:
-                tp3 -= kl * (q3 - hi3)
-            elif q3 < lo3:
-                tp3 += kl * (lo3 - q3)
-        if self._p_on or self._g_task:
+            if not self._p_on:
+                tp0 = tp1 = tp2 = tp3 = 0.0
+            else:
+                ik0, ik1, ik2, ik3 = self._p_inv_km
+                w0, w1, w2, w3 = g0 * ik0, g1 * ik1, g2 * ik2, g3 * ik3  # K_m⁻¹ G
+                (h00, h01, h02, h03), (h10, h11, h12, h13), (h20, h21, h22, h23), (
+                    h30, h31, h32, h33
+                ) = terms.dg  # fmt: skip
+                ngu, dmp, kl = self._p_neg_gain2, self._p_d, self._p_klim
+                lo0, lo1, lo2, lo3 = self._p_lo
+                hi0, hi1, hi2, hi3 = self._p_hi
+                # −g_U ∇U_p, ∇U_p = 2 (∂G/∂q)ᵀ K_m⁻¹ G; −k_lim ∇B; −D q̇.
+                tp0 = ngu * (h00 * w0 + h10 * w1 + h20 * w2 + h30 * w3) - dmp * v0
+                tp1 = ngu * (h01 * w0 + h11 * w1 + h21 * w2 + h31 * w3) - dmp * v1
+                tp2 = ngu * (h02 * w0 + h12 * w1 + h22 * w2 + h32 * w3) - dmp * v2
+                tp3 = ngu * (h03 * w0 + h13 * w1 + h23 * w2 + h33 * w3) - dmp * v3
+                if q0 > hi0:
+                    tp0 -= kl * (q0 - hi0)
+                elif q0 < lo0:
+                    tp0 += kl * (lo0 - q0)
+                if q1 > hi1:
+                    tp1 -= kl * (q1 - hi1)
+                elif q1 < lo1:
+                    tp1 += kl * (lo1 - q1)
+                if q2 > hi2:
+                    tp2 -= kl * (q2 - hi2)
+                elif q2 < lo2:
+                    tp2 += kl * (lo2 - q2)
+                if q3 > hi3:
+                    tp3 -= kl * (q3 - hi3)
+                elif q3 < lo3:
+                    tp3 += kl * (lo3 - q3)
             nsg = self._ns_g  # Nᵀ (T_p ± G), see __init__
             if nsg != 0.0:
                 tp0, tp1, tp2, tp3 = tp0 + nsg * g0, tp1 + nsg * g1, tp2 + nsg * g2, tp3 + nsg * g3
