@@ -4,4 +4,8 @@ Data flows bus → driver → controller → driver → bus; state → telemetry
 See README.md for the layout.
 """
 
+from berthil import _native
+
+_native.install()  # compiled or interpreted per-frame modules, before any is imported
+
 __version__ = "0.1.0"

@@ -83,7 +83,9 @@ def batches(node_ids: tuple[int, ...]) -> list[list[BusFrame]]:
 
 
 def drive_state(drive: EmulatedDrive) -> dict[str, object]:
-    state = {name: getattr(drive, name) for name in EmulatedDrive.__slots__}
+    # (a class compiled by mypyc lists its attributes in __mypyc_attrs__, not __slots__)
+    names = getattr(EmulatedDrive, "__slots__", None) or EmulatedDrive.__mypyc_attrs__  # type: ignore[attr-defined]
+    state = {name: getattr(drive, name) for name in names if not name.startswith("__")}
     state["stats"] = repr(drive.stats)
     state["params"] = repr(drive.params)
     state["_command_check"] = drive._command_check.expected

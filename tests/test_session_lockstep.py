@@ -116,6 +116,8 @@ def test_sdo_read_between_cycles_in_lockstep() -> None:
         fb = session.start()
         fb = session.step(np.zeros(4))
         assert session.sdo_read(2, 0x1018, 1) == 0x42455254  # vendor id
+        # numpy's integers too (compiled or interpreted: berthil._native)
+        assert session.sdo_read(np.int64(2), np.uint16(0x1018), np.int8(1)) == 0x42455254  # type: ignore[arg-type]
         assert session.sdo_read(3, 0x2201) == session.cfg.driver.command_watchdog_time_ms
         fb = session.step(np.zeros(4))
         assert fb.ok

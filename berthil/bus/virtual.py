@@ -169,16 +169,18 @@ class FastVirtualBus(VirtualBus):
     def __init__(self, channel: Any = "channel-0", **kwargs: Any) -> None:
         if kwargs.get("rx_queue_size"):
             raise ValueError("FastVirtualBus has an unbounded receive queue (rx_queue_size=0)")
+        # The filters as _apply_filters keeps them (python-can's __init__ sets them; set here
+        # first, as instance attributes: a compiled class has no class-level defaults).
+        self._match_all: bool = True
+        self._exact_std: frozenset[int] = frozenset()
+        self._exact_ext: frozenset[int] = frozenset()
+        self._masked: tuple[tuple[int, int, bool | None], ...] = ()
         super().__init__(channel=channel, **kwargs)
         fast = FrameQueue()
         with can.interfaces.virtual.channels_lock:
             self.channel[self.channel.index(self.queue)] = fast  # type: ignore[call-overload]
             self.queue = fast  # type: ignore[assignment]
 
-    _match_all: bool = True
-    _exact_std: frozenset[int] = frozenset()
-    _exact_ext: frozenset[int] = frozenset()
-    _masked: tuple[tuple[int, int, bool | None], ...] = ()
 
     def _apply_filters(self, filters: Any) -> None:
         """Precompute the filters (called by ``set_filters``): exact ids into sets."""
@@ -299,7 +301,7 @@ class FastVirtualBus(VirtualBus):
             elif match_all or self._accepts(got):
                 return got
 
-    def send_frame(self, cob_id: int, data: bytes) -> None:
+    def send_frame(self, cob_id: int, data: bytes | bytearray | memoryview) -> None:
         """Send a classic data frame with an 11-bit ``cob_id`` without a message to copy.
 
         The same as ``send(can.Message(arbitration_id=cob_id, data=data,
@@ -322,7 +324,9 @@ class FastVirtualBus(VirtualBus):
             return
         self._fan_out((frame,), peers)
 
-    def send_frames(self, cob_ids: Sequence[int], datas: Sequence[bytes]) -> None:
+    def send_frames(
+        self, cob_ids: Sequence[int], datas: Sequence[bytes | bytearray | memoryview]
+    ) -> None:
         """Send classic data frames with 11-bit ids as one burst: ``cob_ids[k]`` with
         ``datas[k]``, in order, one time stamp for all.
 

@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Hardware-in-the-loop bridge for the BERT II arm: CAN drivers, "
         "MuJoCo drive emulator, adaptive compliance controller.",
     )
+    parser.add_argument(
+        "--version", action="version", version=_version(), help="version and build, then exit"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     run_cmd.register(sub)
     model_cmd.register(sub)
@@ -45,6 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
     monitor_cmd.register(sub)
     report_cmd.register(sub)
     return parser
+
+
+def _version() -> str:
+    """``berthil 0.1.0 (per-frame modules compiled: mypyc, 6 modules)`` or ``interpreted``."""
+    from berthil import __version__, _native
+
+    decision = _native.status()
+    mode = "compiled" if decision.compiled else "interpreted"
+    return f"berthil {__version__} (per-frame modules {mode}: {decision.reason})"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -93,10 +93,11 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import time
 from collections import deque
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, SupportsIndex
 
 import can
 import numpy as np
@@ -522,8 +523,12 @@ class DriveClient:
         except CanopenSdoError as exc:
             raise SdoError(node_id, index, sub, f"write {value}: {exc}") from exc
 
-    def sdo_read(self, node_id: int, index: int, subindex: int = 0) -> int:
+    def sdo_read(
+        self, node_id: SupportsIndex, index: SupportsIndex, subindex: SupportsIndex = 0
+    ) -> int:
         """Read an integer object from a drive by SDO (any state after :meth:`connect`).
+
+        ``node_id``, ``index`` and ``subindex`` are integers (numpy's included).
 
         The wait for the response reads the bus in this thread (lock-step: runs the
         idle hook), dispatching every other frame as usual, so this is safe between
@@ -533,8 +538,9 @@ class DriveClient:
             SdoError: timeout, abort, or the object is not in the EDS.
             BusError: the request could not be sent or the bus failed.
         """
-        self._require_node(node_id, "sdo_read")
-        return self._sdo_read(node_id, index, subindex)
+        node, idx, sub = operator.index(node_id), operator.index(index), operator.index(subindex)
+        self._require_node(node, "sdo_read")
+        return self._sdo_read(node, idx, sub)
 
     def _require_node(self, node_id: int, op: str) -> None:
         if self._state in (DriverState.DISCONNECTED, DriverState.CLOSED):

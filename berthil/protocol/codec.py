@@ -41,7 +41,7 @@ from collections.abc import Mapping, Sequence
 from enum import Enum, IntEnum, IntFlag
 from struct import Struct
 from struct import error as StructError
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from berthil.errors import ProtocolError
 from berthil.protocol.crc import CRC8_RESIDUE, CRC8_TABLE, CRC8_XOR_OUT, e2e_seed_for_cob_id
@@ -109,6 +109,13 @@ COMMAND_WATCHDOG_MS_DEFAULT: int = 20
 """Default command (RPDO1) watchdog time, object 0x2201 [ms]."""
 CURRENT_LIMIT_MA_DEFAULT: int = 3000
 """Default drive current limit, object 0x2202 [mA]."""
+
+
+IntField = Any
+"""A field or node id as the frame functions take it: an ``int`` (or an object with
+``__index__`` where the field says so). Anything else is refused at run time with a
+:class:`ProtocolError` naming the field, so the annotation leaves the value unchecked: the
+compiled build (``berthil._native``) must not refuse it first with a bare ``TypeError``."""
 
 
 class ControlBit(IntFlag):
@@ -566,7 +573,9 @@ _COMMAND_ERRORS = (*_ENCODE_ERRORS, IndexError)
 """(:func:`_pack_commands` also indexes the CRC table with a byte it has not checked.)"""
 
 
-def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, alive: int) -> bytes:
+def _pack_command(
+    cob_id: int, node_id: int, current_ma: IntField, control: IntField, alive: IntField
+) -> bytes:
     """RPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the fields
     as :func:`encode_command` (:func:`_pack_commands` of one frame)."""
     return _pack_commands((cob_id,), (node_id,), (current_ma,), control, (alive,))[0]
@@ -575,9 +584,9 @@ def _pack_command(cob_id: int, node_id: int, current_ma: int, control: int, aliv
 def _pack_commands(
     cob_ids: Sequence[int],
     node_ids: Sequence[int],
-    currents_ma: Sequence[int],
-    control: int,
-    alives: Sequence[int],
+    currents_ma: Sequence[IntField],
+    control: IntField,
+    alives: Sequence[IntField],
 ) -> list[bytes]:
     """The RPDO1s of one cycle, in order: frame k has COB-ID ``cob_ids[k]`` of
     ``node_ids[k]`` (checked by the caller once), ``currents_ma[k]``, ``control`` (every
@@ -667,11 +676,11 @@ def _unpack_command(
 def _pack_feedback_fast(
     cob_id: int,
     node_id: int,
-    position_counts: int,
-    velocity_mrad_s: int,
-    bridge_counts: int,
-    status: int,
-    alive: int,
+    position_counts: IntField,
+    velocity_mrad_s: IntField,
+    bridge_counts: IntField,
+    status: IntField,
+    alive: IntField,
     saturate: bool,
 ) -> bytes:
     """TPDO1 with COB-ID ``cob_id`` of ``node_id`` (checked by the caller once); the
@@ -744,7 +753,12 @@ def _unpack_feedback_fast(
 
 
 def _pack_feedback_slow(
-    cob_id: int, node_id: int, current_ma: int, statusword: int, alive: int, saturate: bool
+    cob_id: int,
+    node_id: int,
+    current_ma: IntField,
+    statusword: IntField,
+    alive: IntField,
+    saturate: bool,
 ) -> bytes:
     try:
         if INT16_MIN <= current_ma <= INT16_MAX and 0 <= statusword <= 0xFFFF and 0 <= alive <= 15:
@@ -786,12 +800,12 @@ def _unpack_feedback_slow(
 # --------------------------------------------------------------------------- saturation
 
 
-def saturate_current_ma(current_ma: int) -> int:
+def saturate_current_ma(current_ma: IntField) -> int:
     """Clamp an integer current to the INT16 field [mA]."""
     return _int_field(current_ma, "current_ma", INT16_MIN, INT16_MAX, None, None, True)
 
 
-def saturate_position_counts(position_counts: int) -> int:
+def saturate_position_counts(position_counts: IntField) -> int:
     """Clamp an integer position to the signed 18-bit field [counts]."""
     return _int_field(
         position_counts,
@@ -804,7 +818,7 @@ def saturate_position_counts(position_counts: int) -> int:
     )
 
 
-def saturate_velocity_mrad_s(velocity_mrad_s: int) -> int:
+def saturate_velocity_mrad_s(velocity_mrad_s: IntField) -> int:
     """Clamp an integer velocity to the signed 14-bit field [mrad/s] (±8.191 rad/s)."""
     return _int_field(
         velocity_mrad_s,
@@ -817,7 +831,7 @@ def saturate_velocity_mrad_s(velocity_mrad_s: int) -> int:
     )
 
 
-def saturate_bridge_counts(bridge_counts: int) -> int:
+def saturate_bridge_counts(bridge_counts: IntField) -> int:
     """Clamp an integer bridge reading to the INT16 field [ADC counts]."""
     return _int_field(bridge_counts, "bridge_counts", INT16_MIN, INT16_MAX, None, None, True)
 
@@ -836,7 +850,7 @@ def decode_sync(data: bytes | bytearray | memoryview) -> None:
         raise _length_error("SYNC", data, DLC_SYNC, COB_ID_SYNC, None)
 
 
-def encode_nmt(command: int, node_id: int = 0) -> bytes:
+def encode_nmt(command: IntField, node_id: IntField = 0) -> bytes:
     """NMT command (COB-ID 0x000) for one node or, with ``node_id`` 0, for all nodes."""
     command = _int_field(command, "command", 0, 0xFF, COB_ID_NMT, None)
     if command not in _NMT_COMMANDS:
@@ -865,7 +879,9 @@ def decode_nmt(data: bytes | bytearray | memoryview) -> NmtFrame:
     return NmtFrame(command, node_id)
 
 
-def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> bytes:
+def encode_command(
+    node_id: IntField, current_ma: IntField, control: IntField, alive: IntField
+) -> bytes:
     """RPDO1 current command, master -> drive (COB-ID 0x200 + node, DLC 4).
 
     Args:
@@ -880,7 +896,7 @@ def encode_command(node_id: int, current_ma: int, control: int, alive: int) -> b
     return _pack_command(COB_ID_RPDO1_BASE + node_id, node_id, current_ma, control, alive)
 
 
-def decode_command(node_id: int, data: bytes | bytearray | memoryview) -> Command:
+def decode_command(node_id: IntField, data: bytes | bytearray | memoryview) -> Command:
     """Decode an RPDO1 current command (drive side); checks DLC, CRC and the control bits."""
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise _node_error(node_id, "RPDO1 command")
@@ -888,12 +904,12 @@ def decode_command(node_id: int, data: bytes | bytearray | memoryview) -> Comman
 
 
 def encode_feedback_fast(
-    node_id: int,
-    position_counts: int,
-    velocity_mrad_s: int,
-    bridge_counts: int,
-    status: int,
-    alive: int,
+    node_id: IntField,
+    position_counts: IntField,
+    velocity_mrad_s: IntField,
+    bridge_counts: IntField,
+    status: IntField,
+    alive: IntField,
     *,
     saturate: bool = False,
 ) -> bytes:
@@ -923,7 +939,7 @@ def encode_feedback_fast(
     )
 
 
-def decode_feedback_fast(node_id: int, data: bytes | bytearray | memoryview) -> FeedbackFast:
+def decode_feedback_fast(node_id: IntField, data: bytes | bytearray | memoryview) -> FeedbackFast:
     """Decode a TPDO1 fast feedback frame (master side); checks DLC and CRC."""
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise _node_error(node_id, "TPDO1 feedback")
@@ -931,7 +947,12 @@ def decode_feedback_fast(node_id: int, data: bytes | bytearray | memoryview) -> 
 
 
 def encode_feedback_slow(
-    node_id: int, current_ma: int, statusword: int, alive: int, *, saturate: bool = False
+    node_id: IntField,
+    current_ma: IntField,
+    statusword: IntField,
+    alive: IntField,
+    *,
+    saturate: bool = False,
 ) -> bytes:
     """TPDO2 slow feedback, drive -> master (COB-ID 0x280 + node, DLC 6).
 
@@ -949,7 +970,7 @@ def encode_feedback_slow(
     )
 
 
-def decode_feedback_slow(node_id: int, data: bytes | bytearray | memoryview) -> FeedbackSlow:
+def decode_feedback_slow(node_id: IntField, data: bytes | bytearray | memoryview) -> FeedbackSlow:
     """Decode a TPDO2 slow feedback frame (master side); checks DLC, CRC and reserved bits."""
     if type(node_id) is not int or not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise _node_error(node_id, "TPDO2 feedback")
@@ -966,7 +987,10 @@ encode_commands_values = _pack_commands
 
 
 def encode_emcy(
-    node_id: int, error_code: int, error_register: int, manufacturer: bytes = _MANUFACTURER_ZERO
+    node_id: IntField,
+    error_code: IntField,
+    error_register: IntField,
+    manufacturer: object = _MANUFACTURER_ZERO,
 ) -> bytes:
     """EMCY, drive -> master (COB-ID 0x080 + node, DLC 8; no CRC, as CiA 301).
 
@@ -986,7 +1010,7 @@ def encode_emcy(
     return _S_EMCY.pack(error_code, error_register, bytes(manufacturer))
 
 
-def decode_emcy(node_id: int, data: bytes | bytearray | memoryview) -> Emergency:
+def decode_emcy(node_id: IntField, data: bytes | bytearray | memoryview) -> Emergency:
     """Decode an EMCY frame; checks the DLC (unknown codes are returned, not refused)."""
     cob_id = COB_ID_EMCY_BASE + check_node_id(node_id)
     if len(data) != DLC_EMCY:
@@ -994,7 +1018,7 @@ def decode_emcy(node_id: int, data: bytes | bytearray | memoryview) -> Emergency
     return Emergency(*_S_EMCY.unpack(data))
 
 
-def encode_heartbeat(node_id: int, state: int) -> bytes:
+def encode_heartbeat(node_id: IntField, state: IntField) -> bytes:
     """Heartbeat (COB-ID 0x700 + node, DLC 1) carrying an NMT state (:class:`NmtState`)."""
     cob_id = COB_ID_HEARTBEAT_BASE + check_node_id(node_id)
     if type(state) is not int or state not in _NMT_STATES:
@@ -1006,7 +1030,7 @@ def encode_heartbeat(node_id: int, state: int) -> bytes:
     return _HEARTBEAT_BYTES[state]
 
 
-def decode_heartbeat(node_id: int, data: bytes | bytearray | memoryview) -> Heartbeat:
+def decode_heartbeat(node_id: IntField, data: bytes | bytearray | memoryview) -> Heartbeat:
     """Decode a heartbeat; checks the DLC and that the state is a CiA 301 NMT state."""
     cob_id = COB_ID_HEARTBEAT_BASE + check_node_id(node_id)
     if len(data) != DLC_HEARTBEAT:
@@ -1159,7 +1183,7 @@ class AliveCounterCheck:
         """The counter the next frame should carry, ``None`` before the first frame."""
         return None if self._expected < 0 else self._expected
 
-    def check(self, counter: int, max_lost: int = 0) -> Verdict:
+    def check(self, counter: IntField, max_lost: int = 0) -> Verdict:
         """Judge a received alive counter [0..15]; an accepted one moves the expectation."""
         if type(counter) is not int or not 0 <= counter <= 15:
             raise ProtocolError(f"alive counter must be an int in 0..15, got {counter!r}")
@@ -1215,7 +1239,7 @@ class AliveCounter:
 
     __slots__ = ("_next",)
 
-    def __init__(self, start: int = 0) -> None:
+    def __init__(self, start: IntField = 0) -> None:
         if type(start) is not int or not 0 <= start <= 15:
             raise ProtocolError(f"alive counter start must be an int in 0..15, got {start!r}")
         self._next = start
@@ -1389,7 +1413,7 @@ class CycleCodec:
 
     # master -> drive ------------------------------------------------------------------------
 
-    def encode_command(self, index: int, current_ma: int, control: int) -> bytes:
+    def encode_command(self, index: int, current_ma: IntField, control: IntField) -> bytes:
         """RPDO1 for node ``index`` with the next alive counter (see :func:`encode_command`)."""
         alive = self._tx_command[index]
         data = _pack_command(
@@ -1421,10 +1445,10 @@ class CycleCodec:
     def encode_feedback_fast(
         self,
         index: int,
-        position_counts: int,
-        velocity_mrad_s: int,
-        bridge_counts: int,
-        status: int,
+        position_counts: IntField,
+        velocity_mrad_s: IntField,
+        bridge_counts: IntField,
+        status: IntField,
         *,
         saturate: bool = False,
     ) -> bytes:
@@ -1444,7 +1468,7 @@ class CycleCodec:
         return data
 
     def encode_feedback_slow(
-        self, index: int, current_ma: int, statusword: int, *, saturate: bool = False
+        self, index: int, current_ma: IntField, statusword: IntField, *, saturate: bool = False
     ) -> bytes:
         """TPDO2 for node ``index`` and the next alive counter (:func:`encode_feedback_slow`)."""
         alive = self._tx_slow[index]
