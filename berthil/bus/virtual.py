@@ -181,7 +181,6 @@ class FastVirtualBus(VirtualBus):
             self.channel[self.channel.index(self.queue)] = fast  # type: ignore[call-overload]
             self.queue = fast  # type: ignore[assignment]
 
-
     def _apply_filters(self, filters: Any) -> None:
         """Precompute the filters (called by ``set_filters``): exact ids into sets."""
         exact_std: set[int] = set()
