@@ -45,7 +45,12 @@ def ext_modules() -> list[Extension]:
         return []
     package = HERE / "berthil"
     paths = [str(native.source_path(m, package).relative_to(HERE)) for m in native.NATIVE_MODULES]
-    extensions = mypycify(paths, opt_level="3", group_name=native.GROUP_NAME)
+    # Type-checked with pyproject.toml's [tool.mypy] settings; the build environment has
+    # numpy, python-can and the YAML stubs (build-system.requires); other libraries are untyped
+    # there (their objects are Python objects to the compiled code either way).
+    extensions = mypycify(
+        ["--ignore-missing-imports", *paths], opt_level="3", group_name=native.GROUP_NAME
+    )
     for ext in extensions:
         ext.optional = True  # no compiler: the build goes on without it
     record.write_text(native.build_record_text(native.NATIVE_MODULES, package))

@@ -43,8 +43,18 @@ def machine_line(*packages: str) -> str:
     return (
         f"Machine: {cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}; "
         f"{platform.python_implementation()} {platform.python_version()}{versions}; "
+        f"{build_line()}; "
         f"run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}{load}."
     )
+
+
+def build_line() -> str:
+    """How berthil's per-frame modules run in this process (berthil._native)."""
+    from berthil import _native
+
+    decision = _native.status()
+    mode = "compiled" if decision.compiled else "interpreted"
+    return f"berthil per-frame modules {mode} ({decision.reason})"
 
 
 def write_section(path: Path, name: str, title: str, body: str) -> None:
