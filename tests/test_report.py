@@ -26,17 +26,21 @@ from tests.telemetry_helpers import berthil_run, read_log
 from tests.telemetry_helpers import truth_results as truth_results  # the fixture
 
 KEYS = KeySpace("bert2")
-K_Y, C_Y, M_S = 20.0, 40.0, 2.0  # the paper's Fig. 5 y axis (config/experiments/push_fig5.yaml)
-PULL_N = -0.6
+K_Y, C_Y, M_S = 28.0, 56.0, 2.0
+"""The y axis of the run: not push_fig5.yaml's 20 N/m, 40 N·s/m (nor a default), so the
+report must score the compliance that ran (its config in the log), not the shipped one."""
+PULL_N = -0.84  # 3 cm at K_Y
 FIG5_SHORT = [
     "-c", "config/experiments/push_fig5.yaml",
     "--duration-s", "5.5",
     "--set", "controller.trajectory.approach_s=1.0",
     "--set", "controller.safety.stop_hold_s=0.2",
+    "--set", f"controller.reference.stiffness_n_per_m=[10, {K_Y}, 10]",
+    "--set", f"controller.reference.damping_n_s_per_m=[20, {C_Y}, 20]",
     "--set", "emulator.world.forces=[{profile: step, start_s: 1.5, duration_s: 3.0,"
     f" peak_force_n: [0.0, {PULL_N}, 0.0]}}]",
 ]  # fmt: skip
-"""Fig. 5's y pull, shortened: 1 s approach, a 3 s pull, 1 s of release."""
+"""Fig. 5's y pull with a stiffer y axis, shortened: 1 s approach, a 3 s pull, 1 s of release."""
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +97,7 @@ def test_report_on_a_fig5_log_finds_the_configured_stiffness(
     phases = [e for e in m["events"] if " phase " in e]
     assert phases == ["1.500 phase force_step#1 start", "4.500 phase force_step#1 end"]
     printed = capsys.readouterr().out
-    assert "push y at 1.50 s" in printed and "(configured 20)" in printed
+    assert "push y at 1.50 s" in printed and f"(configured {K_Y:g})" in printed
 
 
 def test_every_can_frame_the_bus_carried_is_in_the_log(fig5: dict[str, object]) -> None:
