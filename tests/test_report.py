@@ -276,3 +276,28 @@ def test_step_responses_score_the_displacement_against_the_true_force_over_k_s()
     assert abs(exact["demand_relative_error"]) < 2e-3
     assert exact["demand_model_rms_fraction"] < 1e-3
     assert step_responses(step_series(1.0, 0.0, truth=False)) == []  # no truth: no figure
+
+
+def test_a_push_a_stop_cut_short_gets_no_steady_displacement() -> None:
+    whole = step_series(demand_gain=1.0, hand_offset_m=0.0)
+    (complete,) = step_responses(whole)
+    assert complete["ran_to_end"] and complete["cut_at_s"] is None
+    assert complete["demand_relative_error"] == pytest.approx(0.0, abs=2e-3)
+    # the joint-limit stop at 3 s, 2 s into the 18 s push: the hand is still on its way
+    cut = dataclasses.replace(
+        whole,
+        running=whole.t_s < 3.0,
+        events=[
+            {"t_s": 1.0, "kind": "phase", "name": "force_step#1 start"},
+            {"t_s": 3.0, "kind": "stop", "name": "joint_limit"},
+        ],
+    )
+    (step,) = step_responses(cut)
+    assert not step["ran_to_end"] and step["cut_at_s"] == pytest.approx(3.0, abs=0.003)
+    for name in ("demand", "hand", "truth_hand"):
+        assert step[f"{name}_displacement_m"] is None
+        assert step[f"{name}_relative_error"] is None
+    assert step["demand_model_rms_fraction"] < 1e-3  # X_d followed eq. (8) while it ran
+    no_phases = dataclasses.replace(cut, events=[])  # a log of the robot: pushes by force
+    (by_force,) = step_responses(no_phases)
+    assert not by_force["ran_to_end"] and by_force["demand_relative_error"] is None

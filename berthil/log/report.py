@@ -401,6 +401,20 @@ def second_order_step(m: float, c: float, k: float, t_s: FloatArray) -> FloatArr
     return real
 
 
+def _ran_to_end(s: Series, start: int, end: int) -> bool:
+    """Whether the law ran until the push of samples ``start..end`` ended: it still ran in
+    the sample after the push (the force went, or its scripted window closed, while it
+    ran), or the push's scripted window (``phase`` events) closed by its last sample."""
+    if end + 1 < len(s.t_s) and s.running[end + 1]:
+        return True
+    t0, t1 = float(s.t_s[start]), float(s.t_s[end])
+    period = float(np.median(np.diff(s.t_s))) if s.t_s.size > 1 else 0.0
+    return any(
+        label.startswith("force_") and w0 <= t0 + period and t0 < w1 <= t1 + 1.5 * period
+        for label, w0, w1 in phase_windows(s.events)
+    )
+
+
 def step_responses(s: Series) -> list[dict[str, Any]]:
     """Figs. 5–6 as issue 10 states them, per push, against the truth (empty without the
     truth in the log or the configured reference model).
@@ -411,7 +425,11 @@ def step_responses(s: Series) -> list[dict[str, Any]]:
     value: the issue's "displacement from X_r"); ``*_relative_error`` is each over F/K_s,
     minus 1. ``demand_model_rms_fraction``: RMS over the push of X_d − X_r against eq. (8)'s
     response to the step F at the push's start (configured M_s, C_s, K_s), divided by that
-    response's peak."""
+    response's peak.
+
+    ``ran_to_end``: the law ran until the push ended (:func:`_ran_to_end`). A push that a
+    stop cut short (a joint limit, the run's end) has no steady state: its displacements
+    and relative errors are None, ``cut_at_s`` is its last running cycle."""
     configured = _configured_reference(s.config)
     if configured is None or s.truth_t_s.size < 2:
         return []
@@ -428,10 +446,15 @@ def step_responses(s: Series) -> list[dict[str, Any]]:
         f_n = float(np.mean(-force[steady, axis]))
         expected = f_n / k_s
         demand = s.x_d_m[:, axis] - s.x_r_m[:, axis]
-        shift = {
-            "demand": float(np.mean(demand[steady])),
-            "hand": float(np.mean(s.x_m[steady, axis] - s.x_r_m[steady, axis])),
-            "truth_hand": float(np.mean(hand[steady, axis] - s.x_r_m[steady, axis])),
+        complete = _ran_to_end(s, start, end)
+        shift: dict[str, float | None] = {
+            "demand": float(np.mean(demand[steady])) if complete else None,
+            "hand": float(np.mean(s.x_m[steady, axis] - s.x_r_m[steady, axis]))
+            if complete
+            else None,
+            "truth_hand": float(np.mean(hand[steady, axis] - s.x_r_m[steady, axis]))
+            if complete
+            else None,
         }
         model = f_n * second_order_step(m_s, c_s, k_s, s.t_s[push] - t0)
         peak = float(np.max(np.abs(model)))
@@ -441,11 +464,15 @@ def step_responses(s: Series) -> list[dict[str, Any]]:
             "start_s": t0,
             "end_s": t1,
             "steady_s": STEADY_S,
+            "ran_to_end": complete,
+            "cut_at_s": None if complete else t1,
             "force_n": f_n,
             "expected_displacement_m": expected,
             **{f"{name}_displacement_m": v for name, v in shift.items()},
             **{
-                f"{name}_relative_error": (v / expected - 1.0) if expected != 0.0 else None
+                f"{name}_relative_error": (v / expected - 1.0)
+                if v is not None and expected != 0.0
+                else None
                 for name, v in shift.items()
             },
             "demand_model_rms_fraction": rms / peak if peak > 0.0 else None,
