@@ -18,6 +18,7 @@ from berthil.log.report import (
     Series,
     clamp_metrics,
     fit_second_order,
+    metrics,
     second_order_step,
     step_responses,
 )
@@ -301,3 +302,30 @@ def test_a_push_a_stop_cut_short_gets_no_steady_displacement() -> None:
     no_phases = dataclasses.replace(cut, events=[])  # a log of the robot: pushes by force
     (by_force,) = step_responses(no_phases)
     assert not by_force["ran_to_end"] and by_force["demand_relative_error"] is None
+
+
+def test_the_metrics_count_the_control_samples_a_log_is_missing() -> None:
+    whole = step_series(demand_gain=1.0, hand_offset_m=0.0)
+    assert metrics(whole)["missing_samples"] == 0
+    kept = np.ones(whole.t_s.size, dtype=bool)
+    kept[3000:3350] = False  # 0.7 s of records dropped, as at 1 kHz under load
+    kept[5000] = False
+    per_sample = (
+        "t_s",
+        "running",
+        "x_m",
+        "x_r_m",
+        "x_d_m",
+        "f_ext_n",
+        "c",
+        "f_hat_norm",
+        "k_hat_norm",
+        "current_ma",
+        "current_limit_ma",
+        "saturated",
+        "lateness_s",
+    )
+    gappy = dataclasses.replace(whole, **{f: getattr(whole, f)[kept] for f in per_sample})
+    m = metrics(gappy)
+    assert m["missing_samples"] == 351
+    assert m["largest_gap_s"] == pytest.approx(0.702)

@@ -8,7 +8,10 @@ Plots (PNG):
 * ``saturation.png`` — the anti-windup factor c and the two joint currents that came
   closest to their limits, against ±limit (Figs. 6–7).
 
-Metrics (``metrics.json``): tracking RMS of X − X_r per axis (``running`` cycles; under
+Metrics (``metrics.json``): ``missing_samples``, the control samples absent between the
+first and the last (records the telemetry dropped, with the events of the same batches:
+a push or clamp in such a gap is not scored), and the largest gap;
+tracking RMS of X − X_r per axis (``running`` cycles; under
 a push this is the compliance itself), and of X − X_d (the inner loop's error); against
 the truth (where logged) the RMS of the hand position and of F_ext; per push the
 apparent stiffness, damping and mass; time in saturation; statistics of c; late cycles;
@@ -583,11 +586,17 @@ def metrics(s: Series) -> dict[str, Any]:
     sat_any = s.saturated.any(axis=1) | (np.abs(s.current_ma) >= s.current_limit_ma).any(axis=1)
     c = s.c[run]
     late = late_threshold_s(s.config)  # as the session's deadline monitor counts
+    # control samples missing between the first and the last (records the telemetry
+    # dropped: the events of the same batches are gone too, so pushes or clamps in a gap
+    # may be missing from the figures below)
+    missing = int(np.sum(np.maximum(np.rint(dt / period) - 1.0, 0.0))) if period > 0 else 0
     out: dict[str, Any] = {
         "samples": len(s.t_s),
         "running_samples": int(s.running.sum()),
         "duration_s": float(s.t_s[-1] - s.t_s[0]),
         "period_s": period,
+        "missing_samples": missing,
+        "largest_gap_s": float(dt.max()) if dt.size else 0.0,
         "tracking_rms_m": dict(zip(AXES, _rms(err), strict=True)),
         "tracking_rms_norm_m": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
         "tracking_rms_norm_after_skip_m": _rms_norm(
