@@ -18,6 +18,7 @@ from berthil.log.report import (
     Series,
     clamp_metrics,
     fit_second_order,
+    metrics,
     second_order_step,
     step_responses,
 )
@@ -26,17 +27,21 @@ from tests.telemetry_helpers import berthil_run, read_log
 from tests.telemetry_helpers import truth_results as truth_results  # the fixture
 
 KEYS = KeySpace("bert2")
-K_Y, C_Y, M_S = 20.0, 40.0, 2.0  # the paper's Fig. 5 y axis (config/experiments/push_fig5.yaml)
-PULL_N = -0.6
+K_Y, C_Y, M_S = 28.0, 56.0, 2.0
+"""The y axis of the run: not push_fig5.yaml's 20 N/m, 40 N·s/m (nor a default), so the
+report must score the compliance that ran (its config in the log), not the shipped one."""
+PULL_N = -0.84  # 3 cm at K_Y
 FIG5_SHORT = [
     "-c", "config/experiments/push_fig5.yaml",
     "--duration-s", "5.5",
     "--set", "controller.trajectory.approach_s=1.0",
     "--set", "controller.safety.stop_hold_s=0.2",
+    "--set", f"controller.reference.stiffness_n_per_m=[10, {K_Y}, 10]",
+    "--set", f"controller.reference.damping_n_s_per_m=[20, {C_Y}, 20]",
     "--set", "emulator.world.forces=[{profile: step, start_s: 1.5, duration_s: 3.0,"
     f" peak_force_n: [0.0, {PULL_N}, 0.0]}}]",
 ]  # fmt: skip
-"""Fig. 5's y pull, shortened: 1 s approach, a 3 s pull, 1 s of release."""
+"""Fig. 5's y pull with a stiffer y axis, shortened: 1 s approach, a 3 s pull, 1 s of release."""
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +98,7 @@ def test_report_on_a_fig5_log_finds_the_configured_stiffness(
     phases = [e for e in m["events"] if " phase " in e]
     assert phases == ["1.500 phase force_step#1 start", "4.500 phase force_step#1 end"]
     printed = capsys.readouterr().out
-    assert "push y at 1.50 s" in printed and "(configured 20)" in printed
+    assert "push y at 1.50 s" in printed and f"(configured {K_Y:g})" in printed
 
 
 def test_every_can_frame_the_bus_carried_is_in_the_log(fig5: dict[str, object]) -> None:
@@ -272,3 +277,55 @@ def test_step_responses_score_the_displacement_against_the_true_force_over_k_s()
     assert abs(exact["demand_relative_error"]) < 2e-3
     assert exact["demand_model_rms_fraction"] < 1e-3
     assert step_responses(step_series(1.0, 0.0, truth=False)) == []  # no truth: no figure
+
+
+def test_a_push_a_stop_cut_short_gets_no_steady_displacement() -> None:
+    whole = step_series(demand_gain=1.0, hand_offset_m=0.0)
+    (complete,) = step_responses(whole)
+    assert complete["ran_to_end"] and complete["cut_at_s"] is None
+    assert complete["demand_relative_error"] == pytest.approx(0.0, abs=2e-3)
+    # the joint-limit stop at 3 s, 2 s into the 18 s push: the hand is still on its way
+    cut = dataclasses.replace(
+        whole,
+        running=whole.t_s < 3.0,
+        events=[
+            {"t_s": 1.0, "kind": "phase", "name": "force_step#1 start"},
+            {"t_s": 3.0, "kind": "stop", "name": "joint_limit"},
+        ],
+    )
+    (step,) = step_responses(cut)
+    assert not step["ran_to_end"] and step["cut_at_s"] == pytest.approx(3.0, abs=0.003)
+    for name in ("demand", "hand", "truth_hand"):
+        assert step[f"{name}_displacement_m"] is None
+        assert step[f"{name}_relative_error"] is None
+    assert step["demand_model_rms_fraction"] < 1e-3  # X_d followed eq. (8) while it ran
+    no_phases = dataclasses.replace(cut, events=[])  # a log of the robot: pushes by force
+    (by_force,) = step_responses(no_phases)
+    assert not by_force["ran_to_end"] and by_force["demand_relative_error"] is None
+
+
+def test_the_metrics_count_the_control_samples_a_log_is_missing() -> None:
+    whole = step_series(demand_gain=1.0, hand_offset_m=0.0)
+    assert metrics(whole)["missing_samples"] == 0
+    kept = np.ones(whole.t_s.size, dtype=bool)
+    kept[3000:3350] = False  # 0.7 s of records dropped, as at 1 kHz under load
+    kept[5000] = False
+    per_sample = (
+        "t_s",
+        "running",
+        "x_m",
+        "x_r_m",
+        "x_d_m",
+        "f_ext_n",
+        "c",
+        "f_hat_norm",
+        "k_hat_norm",
+        "current_ma",
+        "current_limit_ma",
+        "saturated",
+        "lateness_s",
+    )
+    gappy = dataclasses.replace(whole, **{f: getattr(whole, f)[kept] for f in per_sample})
+    m = metrics(gappy)
+    assert m["missing_samples"] == 351
+    assert m["largest_gap_s"] == pytest.approx(0.702)
