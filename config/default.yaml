@@ -185,7 +185,8 @@ telemetry:                    # live telemetry over Zenoh (berthil/telemetry), o
     wait_for_subscriber_s: 0.0  # at start, wait up to this long for a subscriber of .../control
   drives_every_n_cycles: 20   # .../drives (health counters, status bits): every n-th cycle (a health snapshot takes ~20-30 us)
   truth_every_n_cycles: 10    # .../truth (emulator ground truth): every n-th cycle (the emulator takes ~15 us per snapshot)
-  queue_bytes: 4194304        # loop side: records waiting for the telemetry process; beyond, dropped and counted
+  queue_bytes: 4194304        # loop side: records waiting for the telemetry process; beyond, when_full says
+  when_full: auto             # queue full: drop (and count) the batch, or wait for the telemetry process; auto: wait in lock-step (no deadline), drop in real time
   start_timeout_s: 20.0       # the telemetry process must be up (Zenoh open, log created) within this
   process_nice: 5             # the telemetry process runs SCHED_BATCH at this nice value (0-19): it yields to the loop
   params:                     # parameter channel berthil/<robot>/params/<key.path>: OFF by default

@@ -7,11 +7,14 @@ import contextlib
 import json
 import os
 import signal
+import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import zenoh
 from mcap.reader import make_reader
@@ -20,6 +23,7 @@ from berthil.cli.main import main
 from berthil.clock import ManualClock
 from berthil.log.record import controller_alive, query_session
 from berthil.paths import CONFIG_DIR
+from berthil.telemetry import facade
 from berthil.telemetry.facade import Telemetry
 from berthil.telemetry.keys import KeySpace
 from berthil.telemetry.zsession import open_session, tool_config
@@ -195,6 +199,92 @@ def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path)
     with open(tel.path, "rb") as f:  # type: ignore[arg-type]
         logged = Counter(c.topic for _, c, _ in make_reader(f).iter_messages())
     assert logged[KEYS.control] == stats.records and logged[KEYS.can] == stats.frames
+
+
+def _publish_cycles(tel: Telemetry, clock: ManualClock, n: int) -> None:
+    for k in range(n):
+        clock.advance(0.002)
+        for j in range(3):
+            tel.frame_tap(clock.now_s(), 0x181 + j, bytes([k % 256, j]), True)
+        tel.publish_control(**synthetic_control(k, clock.now_s()))
+        if k % 10 == 9:
+            tel.flush()
+
+
+def test_a_lockstep_loop_waits_for_a_stalled_telemetry_process_and_loses_nothing(
+    tmp_path: Path,
+) -> None:
+    """``wait_when_full`` (lock-step: no deadline): the telemetry process is stopped for
+    1 s while the loop outruns it; the loop waits instead of dropping, and every record and
+    frame is in the log."""
+    cfg = telemetry_config(tmp_path, "telemetry.queue_bytes=65536", zenoh=False)
+    clock = ManualClock()
+    tel = Telemetry.from_config(cfg, clock=clock, joint_names=JOINTS)
+    assert tel._proc is not None
+    tel.wait_when_full = True
+    pid = tel._proc.pid
+    os.kill(pid, signal.SIGSTOP)
+    resume = threading.Timer(1.0, os.kill, (pid, signal.SIGCONT))
+    resume.start()
+    n = 4000
+    try:
+        with fails_after(20.0):
+            _publish_cycles(tel, clock, n)
+    finally:
+        resume.join()
+        stats = tel.close()
+    assert stats.dropped_records == 0 and stats.dropped_frames == 0
+    assert stats.waits > 0 and stats.waited_s > 0.5  # it did wait, for the stalled process
+    assert stats.records == n and stats.frames == 3 * n
+    with open(tel.path, "rb") as f:  # type: ignore[arg-type]
+        logged = Counter(c.topic for _, c, _ in make_reader(f).iter_messages())
+    assert logged[KEYS.control] == n and logged[KEYS.can] == 3 * n
+
+
+def test_a_waiting_loop_gives_up_on_a_stuck_telemetry_process_and_counts_the_drops(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A telemetry process that never reads again: each full flush waits at most
+    WAIT_FOR_ROOM_S, then drops and counts the batch as the real-time mode does."""
+    monkeypatch.setattr(facade, "WAIT_FOR_ROOM_S", 0.01)
+    cfg = telemetry_config(tmp_path, "telemetry.queue_bytes=65536", zenoh=False)
+    clock = ManualClock()
+    tel = Telemetry.from_config(cfg, clock=clock, joint_names=JOINTS)
+    assert tel._proc is not None
+    tel.wait_when_full = True
+    os.kill(tel._proc.pid, signal.SIGSTOP)
+    n = 4000  # beyond what the pipe and the queue hold
+    try:
+        with fails_after(30.0):
+            _publish_cycles(tel, clock, n)
+        assert tel.stats.dropped_records > 0 and tel.stats.waits > 0
+    finally:
+        os.kill(tel._proc.pid, signal.SIGCONT)
+        stats = tel.close()
+    assert stats.records + stats.dropped_records == n
+
+
+def test_when_full_auto_waits_in_lockstep_and_drops_in_real_time(tmp_path: Path) -> None:
+    from berthil.loop.telemetry import TelemetryObserver
+    from berthil.session.deadline import DeadlineMonitor
+
+    def observer_waits(when_full: str, deadline: object) -> bool:
+        cfg = telemetry_config(tmp_path, f"telemetry.when_full={when_full}", zenoh=False)
+        tel = Telemetry.from_config(cfg, joint_names=JOINTS)
+        try:
+            session = SimpleNamespace(
+                drives=SimpleNamespace(current_limit_ma=np.full(4, 3000.0)), deadline=deadline
+            )
+            TelemetryObserver.for_session(tel, session)
+            return tel.wait_when_full
+        finally:
+            tel.close()
+
+    monitor = DeadlineMonitor(0.0005, 0.002)
+    assert observer_waits("auto", None) is True  # lock-step: no deadline monitor
+    assert observer_waits("auto", monitor) is False  # real time
+    assert observer_waits("wait", monitor) is True
+    assert observer_waits("drop", None) is False
 
 
 def test_monitor_says_clearly_when_no_controller_runs(

@@ -315,5 +315,12 @@ def _print_summary(result: Any, stats: RunStatistics, tel: Any, tel_stats: Any) 
     for err in result.stop_errors:
         lines.append(f"while stopping: {err}")
     if tel.path is not None:
-        lines.append(f"session log: {tel.path} ({tel_stats.dropped_records} records dropped)")
+        waited = (
+            f", waited {tel_stats.waited_s:.2f} s for the telemetry process"
+            if tel_stats.waits
+            else ""
+        )
+        lines.append(
+            f"session log: {tel.path} ({tel_stats.dropped_records} records dropped{waited})"
+        )
     print("\n".join(lines), file=sys.stdout, flush=True)

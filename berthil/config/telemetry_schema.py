@@ -58,6 +58,7 @@ class TelemetryConfig:
     drives_every_n_cycles: int = field(metadata=bounds(ge=1, le=100_000))
     truth_every_n_cycles: int = field(metadata=bounds(ge=1, le=100_000))
     queue_bytes: int = field(metadata=bounds(ge=65_536, le=1 << 30))
+    when_full: Literal["auto", "drop", "wait"]
     start_timeout_s: float = field(metadata=bounds(gt=0.0, le=120.0))
     process_nice: int = field(metadata=bounds(ge=0, le=19))
     params: ParamsChannelConfig

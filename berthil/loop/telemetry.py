@@ -135,9 +135,13 @@ class TelemetryObserver:
     def for_session(cls, telemetry: Telemetry, session: Any) -> TelemetryObserver:
         """The observer for ``session``: truth only where it is the same cycle's
         (lock-step), the deadline monitor of a real-time session, the world of an
-        emulator in this process."""
+        emulator in this process. With ``telemetry.when_full: auto`` a session without a
+        deadline monitor (lock-step) waits for the telemetry process when the queue is
+        full rather than drop records (:attr:`Telemetry.wait_when_full`)."""
         truth = getattr(session, "truth", None)
         deadline = getattr(session, "deadline", None)
+        if telemetry.when_full == "auto":
+            telemetry.wait_when_full = not isinstance(deadline, DeadlineMonitor)
         world = getattr(session, "world", None)
         arm = getattr(session, "arm", None)
         if world is None and arm is not None:

@@ -10,11 +10,15 @@ frame tap keeps each CAN frame as a tuple, packed with the others at the flush. 
 telemetry process (:mod:`berthil.telemetry.agent`) through a non-blocking pipe: one
 ``os.writev``, not one write per cycle. JSON encoding, Zenoh, MCAP, compression and
 disk I/O run in that process, so they cost the control loop neither GIL time nor a
-delayed wake-up. Nothing here ever
-blocks the loop: when the pipe is full the batches wait in a bounded queue
-(``telemetry.queue_bytes``); beyond it whole batches are dropped and counted
-(:attr:`TelemetryStats.dropped_records`), and so are the batches still queued when the
-telemetry process dies. A record is never cut.
+delayed wake-up. When the pipe is full the batches wait in a bounded queue
+(``telemetry.queue_bytes``). Beyond it, ``telemetry.when_full`` decides: ``drop`` whole
+batches and count them (:attr:`TelemetryStats.dropped_records`; a real-time loop, whose
+deadline must not wait for a log), or ``wait`` until the telemetry process has taken
+enough (a lock-step run, which has no deadline and would otherwise outrun the process
+and lose records, events among them); ``auto`` (the default) is ``wait`` for a session
+without a deadline monitor and ``drop`` for one with (:attr:`Telemetry.wait_when_full`,
+set by :meth:`berthil.loop.telemetry.TelemetryObserver.for_session`). The batches still
+queued when the telemetry process dies are dropped and counted. A record is never cut.
 
 Usage (``berthil run`` does this through :class:`berthil.loop.telemetry.TelemetryObserver`;
 README, "Telemetry and session logs")::
@@ -95,6 +99,8 @@ do heavy work anyway: before a drives, truth or event record is added (every 10t
 with the emulator's truth), at the flush (every ``BATCH_S``), and when this many wait.
 Packing in other cycles would make more cycles heavy and so the loop's median cycle
 slower; packing all of a batch in one cycle would add ~0.3 ms to it."""
+WAIT_FOR_ROOM_S = 10.0
+"""Longest a full queue waits for the telemetry process (``wait_when_full``) [s]."""
 IOV_MAX_BATCHES = 64
 """At most this many queued batches per ``os.writev``."""
 CLOSE_TIMEOUT_S = 30.0
@@ -134,6 +140,10 @@ class TelemetryStats:
     (then also everything still queued for it)."""
     dropped_frames: int = 0
     """CAN frames dropped with them."""
+    waits: int = 0
+    """Flushes that waited for the telemetry process (queue full, ``wait_when_full``)."""
+    waited_s: float = 0.0
+    """Wall time the loop spent in those waits [s]."""
     agent: dict[str, Any] | None = None
     """The telemetry process's own figures at close (published, messages, frames, path)."""
 
@@ -250,6 +260,10 @@ class Telemetry:
         """Batches not yet (fully) written: ``[memoryview of what is left, records, frames]``."""
         self._unsent_bytes = 0
         self._queue_bytes = tcfg.queue_bytes
+        self.when_full = tcfg.when_full
+        self.wait_when_full: bool = tcfg.when_full == "wait"
+        """Queue full: wait for the telemetry process (True) or drop the batch (False).
+        ``when_full: auto`` starts False; the loop's observer sets it for its session."""
         self._codec = ControlCodec(len(joint_names)) if joint_names else None
         self._pack_control: Callable[..., bytes] = (
             self._codec.record.pack if self._codec is not None else _no_joint_names
@@ -747,6 +761,8 @@ class Telemetry:
         buf, records = b"".join(self._records), self._buf_records
         self._records.clear()
         self._buf_records = self._first_capture = 0
+        if self._unsent_bytes > self._queue_bytes and self.wait_when_full and not self._dead:
+            self._wait_for_room()
         if self._dead or self._unsent_bytes > self._queue_bytes:
             self.stats.dropped_records += records
             self.stats.dropped_frames += n_frames
@@ -781,6 +797,26 @@ class Telemetry:
             unsent.popleft()
             stats.records += batch[1]
             stats.frames += batch[2]
+
+    def _wait_for_room(self) -> None:
+        """Write queued batches, waiting on the pipe, until the queue is within
+        ``queue_bytes`` or :data:`WAIT_FOR_ROOM_S` passed (a stuck telemetry process: the
+        batch is then dropped and counted as without waiting)."""
+        start = time.perf_counter()
+        deadline = start + WAIT_FOR_ROOM_S
+        while self._unsent and self._unsent_bytes > self._queue_bytes and not self._dead:
+            left = deadline - time.perf_counter()
+            if left <= 0.0:
+                break
+            try:
+                _, writable, _ = select.select([], [self._fd], [], left)
+            except (OSError, ValueError):  # the descriptor is gone
+                self._die()
+                break
+            if writable:
+                self._send()
+        self.stats.waits += 1
+        self.stats.waited_s += time.perf_counter() - start
 
     def _die(self) -> None:
         self._dead = True
