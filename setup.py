@@ -4,7 +4,7 @@ Everything else about the package is in pyproject.toml. The list of modules is
 ``berthil._native.NATIVE_MODULES`` (loaded here by path, without importing berthil).
 The compiled extensions are optional: without a C compiler, or with
 ``BERTHIL_COMPILE=0`` in the environment, the build installs the pure-Python package,
-which runs the same code interpreted. See README.md, "Compiled modules".
+which runs the same code interpreted. See README.md, "Compiled per-frame modules".
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+from importlib.machinery import EXTENSION_SUFFIXES
 from pathlib import Path
 from types import ModuleType
 
@@ -31,17 +32,30 @@ def _native() -> ModuleType:
     return module
 
 
+def _remove_extensions(native: ModuleType) -> None:
+    """Delete the extensions an earlier in-place (editable) build left beside the sources,
+    so a pure-Python build runs without the warning about them."""
+    package = HERE / "berthil"
+    for module in native.NATIVE_MODULES:
+        for suffix in EXTENSION_SUFFIXES:
+            native.source_path(module, package).with_suffix(suffix).unlink(missing_ok=True)
+    for path in package.glob(native.GROUP_NAME.split(".")[-1] + "__mypyc*"):
+        path.unlink()
+
+
 def ext_modules() -> list[Extension]:
     native = _native()
     record = HERE / "berthil" / native.BUILD_RECORD
     record.unlink(missing_ok=True)
     if os.environ.get("BERTHIL_COMPILE", "1") == "0":
         print("berthil: BERTHIL_COMPILE=0, building the pure-Python package", file=sys.stderr)
+        _remove_extensions(native)
         return []
     try:
         from mypyc.build import mypycify
     except ImportError as exc:
         print(f"berthil: mypyc not available ({exc}); pure-Python package", file=sys.stderr)
+        _remove_extensions(native)
         return []
     package = HERE / "berthil"
     paths = [str(native.source_path(m, package).relative_to(HERE)) for m in native.NATIVE_MODULES]

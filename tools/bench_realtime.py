@@ -56,7 +56,7 @@ from berthil.config import BerthilConfig, load_config
 from berthil.driver import DriverError
 from berthil.emulator.simulation import ArmSimulation
 from berthil.paths import REPO_ROOT
-from berthil.scheduling import RealtimePhase
+from berthil.scheduling import RealtimePhase, emulator_priority, restore, set_realtime
 from berthil.session import DeadlineMonitor, RealtimeSession
 
 FloatArray = npt.NDArray[np.float64]
@@ -71,6 +71,7 @@ class Variant:
     lateness_s: list[FloatArray]
     busy_thread: bool = False
     sleeper: bool = False
+    pair: bool = False
     failed_starts: int = 0
     cycles: int = 0
     late: int = 0
@@ -185,10 +186,63 @@ def sleeper_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
     v.add(monitor)
 
 
+def pair_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
+    """The floor of the session's two threads: the control thread sleeps to each deadline
+    and wakes a second thread scheduled as the emulator thread (one priority above),
+    which answers at once; the control thread waits for the answer as for feedback. No
+    bus, no emulator, no Python work: what the machine does to two threads that hand over
+    once a period (a host stall of either CPU can now delay the control thread)."""
+    clock = MonotonicClock()
+    period = 1.0 / cfg.bus.control_rate_hz
+    timeout = cfg.driver.feedback_timeout_for(period)
+    monitor = DeadlineMonitor(cfg.session.late_threshold_fraction * period, period)
+    request, answer = threading.Event(), threading.Event()
+    done = False
+
+    def device() -> None:
+        before = set_realtime(emulator_priority(cfg.session.realtime_priority), what="device")
+        try:
+            while True:
+                request.wait()
+                request.clear()
+                if done:
+                    return
+                answer.set()
+        finally:
+            restore(before)
+
+    thread = threading.Thread(target=device, name="pair-device", daemon=True)
+    thread.start()
+    try:
+        with RealtimePhase(
+            priority=cfg.session.realtime_priority,
+            gil_switch_interval_s=cfg.session.gil_switch_interval_s,
+            what="pair control thread",
+        ):
+            t_next = clock.now_s()
+            for _ in range(iterations):
+                t_next += period
+                clock.sleep_until(t_next)
+                lateness = clock.now_s() - t_next
+                request.set()
+                answer.wait(timeout)
+                answer.clear()
+                if monitor.record(lateness):
+                    t_next = clock.now_s()
+    finally:
+        done = True
+        request.set()
+        thread.join(5.0)
+    v.add(monitor)
+
+
 def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
     cfg = make_config(args, v.overrides)
     if v.sleeper:
         sleeper_segment(v, cfg, iterations)
+        return
+    if v.pair:
+        pair_segment(v, cfg, iterations)
         return
     commands = make_commands(cfg, iterations)
     with (
@@ -224,6 +278,13 @@ def run(iterations: int, repeats: int, args: argparse.Namespace) -> str:
                 (),
                 [],
                 sleeper=True,
+            ),
+            Variant(
+                f"two threads that only hand over once a period, {fifo} (the floor of the "
+                "session's control and emulator threads)",
+                (),
+                [],
+                pair=True,
             ),
             Variant(
                 "emulator thread, GIL switch 5 ms, default scheduler (Python's defaults)",
