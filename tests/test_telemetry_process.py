@@ -166,6 +166,18 @@ def fails_after(seconds: float) -> Iterator[None]:
         signal.signal(signal.SIGALRM, previous)
 
 
+def _publish_cycles(tel: Telemetry, clock: ManualClock, n: int) -> None:
+    """n cycles of 3 frames and a control sample each, flushed every 10 cycles (batches
+    of 10; publish_control alone would send one every 5 ms)."""
+    for k in range(n):
+        clock.advance(0.002)
+        for j in range(3):
+            tel.frame_tap(clock.now_s(), 0x181 + j, bytes([k % 256, j]), True)
+        tel.publish_control(**synthetic_control(k, clock.now_s()))
+        if k % 10 == 9:
+            tel.flush()
+
+
 def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path) -> None:
     """The telemetry process is stopped (SIGSTOP): the pipe fills, the queue fills, then
     whole batches are dropped and counted; no call blocks (a blocking write would be cut
@@ -178,13 +190,7 @@ def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path)
     n = 4000
     try:
         with fails_after(20.0):
-            for k in range(n):
-                clock.advance(0.002)
-                for j in range(3):
-                    tel.frame_tap(clock.now_s(), 0x181 + j, bytes([k % 256, j]), True)
-                tel.publish_control(**synthetic_control(k, clock.now_s()))
-                if k % 10 == 9:
-                    tel.flush()  # batches of 10 cycles (publish_control: every 5 ms)
+            _publish_cycles(tel, clock, n)
         assert tel.stats.dropped_records > 0 and tel.stats.dropped_frames > 0
         assert tel.queued_records > 0  # the bounded queue holds what the full pipe did not take
         batch = 10 * (tel._control_size + 13 + 3 * 22) + 13
@@ -199,16 +205,6 @@ def test_the_loop_never_blocks_when_the_telemetry_process_stalls(tmp_path: Path)
     with open(tel.path, "rb") as f:  # type: ignore[arg-type]
         logged = Counter(c.topic for _, c, _ in make_reader(f).iter_messages())
     assert logged[KEYS.control] == stats.records and logged[KEYS.can] == stats.frames
-
-
-def _publish_cycles(tel: Telemetry, clock: ManualClock, n: int) -> None:
-    for k in range(n):
-        clock.advance(0.002)
-        for j in range(3):
-            tel.frame_tap(clock.now_s(), 0x181 + j, bytes([k % 256, j]), True)
-        tel.publish_control(**synthetic_control(k, clock.now_s()))
-        if k % 10 == 9:
-            tel.flush()
 
 
 def test_a_lockstep_loop_waits_for_a_stalled_telemetry_process_and_loses_nothing(
