@@ -136,6 +136,38 @@ def test_a_signal_during_start_up_is_one_line_not_a_traceback(
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_an_import_is_raised_after_the_import(
+    sig: signal.Signals, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A module that gets the signal while it is imported (as numpy did at start-up, then
+    failing with 'Importing the numpy C-extensions failed') still imports whole; the
+    interrupt comes right after the import."""
+    from berthil.cli.common import Terminated, terminate_like_interrupt
+
+    name = f"slow_import_{sig.name.lower()}"
+    (tmp_path / f"{name}.py").write_text(
+        textwrap.dedent(
+            f"""
+            import os, signal, time
+            os.kill(os.getpid(), {int(sig)})
+            t_end = time.perf_counter() + 0.2
+            while time.perf_counter() < t_end:  # bytecodes run: the handler is called here
+                pass
+            COMPLETE = True
+            """
+        )
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    expected = KeyboardInterrupt if sig == signal.SIGINT else Terminated
+    with pytest.raises(expected), terminate_like_interrupt():  # noqa: PT012
+        module = __import__(name)
+        assert module.COMPLETE  # the import was not cut
+        time.sleep(2.0)  # the signal again, now outside the import
+    assert sys.modules[name].COMPLETE
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+
+
 def test_sigterm_stops_berthil_emulate_like_ctrl_c_with_its_summary() -> None:
     proc = berthil("emulate", "--duration-s", "60", "--set", "bus.channel=sigterm")
     assert proc.stdout is not None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Iterator
@@ -117,20 +118,49 @@ class Terminated(KeyboardInterrupt):
         super().__init__(signal.Signals(signum).name)
 
 
+REDELIVER_S = 0.02
+"""A signal that arrives during an import is delivered again this much later [s]."""
+
+
+def importing(frame: FrameType | None) -> bool:
+    """Whether ``frame`` runs inside an import (a module's top-level code, or the import
+    machinery itself)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextlib.contextmanager
 def terminate_like_interrupt() -> Iterator[None]:
     """While inside, SIGTERM raises :class:`Terminated` in the main thread (as Ctrl-C raises
-    KeyboardInterrupt); the previous handler comes back afterwards. A command that installs
-    its own handlers (``berthil run``'s clean stop) overrides it while they are in."""
+    KeyboardInterrupt); the previous handlers come back afterwards. A command that installs
+    its own handlers (``berthil run``'s clean stop) overrides them while they are in.
+
+    Ctrl-C and SIGTERM that arrive while a module is being imported (the heavy ones load
+    for seconds at start-up) are delivered again :data:`REDELIVER_S` later, until the
+    import is over: raised inside an import, the exception can leave a C extension half
+    initialised, and the import then fails with its own error and a traceback instead
+    (numpy: "Importing the numpy C-extensions failed")."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: FrameType | None) -> None:
+        if importing(frame):
+            timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum))
+            timer.daemon = True
+            timer.start()
+            return
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise Terminated(signum)
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous_term = signal.signal(signal.SIGTERM, handler)
+    previous_int = signal.signal(signal.SIGINT, handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_int)
