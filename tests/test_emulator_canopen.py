@@ -206,6 +206,8 @@ def test_sdo_writes_take_effect_and_bad_writes_are_aborted() -> None:
             rig.heartbeats[1].clear()
             rig.heartbeats[2].clear()
             rig.syncs(51)
+            # (canopen's notifier thread hands the heartbeats over: wait for it)
+            wait_until(lambda: len(rig.heartbeats[1]) >= 10 and len(rig.heartbeats[2]) >= 1)
             assert len(rig.heartbeats[1]) == 10
             assert set(rig.heartbeats[1]) == {NmtState.OPERATIONAL}
             assert len(rig.heartbeats[2]) == 1
@@ -234,6 +236,8 @@ def test_nmt_stop_is_seen_in_the_heartbeat_and_silences_sdo() -> None:
     with make_rig() as rig:
         rig.nodes[2].nmt.state = "STOPPED"
         rig.syncs(51, answers=None)  # 100 ms at 500 Hz: one heartbeat each
+        # (canopen's notifier thread hands the heartbeats over: wait for it)
+        wait_until(lambda: len(rig.heartbeats[1]) >= 2 and len(rig.heartbeats[2]) >= 2)
         assert rig.heartbeats[2][-1] == NmtState.STOPPED
         assert rig.heartbeats[1][-1] == NmtState.PRE_OPERATIONAL
         rig.nodes[2].sdo.RESPONSE_TIMEOUT = 0.05
