@@ -128,6 +128,9 @@ class Decision(NamedTuple):
     stale: tuple[str, ...] = ()
     """Modules whose ``.py`` is not the source their extension was built from (or that
     have no extension while others have one); a warning names them."""
+    extensions: bool = True
+    """Some module of the list has an extension beside its ``.py`` (which an interpreted
+    run must then step around)."""
 
 
 def decide(
@@ -138,7 +141,9 @@ def decide(
     """Compiled or interpreted, from the files on disk and the environment (no import)."""
     built = [m for m in modules if _compiled(m, package_dir) is not None]
     if not built:
-        return Decision(False, "no compiled modules (built without mypyc or a C compiler)")
+        return Decision(
+            False, "no compiled modules (built without mypyc or a C compiler)", extensions=False
+        )
     flag = environ.get(PURE_ENV, "")
     if flag not in ("", "0"):
         return Decision(False, f"{PURE_ENV}={flag}")
@@ -177,7 +182,7 @@ def install() -> Decision:
             StaleNativeBuildWarning,
             stacklevel=3,
         )
-    if any(_compiled(m) is not None for m in NATIVE_MODULES):
+    if decision.extensions:
         sys.meta_path.insert(0, _SourceFirst({m: source_path(m) for m in NATIVE_MODULES}))
     return decision
 

@@ -81,6 +81,7 @@ def test_a_package_without_extensions_is_interpreted_without_a_warning(package: 
     decision = decide(NATIVE_MODULES, package, {})
     assert not decision.compiled
     assert decision.stale == ()
+    assert not decision.extensions  # nothing for an interpreted run to step around
 
 
 def _loaded_in_child(env_extra: dict[str, str]) -> tuple[bool, dict[str, str]]:

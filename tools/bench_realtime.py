@@ -166,32 +166,14 @@ def busy_python_thread(on: bool) -> Iterator[None]:
         thread.join(5.0)
 
 
-def sleeper_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
-    """The machine's own floor: a thread that only sleeps to the same deadlines (no bus,
-    no emulator, no Python work), scheduled as the session's control thread is."""
-    clock = MonotonicClock()
-    period = 1.0 / cfg.bus.control_rate_hz
-    monitor = DeadlineMonitor(cfg.session.late_threshold_fraction * period, period)
-    with RealtimePhase(
-        priority=cfg.session.realtime_priority,
-        gil_switch_interval_s=cfg.session.gil_switch_interval_s,
-        what="sleeper thread",
-    ):
-        t_next = clock.now_s()
-        for _ in range(iterations):
-            t_next += period
-            clock.sleep_until(t_next)
-            if monitor.record(clock.now_s() - t_next):
-                t_next = clock.now_s()
-    v.add(monitor)
+def floor_segment(v: Variant, cfg: BerthilConfig, iterations: int, *, pair: bool) -> None:
+    """The machine's own floor, no bus, no emulator, no Python work: a thread scheduled as
+    the session's control thread is, sleeping to the same deadlines.
 
-
-def pair_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
-    """The floor of the session's two threads: the control thread sleeps to each deadline
-    and wakes a second thread scheduled as the emulator thread (one priority above),
-    which answers at once; the control thread waits for the answer as for feedback. No
-    bus, no emulator, no Python work: what the machine does to two threads that hand over
-    once a period (a host stall of either CPU can now delay the control thread)."""
+    ``pair``: the floor of the session's two threads. After each wake-up the thread also
+    wakes a second one scheduled as the emulator thread (one priority above), which
+    answers at once, and waits for the answer as for feedback: a host stall of either CPU
+    can then delay the control thread."""
     clock = MonotonicClock()
     period = 1.0 / cfg.bus.control_rate_hz
     timeout = cfg.driver.feedback_timeout_for(period)
@@ -211,38 +193,38 @@ def pair_segment(v: Variant, cfg: BerthilConfig, iterations: int) -> None:
         finally:
             restore(before)
 
-    thread = threading.Thread(target=device, name="pair-device", daemon=True)
-    thread.start()
+    thread = threading.Thread(target=device, name="floor-device", daemon=True)
+    if pair:
+        thread.start()
     try:
         with RealtimePhase(
             priority=cfg.session.realtime_priority,
             gil_switch_interval_s=cfg.session.gil_switch_interval_s,
-            what="pair control thread",
+            what="floor thread",
         ):
             t_next = clock.now_s()
             for _ in range(iterations):
                 t_next += period
                 clock.sleep_until(t_next)
                 lateness = clock.now_s() - t_next
-                request.set()
-                answer.wait(timeout)
-                answer.clear()
+                if pair:
+                    request.set()
+                    answer.wait(timeout)
+                    answer.clear()
                 if monitor.record(lateness):
                     t_next = clock.now_s()
     finally:
-        done = True
-        request.set()
-        thread.join(5.0)
+        if pair:
+            done = True
+            request.set()
+            thread.join(5.0)
     v.add(monitor)
 
 
 def segment(v: Variant, args: argparse.Namespace, iterations: int) -> None:
     cfg = make_config(args, v.overrides)
-    if v.sleeper:
-        sleeper_segment(v, cfg, iterations)
-        return
-    if v.pair:
-        pair_segment(v, cfg, iterations)
+    if v.sleeper or v.pair:
+        floor_segment(v, cfg, iterations, pair=v.pair)
         return
     commands = make_commands(cfg, iterations)
     with (
